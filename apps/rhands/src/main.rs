@@ -1,0 +1,41 @@
+//! `rhands`: the command-line tool. Each subcommand lives in `cmd/<name>.rs` and owns its
+//! arguments (a clap `Args` struct) and a `run` function; this file only dispatches.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cmd;
+
+/// RelightableHands in Rust: pose a hand, render it in a synthetic light stage, train relightable
+/// neural hand models and relight them under any environment map.
+#[derive(Parser)]
+#[command(name = "rhands", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    /// Silence progress bars and info logs.
+    #[arg(long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Compare two images: prints {"mse", "psnr", "ssim"} as one JSON object.
+    Metrics(cmd::metrics::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    cmd::init_logging(cli.quiet);
+    let result = match cli.command {
+        Command::Metrics(a) => cmd::metrics::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", cmd::one_line(&e));
+            ExitCode::from(1)
+        }
+    }
+}

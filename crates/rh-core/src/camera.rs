@@ -1,0 +1,166 @@
+//! Pinhole cameras in the OpenCV convention.
+//!
+//! `x_cam = R·x_world + t` (world-to-camera), camera x right, y down, z forward; a pixel
+//! `(u, v)` (continuous, pixel centres at integer + 0.5, (0, 0) the top-left corner of the top-left
+//! pixel) is `K · x_cam / z`.
+
+use glam::{Mat3, Vec2, Vec3};
+use serde::{Deserialize, Serialize};
+
+use crate::{CoreError, Ray, Result};
+
+/// A pinhole camera: intrinsics, world-to-camera rotation and translation, image size in pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Camera {
+    /// Focal lengths in pixels.
+    pub fx: f32,
+    pub fy: f32,
+    /// Principal point in pixels.
+    pub cx: f32,
+    pub cy: f32,
+    /// World-to-camera rotation `R` (rows are the camera axes in world coordinates).
+    pub rotation: Mat3,
+    /// World-to-camera translation `t`.
+    pub translation: Vec3,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Camera {
+    /// A camera at `origin` looking at `target`; `up` is the world direction that appears up in
+    /// the image (so camera y, which points down, is close to `-up`). `fov_x_deg` is the full
+    /// horizontal field of view; pixels are square and the principal point is the image centre.
+    pub fn look_at(origin: Vec3, target: Vec3, up: Vec3, fov_x_deg: f32, width: u32, height: u32) -> Result<Self> {
+        let forward = target - origin;
+        if !(forward.length() > 1e-9) || !origin.is_finite() || !target.is_finite() {
+            return Err(CoreError::invalid("camera", "origin and target must be finite and distinct"));
+        }
+        if !(fov_x_deg > 0.0 && fov_x_deg < 180.0) {
+            return Err(CoreError::invalid("camera.fov_x_deg", format!("{fov_x_deg} is not in (0, 180)")));
+        }
+        if width == 0 || height == 0 {
+            return Err(CoreError::invalid("camera.width/height", "image size must be positive"));
+        }
+        let z = forward.normalize();
+        let x = z.cross(up);
+        if x.length() < 1e-6 {
+            return Err(CoreError::invalid("camera.up", "up is parallel to the viewing direction"));
+        }
+        let x = x.normalize();
+        let y = z.cross(x);
+        let rotation = Mat3::from_cols(x, y, z).transpose();
+        let f = 0.5 * width as f32 / (0.5 * fov_x_deg.to_radians()).tan();
+        Ok(Camera {
+            fx: f,
+            fy: f,
+            cx: 0.5 * width as f32,
+            cy: 0.5 * height as f32,
+            rotation,
+            translation: -(rotation * origin),
+            width,
+            height,
+        })
+    }
+
+    /// Builds a camera from a row-major 3×3 `K` and a row-major 3×4 (or 4×4) world-to-camera
+    /// matrix, as stored in calibration files.
+    pub fn from_k_rt(k: [[f32; 3]; 3], world_to_camera: &[[f32; 4]], width: u32, height: u32) -> Result<Self> {
+        if world_to_camera.len() != 3 && world_to_camera.len() != 4 {
+            return Err(CoreError::invalid("world_to_camera", "expected 3 or 4 rows of 4 numbers"));
+        }
+        if k[0][1] != 0.0 || k[1][0] != 0.0 || k[2] != [0.0, 0.0, 1.0] {
+            return Err(CoreError::invalid("K", "expected [[fx,0,cx],[0,fy,cy],[0,0,1]] (no skew)"));
+        }
+        let r = Mat3::from_cols_array_2d(&[
+            [world_to_camera[0][0], world_to_camera[1][0], world_to_camera[2][0]],
+            [world_to_camera[0][1], world_to_camera[1][1], world_to_camera[2][1]],
+            [world_to_camera[0][2], world_to_camera[1][2], world_to_camera[2][2]],
+        ]);
+        let ortho = (r * r.transpose() - Mat3::IDENTITY).to_cols_array().iter().map(|v| v.abs()).fold(0.0, f32::max);
+        if ortho > 1e-3 || (r.determinant() - 1.0).abs() > 1e-3 {
+            return Err(CoreError::invalid("world_to_camera", "rotation part is not a proper rotation"));
+        }
+        let t = Vec3::new(world_to_camera[0][3], world_to_camera[1][3], world_to_camera[2][3]);
+        if width == 0 || height == 0 || !(k[0][0] > 0.0 && k[1][1] > 0.0) {
+            return Err(CoreError::invalid("K", "focal lengths and image size must be positive"));
+        }
+        Ok(Camera { fx: k[0][0], fy: k[1][1], cx: k[0][2], cy: k[1][2], rotation: r, translation: t, width, height })
+    }
+
+    /// Row-major `K`.
+    pub fn k(&self) -> [[f32; 3]; 3] {
+        [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+    }
+
+    /// Row-major 3×4 world-to-camera `[R|t]`.
+    pub fn world_to_camera(&self) -> [[f32; 4]; 3] {
+        let r = self.rotation.transpose(); // columns of the transpose are rows of R
+        let (a, b, c) = (r.x_axis, r.y_axis, r.z_axis);
+        let t = self.translation;
+        [[a.x, a.y, a.z, t.x], [b.x, b.y, b.z, t.y], [c.x, c.y, c.z, t.z]]
+    }
+
+    /// Camera centre in world coordinates.
+    pub fn origin(&self) -> Vec3 {
+        -(self.rotation.transpose() * self.translation)
+    }
+
+    /// World point to camera coordinates.
+    pub fn to_camera(&self, p: Vec3) -> Vec3 {
+        self.rotation * p + self.translation
+    }
+
+    /// Projects a world point to continuous pixel coordinates; `None` behind the camera.
+    pub fn project(&self, p: Vec3) -> Option<Vec2> {
+        let c = self.to_camera(p);
+        (c.z > 1e-9).then(|| Vec2::new(self.fx * c.x / c.z + self.cx, self.fy * c.y / c.z + self.cy))
+    }
+
+    /// The unit-direction ray through continuous pixel coordinates `(u, v)`.
+    pub fn ray(&self, u: f32, v: f32) -> Ray {
+        let d_cam = Vec3::new((u - self.cx) / self.fx, (v - self.cy) / self.fy, 1.0);
+        Ray::new(self.origin(), (self.rotation.transpose() * d_cam).normalize())
+    }
+
+    /// Number of pixels.
+    pub fn pixel_count(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn look_at_projects_target_to_centre_and_up_to_top() {
+        let cam = Camera::look_at(Vec3::new(0.3, 0.2, 2.0), Vec3::ZERO, Vec3::Y, 40.0, 64, 48).unwrap();
+        let c = cam.project(Vec3::ZERO).unwrap();
+        assert!((c - Vec2::new(32.0, 24.0)).length() < 1e-4);
+        let up = cam.project(Vec3::new(0.0, 0.1, 0.0)).unwrap();
+        assert!(up.y < c.y, "world up must appear above the centre");
+        let ray = cam.ray(c.x, c.y);
+        assert!((ray.dir - (-cam.origin()).normalize()).length() < 1e-5);
+    }
+
+    #[test]
+    fn ray_and_project_are_inverse() {
+        let cam = Camera::look_at(Vec3::new(1.0, -0.5, 3.0), Vec3::new(0.0, 0.1, 0.0), Vec3::Y, 55.0, 80, 60).unwrap();
+        for (u, v) in [(0.5, 0.5), (40.0, 30.0), (79.5, 10.25)] {
+            let r = cam.ray(u, v);
+            let p = cam.project(r.at(2.5)).unwrap();
+            assert!((p - Vec2::new(u, v)).length() < 1e-3, "{p} vs ({u}, {v})");
+        }
+    }
+
+    #[test]
+    fn k_rt_round_trip() {
+        let cam = Camera::look_at(Vec3::new(0.0, 1.0, 2.0), Vec3::ZERO, Vec3::Y, 30.0, 32, 32).unwrap();
+        let rt = cam.world_to_camera();
+        let back = Camera::from_k_rt(cam.k(), &rt, 32, 32).unwrap();
+        assert!((back.origin() - cam.origin()).length() < 1e-5);
+        assert!(back.rotation.abs_diff_eq(cam.rotation, 1e-6));
+        let bad = [[1.0, 0.0, 0.0, 0.0], [0.0, 2.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]];
+        assert!(Camera::from_k_rt(cam.k(), &bad, 32, 32).is_err());
+    }
+}

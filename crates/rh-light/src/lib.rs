@@ -1,0 +1,1 @@
+//! rh-light (being written).

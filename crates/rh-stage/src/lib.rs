@@ -1,0 +1,1 @@
+//! rh-stage (being written).

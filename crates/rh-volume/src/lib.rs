@@ -1,0 +1,1 @@
+//! rh-volume (being written).
