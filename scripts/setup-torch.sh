@@ -15,16 +15,17 @@ py="${PYTHON:-python3}"
 if [ -n "${LIBTORCH:-}" ]; then
   libdir="$LIBTORCH/lib"
   [ -d "$libdir" ] || { echo "setup-torch: LIBTORCH=$LIBTORCH has no lib/ folder" >&2; exit 1; }
-  env_lines="LIBTORCH = \"$LIBTORCH\""
+  env_lines="LIBTORCH = \"$LIBTORCH\"
+LIBTORCH_CXX11_ABI = \"${LIBTORCH_CXX11_ABI:-1}\""
 else
-  if ! "$venv/bin/python" -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] == '$TORCH_VERSION' else 1)" 2>/dev/null; then
+  if ! "$venv/bin/python" -W ignore -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] == '$TORCH_VERSION' else 1)" 2>/dev/null; then
     echo "setup-torch: installing torch==$TORCH_VERSION into $venv (once per machine, ~5 GB)" >&2
     mkdir -p "$(dirname "$venv")"
     lock="$venv.lock"
     # One installer at a time (several checkouts may set up at once).
     exec 9>"$lock"
     flock 9
-    if ! "$venv/bin/python" -c "import torch" 2>/dev/null; then
+    if ! "$venv/bin/python" -W ignore -c "import torch" 2>/dev/null; then
       rm -rf "$venv.partial"
       "$py" -m venv "$venv.partial"
       "$venv.partial/bin/python" -m pip install --quiet --disable-pip-version-check "torch==$TORCH_VERSION"
@@ -34,11 +35,11 @@ else
     fi
     flock -u 9
   fi
-  site="$("$venv/bin/python" -c 'import torch, os; print(os.path.dirname(torch.__file__))')"
+  site="$("$venv/bin/python" -W ignore -c 'import torch, os; print(os.path.dirname(torch.__file__))')"
+  abi="$("$venv/bin/python" -W ignore -c 'import torch; print(1 if torch._C._GLIBCXX_USE_CXX11_ABI else 0)')"
   libdir="$site/lib"
-  env_lines="LIBTORCH_USE_PYTORCH = \"1\"
-LIBTORCH_BYPASS_VERSION_CHECK = \"0\"
-PYTHON_SYS_EXECUTABLE = \"$venv/bin/python\""
+  env_lines="LIBTORCH = \"$site\"
+LIBTORCH_CXX11_ABI = \"$abi\""
 fi
 
 mkdir -p "$root/.cargo"

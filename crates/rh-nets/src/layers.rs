@@ -1,0 +1,148 @@
+//! Convolution layers in the Goliath style.
+//!
+//! `WnConv2d`: weight normalisation (Salimans & Kingma 2016) `w = g · v / ‖v‖` per output channel,
+//! and an **untied bias** of shape `[C_out, H, W]` (one bias per channel per output pixel), so
+//! the network can learn position-dependent offsets on the UV slab. Activation: LeakyReLU 0.2,
+//! written as `max(x, 0.2 x)` because tch's `leaky_relu` has no slope argument.
+
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+/// LeakyReLU with slope 0.2.
+pub fn leaky_relu(x: &Tensor) -> Tensor {
+    x.maximum(&(x * 0.2))
+}
+
+/// A weight-normalised 2D convolution with an untied bias; `padding = kernel / 2`.
+#[derive(Debug)]
+pub struct WnConv2d {
+    /// Direction `v`, `[C_out, C_in, k, k]`.
+    pub v: Tensor,
+    /// Gain `g`, `[C_out]`.
+    pub g: Tensor,
+    /// Untied bias `[C_out, H, W]` at the output resolution.
+    pub bias: Tensor,
+    pub kernel: i64,
+}
+
+impl WnConv2d {
+    /// Parameters named `v`, `g`, `bias` under `path`. `out_hw` is the output resolution (the bias
+    /// is untied). Initialisation: `v` Kaiming-uniform, `g = ‖v‖` (so `w = v` at start), bias 0.
+    pub fn new(path: &nn::Path, c_in: i64, c_out: i64, kernel: i64, out_hw: (i64, i64)) -> WnConv2d {
+        let fan_in = (c_in * kernel * kernel) as f64;
+        let bound = (6.0 / fan_in).sqrt() / 2.0f64.sqrt();
+        let v = path.var("v", &[c_out, c_in, kernel, kernel], nn::Init::Uniform { lo: -bound, up: bound });
+        let norm = tch::no_grad(|| v.flatten(1, -1).norm_scalaropt_dim(2.0, [1], false));
+        let g = path.var_copy("g", &norm);
+        let bias = path.zeros("bias", &[c_out, out_hw.0, out_hw.1]);
+        WnConv2d { v, g, bias, kernel }
+    }
+
+    /// The effective weight `g · v / ‖v‖`.
+    pub fn weight(&self) -> Tensor {
+        let norm = self.v.flatten(1, -1).norm_scalaropt_dim(2.0, [1], true).clamp_min(1e-12);
+        let scale = (&self.g.unsqueeze(1) / norm).view([-1, 1, 1, 1]);
+        &self.v * scale
+    }
+}
+
+impl Module for WnConv2d {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        let w = self.weight().to_kind(x.kind());
+        let p = self.kernel / 2;
+        let y = x.conv2d::<Tensor>(&w, None, [1, 1], [p, p], [1, 1], 1);
+        y + self.bias.to_kind(x.kind()).unsqueeze(0)
+    }
+}
+
+/// Residual block: `leaky(conv3(leaky(conv3(x)))) + conv1(x)`, all weight-normalised, untied bias.
+#[derive(Debug)]
+pub struct ResBlock {
+    pub conv_a: WnConv2d,
+    pub conv_b: WnConv2d,
+    pub skip: WnConv2d,
+}
+
+impl ResBlock {
+    pub fn new(path: &nn::Path, c_in: i64, c_out: i64, hw: (i64, i64)) -> ResBlock {
+        ResBlock {
+            conv_a: WnConv2d::new(&(path / "conv_a"), c_in, c_out, 3, hw),
+            conv_b: WnConv2d::new(&(path / "conv_b"), c_out, c_out, 3, hw),
+            skip: WnConv2d::new(&(path / "skip"), c_in, c_out, 1, hw),
+        }
+    }
+}
+
+impl Module for ResBlock {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        let h = leaky_relu(&self.conv_a.forward(x));
+        leaky_relu(&self.conv_b.forward(&h)) + self.skip.forward(x)
+    }
+}
+
+/// Number of scalar parameters in a var store.
+pub fn parameter_count(vs: &nn::VarStore) -> i64 {
+    vs.trainable_variables().iter().map(|t| t.numel() as i64).sum()
+}
+
+/// A view of one element (for tests and checks).
+pub fn element(t: &Tensor, index: &[i64]) -> Tensor {
+    index.iter().fold(t.shallow_clone(), |t, &i| t.get(i))
+}
+
+/// Sum of all elements as f64 (helper for gradient checks).
+pub fn sum_f64(t: &Tensor) -> f64 {
+    t.to_kind(Kind::Double).sum(Kind::Double).double_value(&[])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, nn::VarStore};
+
+    #[test]
+    fn weight_norm_is_invariant_to_the_scale_of_v() {
+        tch::manual_seed(0);
+        let vs = VarStore::new(Device::Cpu);
+        let conv = WnConv2d::new(&vs.root(), 3, 4, 3, (5, 5));
+        let x = Tensor::randn([2, 3, 5, 5], (Kind::Float, Device::Cpu));
+        let y0 = conv.forward(&x);
+        tch::no_grad(|| {
+            let _ = conv.v.shallow_clone().g_mul_scalar_(7.5);
+        });
+        let y1 = conv.forward(&x);
+        assert!(sum_f64(&(y0 - y1).abs()) < 1e-3);
+        // At initialisation w = v, so per-output-channel norms equal g.
+        let n = conv.weight().flatten(1, -1).norm_scalaropt_dim(2.0, [1], false);
+        assert!(sum_f64(&(n - &conv.g).abs()) < 1e-4);
+    }
+
+    #[test]
+    fn untied_bias_gradient_matches_finite_differences() {
+        tch::manual_seed(1);
+        let mut vs = VarStore::new(Device::Cpu);
+        vs.set_kind(Kind::Double);
+        let conv = WnConv2d::new(&vs.root(), 2, 3, 3, (4, 4));
+        let x = Tensor::randn([1, 2, 4, 4], (Kind::Double, Device::Cpu));
+        let loss = |c: &WnConv2d| leaky_relu(&c.forward(&x)).pow_tensor_scalar(2).sum(Kind::Double);
+        let l = loss(&conv);
+        l.backward();
+        let eps = 1e-6;
+        for (param, idx) in [(&conv.g, vec![1i64]), (&conv.v, vec![2, 1, 0, 2]), (&conv.bias, vec![0, 3, 1])] {
+            let analytic = param.grad().double_value(&idx);
+            let bump = |d: f64| {
+                tch::no_grad(|| {
+                    let cur = param.double_value(&idx);
+                    let _ = element(param, &idx).fill_(cur + d);
+                });
+            };
+            bump(eps);
+            let lp = loss(&conv).double_value(&[]);
+            bump(-2.0 * eps);
+            let lm = loss(&conv).double_value(&[]);
+            bump(eps);
+            let numeric = (lp - lm) / (2.0 * eps);
+            assert!((analytic - numeric).abs() < 1e-5 * (1.0 + numeric.abs()), "{analytic} vs {numeric}");
+        }
+    }
+}

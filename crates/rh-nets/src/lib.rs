@@ -1,0 +1,14 @@
+//! rhands networks, on tch (libtorch). The only crates that know about tensors are this one and
+//! the training crate.
+//!
+//! Building blocks follow Meta's Goliath code (DESIGN §3): convolutions with weight normalisation
+//! and an untied bias (one bias per channel per pixel), LeakyReLU with slope 0.2, residual blocks
+//! with a 1×1 skip, and the joint encoder that turns θ ∈ R^25 into a 64-channel feature map.
+
+pub mod device;
+pub mod joint_encoder;
+pub mod layers;
+
+pub use device::{Precision, Runtime};
+pub use joint_encoder::JointEncoder;
+pub use layers::{ResBlock, WnConv2d, leaky_relu};
