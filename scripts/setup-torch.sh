@@ -27,7 +27,15 @@ else
     flock 9
     if ! "$venv/bin/python" -W ignore -c "import torch" 2>/dev/null; then
       rm -rf "$venv.partial"
-      "$py" -m venv "$venv.partial"
+      if ! "$py" -m venv "$venv.partial" 2>/dev/null; then
+        # Debian's python3 ships venv/ensurepip separately.
+        rm -rf "$venv.partial"
+        if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+          echo "setup-torch: installing python3-venv (Debian)" >&2
+          apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv python3-pip >/dev/null
+        fi
+        "$py" -m venv "$venv.partial" || { echo "setup-torch: '$py -m venv' fails; install python3-venv" >&2; exit 1; }
+      fi
       "$venv.partial/bin/python" -m pip install --quiet --disable-pip-version-check "torch==$TORCH_VERSION"
       rm -rf "$venv"
       mv "$venv.partial" "$venv"
