@@ -23,6 +23,8 @@ struct Cli {
 enum Command {
     /// Compare two images: prints {"mse", "psnr", "ssim"} as one JSON object.
     Metrics(cmd::metrics::Args),
+    /// Show the machine, the tensor engine (torch) and the precision `auto` picks.
+    Info(cmd::info::Args),
 }
 
 fn main() -> ExitCode {
@@ -30,6 +32,7 @@ fn main() -> ExitCode {
     cmd::init_logging(cli.quiet);
     let result = match cli.command {
         Command::Metrics(a) => cmd::metrics::run(a),
+        Command::Info(a) => cmd::info::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

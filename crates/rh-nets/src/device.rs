@@ -74,9 +74,10 @@ impl Runtime {
     }
 }
 
-/// The libtorch version the binary runs against, e.g. "2.15.0".
-pub fn torch_version() -> String {
-    // `tch` does not expose TORCH_VERSION; the CUDA/CPU builds share the version of the wheel the
-    // setup installed, whose lib folder the rpath points at.
-    option_env!("RHANDS_TORCH_LIB").map(|p| p.to_string()).unwrap_or_else(|| "unknown".into())
+/// The torch release tch 0.27 is built against (its build script checks the installed version).
+pub const TORCH_VERSION: &str = "2.15.0";
+
+/// The folder of the torch libraries baked into the binary's rpath by `scripts/setup-torch.sh`.
+pub fn torch_lib_dir() -> Option<&'static str> {
+    option_env!("RHANDS_TORCH_LIB")
 }

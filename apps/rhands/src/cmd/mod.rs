@@ -1,5 +1,6 @@
 //! Subcommands and what they share: logging, progress bars, one-line errors.
 
+pub mod info;
 pub mod metrics;
 
 use indicatif::{ProgressBar, ProgressStyle};
