@@ -8,7 +8,11 @@
 pub mod device;
 pub mod joint_encoder;
 pub mod layers;
+pub mod student;
+pub mod teacher;
 
 pub use device::{Precision, Runtime};
 pub use joint_encoder::JointEncoder;
 pub use layers::{ResBlock, WnConv2d, leaky_relu};
+pub use student::Student;
+pub use teacher::OlatTeacher;

@@ -1,0 +1,98 @@
+//! The student (DESIGN §3): relights the whole hand for one environment map in one pass.
+//!
+//! Input `[B, 76, U, U]` in UV space: visibility-aware diffuse (3) and specular (3 Phong lobes ×
+//! RGB = 9) features, plus the 64-channel joint feature at resolution U. An 8-layer CNN with
+//! channels (76, 256, 256, 128, 128, 64, 64, 32, 3S) decodes it to the RGB slab `[B, 3S, wS, wS]`;
+//! the slab is `wS = 4U` at every preset, so the decoder upsamples bilinearly ×2 before its 3rd
+//! and 5th layers. Output colour `C = ReLU(λs·T) + λb` (as DESIGN §3 states), 0–255 scale.
+
+use tch::Tensor;
+use tch::nn::{self, Module};
+
+use crate::joint_encoder::JointEncoder;
+use crate::layers::{WnConv2d, leaky_relu};
+use crate::teacher::{LAMBDA_B, LAMBDA_S, resize};
+
+/// Lighting feature channels: diffuse 3 + specular 9.
+pub const LIGHT_FEATURES: i64 = 12;
+/// Decoder widths after the 76-channel input (the last, 3S, is added per preset).
+pub const WIDTHS: [i64; 7] = [256, 256, 128, 128, 64, 64, 32];
+/// Layers (0-based) preceded by a bilinear ×2 upsampling.
+pub const UPSAMPLE_BEFORE: [usize; 2] = [2, 4];
+
+/// The student network.
+#[derive(Debug)]
+pub struct Student {
+    pub joint: JointEncoder,
+    pub layers: Vec<WnConv2d>,
+    pub s: i64,
+    pub uv: i64,
+}
+
+impl Student {
+    /// `uv` = U, the student feature resolution; the slab is 4U.
+    pub fn new(path: &nn::Path, s: i64, uv: i64) -> Student {
+        let mut chans = vec![LIGHT_FEATURES + crate::joint_encoder::JOINT_FEATURES];
+        chans.extend_from_slice(&WIDTHS);
+        chans.push(3 * s);
+        let mut res = uv;
+        let mut layers = Vec::new();
+        for i in 0..chans.len() - 1 {
+            if UPSAMPLE_BEFORE.contains(&i) {
+                res *= 2;
+            }
+            layers.push(WnConv2d::new(&(path / format!("conv{i}")), chans[i], chans[i + 1], 3, (res, res)));
+        }
+        Student { joint: JointEncoder::new(&(path / "joint"), uv), layers, s, uv }
+    }
+
+    /// Raw output `T` `[B, 3S, 4U, 4U]` from lighting features `[B, 12, U, U]` and θ `[B, 25]`.
+    pub fn forward_raw(&self, light_features: &Tensor, theta: &Tensor) -> Tensor {
+        let j = self.joint.forward_theta(theta).to_kind(light_features.kind());
+        let mut x = Tensor::cat(&[light_features.shallow_clone(), j], 1);
+        for (i, conv) in self.layers.iter().enumerate() {
+            if UPSAMPLE_BEFORE.contains(&i) {
+                x = resize(&x, 2.0);
+            }
+            x = conv.forward(&x);
+            if i + 1 < self.layers.len() {
+                x = leaky_relu(&x);
+            }
+        }
+        x
+    }
+
+    /// Voxel colour on the 0–255 scale.
+    pub fn colour(raw: &Tensor) -> Tensor {
+        (raw * LAMBDA_S).relu() + LAMBDA_B
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind, nn::VarStore};
+
+    #[test]
+    fn paper_preset_shapes_and_parameter_count() {
+        let vs = VarStore::new(Device::Cpu);
+        let _ = Student::new(&vs.root(), 8, 128);
+        let conv = |ci: i64, co: i64, hw: i64| co * ci * 9 + co + co * hw * hw;
+        let chans = [76, 256, 256, 128, 128, 64, 64, 32, 24];
+        let res = [128, 128, 256, 256, 512, 512, 512, 512];
+        let layers: i64 = (0..8).map(|i| conv(chans[i], chans[i + 1], res[i])).sum();
+        let jb = |ci, co| {
+            let c = |ci: i64, co: i64, k: i64| co * ci * k * k + co + co * 128 * 128;
+            c(ci, co, 3) + c(co, co, 3) + c(ci, co, 1)
+        };
+        assert_eq!(crate::layers::parameter_count(&vs), layers + jb(25, 16) + jb(16, 64));
+        let vs = VarStore::new(Device::Cpu);
+        let tiny = Student::new(&vs.root(), 4, 4);
+        let out = tiny.forward_raw(
+            &Tensor::zeros([1, 12, 4, 4], (Kind::Float, Device::Cpu)),
+            &Tensor::zeros([1, 25], (Kind::Float, Device::Cpu)),
+        );
+        assert_eq!(out.size(), vec![1, 12, 16, 16]);
+        assert!(Student::colour(&out).min().double_value(&[]) >= LAMBDA_B - 1e-6);
+    }
+}

@@ -1,0 +1,175 @@
+//! The OLAT teacher U-Net (DESIGN §3).
+//!
+//! Input: the per-voxel features of one (pose, camera, light) in slab layout, `[B, 7S, wS, wS]`
+//! (`[light 3S | view 3S | 1 − T S]`). Encoder: 4 levels at resolutions `wS / 2^k` taking
+//! (7S, 64, 64, 64) channels to 64, bilinear ×½ between levels. The joint feature (64 channels at
+//! the bottleneck resolution `wS / 8`) is concatenated at the bottleneck. Decoder: 4 levels with
+//! (128, 128, 128, 4S) output channels, bilinear ×2 and skip connections. Output per depth slice
+//! `z`: channel `4z` is the shadow logit and `4z+1..4z+3` the raw RGB `T`; the OLAT voxel colour is
+//! `C = σ(shadow) · ReLU(λs·T + λb) · intensity` with λs = 25, λb = 100 on a 0–255 linear scale.
+
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+use crate::joint_encoder::JointEncoder;
+use crate::layers::{WnConv2d, leaky_relu};
+
+/// Colour scale and bias of the teacher output (0–255 scale).
+pub const LAMBDA_S: f64 = 25.0;
+pub const LAMBDA_B: f64 = 100.0;
+
+/// Encoder and decoder widths from the supplementary material.
+pub const ENCODER_WIDTH: i64 = 64;
+pub const DECODER_WIDTH: i64 = 128;
+/// Encoder/decoder levels; the bottleneck is at `slab / 2^(LEVELS-1)`.
+pub const LEVELS: usize = 4;
+
+/// Bilinear resampling by `factor` (align_corners = false).
+pub fn resize(x: &Tensor, factor: f64) -> Tensor {
+    let s = x.size();
+    let (h, w) = ((s[2] as f64 * factor).round() as i64, (s[3] as f64 * factor).round() as i64);
+    x.upsample_bilinear2d([h, w], false, None, None)
+}
+
+/// The teacher network.
+#[derive(Debug)]
+pub struct OlatTeacher {
+    pub joint: JointEncoder,
+    pub encoder: Vec<WnConv2d>,
+    pub decoder: Vec<WnConv2d>,
+    /// Voxels per primitive side `S`.
+    pub s: i64,
+    /// Slab side `wS`.
+    pub slab: i64,
+}
+
+impl OlatTeacher {
+    /// `slab` = wS must be divisible by 8.
+    pub fn new(path: &nn::Path, s: i64, slab: i64) -> OlatTeacher {
+        assert!(slab % 8 == 0, "slab side must be divisible by 8");
+        let res = |k: usize| slab >> k;
+        let enc_in = [7 * s, ENCODER_WIDTH, ENCODER_WIDTH, ENCODER_WIDTH];
+        let encoder = (0..LEVELS)
+            .map(|k| WnConv2d::new(&(path / format!("enc{k}")), enc_in[k], ENCODER_WIDTH, 3, (res(k), res(k))))
+            .collect();
+        // Decoder level k (from the bottleneck up): input = previous output (+ skip).
+        let dec_out = [DECODER_WIDTH, DECODER_WIDTH, DECODER_WIDTH, 4 * s];
+        let mut decoder = Vec::new();
+        for (i, &out) in dec_out.iter().enumerate() {
+            let level = LEVELS - 1 - i;
+            let c_in = if i == 0 { ENCODER_WIDTH + crate::joint_encoder::JOINT_FEATURES } else { DECODER_WIDTH + ENCODER_WIDTH };
+            decoder.push(WnConv2d::new(&(path / format!("dec{level}")), c_in, out, 3, (res(level), res(level))));
+        }
+        OlatTeacher { joint: JointEncoder::new(&(path / "joint"), slab >> (LEVELS - 1)), encoder, decoder, s, slab }
+    }
+
+    /// Raw network output `[B, 4S, wS, wS]` (shadow logit and raw RGB per slice).
+    pub fn forward_raw(&self, features: &Tensor, theta: &Tensor) -> Tensor {
+        let mut skips = Vec::with_capacity(LEVELS);
+        let mut x = features.shallow_clone();
+        for (k, conv) in self.encoder.iter().enumerate() {
+            if k > 0 {
+                x = resize(&x, 0.5);
+            }
+            x = leaky_relu(&conv.forward(&x));
+            skips.push(x.shallow_clone());
+        }
+        let j = self.joint.forward_theta(theta).to_kind(x.kind());
+        x = Tensor::cat(&[x, j], 1);
+        for (i, conv) in self.decoder.iter().enumerate() {
+            if i > 0 {
+                x = Tensor::cat(&[resize(&x, 2.0), skips[LEVELS - 1 - i].shallow_clone()], 1);
+            }
+            x = conv.forward(&x);
+            if i + 1 < self.decoder.len() {
+                x = leaky_relu(&x);
+            }
+        }
+        x
+    }
+
+    /// Splits the raw output into (shadow logit `[B, S, H, W]`, raw RGB `[B, 3S, H, W]` ordered
+    /// slice-major: channel `3z + c`).
+    pub fn split(&self, raw: &Tensor) -> (Tensor, Tensor) {
+        let sz = raw.size();
+        let r = raw.view([sz[0], self.s, 4, sz[2], sz[3]]);
+        let shadow = r.select(2, 0);
+        let rgb = r.narrow(2, 1, 3).reshape([sz[0], 3 * self.s, sz[2], sz[3]]);
+        (shadow, rgb)
+    }
+
+    /// OLAT voxel colour `[B, 3S, H, W]` on the 0–255 scale for a unit-intensity light.
+    /// `transmittance` (`[B, S, H, W]`, the physical deep-shadow T) replaces σ(shadow) when given
+    /// (the warm-up of the first steps).
+    pub fn colour(&self, raw: &Tensor, transmittance: Option<&Tensor>) -> Tensor {
+        let (shadow, rgb) = self.split(raw);
+        let vis = match transmittance {
+            Some(t) => t.to_kind(rgb.kind()),
+            None => shadow.sigmoid(),
+        };
+        let sz = rgb.size();
+        let c = (rgb * LAMBDA_S + LAMBDA_B).relu().view([sz[0], self.s, 3, sz[2], sz[3]]);
+        (c * vis.unsqueeze(2)).view([sz[0], 3 * self.s, sz[2], sz[3]])
+    }
+}
+
+/// Convenience for tests: a zero feature batch.
+pub fn zero_features(batch: i64, s: i64, slab: i64) -> Tensor {
+    Tensor::zeros([batch, 7 * s, slab, slab], (Kind::Float, tch::Device::Cpu))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, nn::VarStore};
+
+    fn conv_params(ci: i64, co: i64, k: i64, hw: i64) -> i64 {
+        co * ci * k * k + co + co * hw * hw
+    }
+
+    #[test]
+    fn paper_preset_shapes_and_parameter_count() {
+        let (s, slab) = (8, 512);
+        let vs = VarStore::new(Device::Cpu);
+        let t = OlatTeacher::new(&vs.root(), s, slab);
+        let enc = conv_params(56, 64, 3, 512) + conv_params(64, 64, 3, 256) + conv_params(64, 64, 3, 128)
+            + conv_params(64, 64, 3, 64);
+        let dec = conv_params(128, 128, 3, 64) + conv_params(192, 128, 3, 128) + conv_params(192, 128, 3, 256)
+            + conv_params(192, 32, 3, 512);
+        let joint_block = |ci, co| conv_params(ci, co, 3, 64) + conv_params(co, co, 3, 64) + conv_params(ci, co, 1, 64);
+        let joint = joint_block(25, 16) + joint_block(16, 64);
+        assert_eq!(crate::layers::parameter_count(&vs), enc + dec + joint);
+        // A forward pass at the tiny preset slab (16²) checks the wiring end to end.
+        let vs = VarStore::new(Device::Cpu);
+        let t_tiny = OlatTeacher::new(&vs.root(), 4, 16);
+        let raw = t_tiny.forward_raw(&zero_features(2, 4, 16), &Tensor::zeros([2, 25], (Kind::Float, Device::Cpu)));
+        assert_eq!(raw.size(), vec![2, 16, 16, 16]);
+        let c = t_tiny.colour(&raw, None);
+        assert_eq!(c.size(), vec![2, 12, 16, 16]);
+        assert_eq!(t.joint.resolution, 64);
+    }
+
+    #[test]
+    fn colour_follows_the_formula() {
+        let vs = VarStore::new(Device::Cpu);
+        let t = OlatTeacher::new(&vs.root(), 2, 8);
+        // One voxel column: slice 0 = (shadow 0, rgb -5, 0, 1), slice 1 = (shadow 2, rgb 0.2, 0.4, -1).
+        let raw = Tensor::from_slice(&[0.0f32, -5.0, 0.0, 1.0, 2.0, 0.2, 0.4, -1.0]).view([1, 8, 1, 1]);
+        let c = t.colour(&raw, None).view([-1]);
+        let sig = |x: f64| 1.0 / (1.0 + (-x).exp());
+        let expect = [
+            0.5 * (25.0f64 * -5.0 + 100.0).max(0.0),
+            0.5 * 100.0,
+            0.5 * 125.0,
+            sig(2.0) * 105.0,
+            sig(2.0) * 110.0,
+            sig(2.0) * 75.0,
+        ];
+        for (i, e) in expect.iter().enumerate() {
+            assert!((c.double_value(&[i as i64]) - e).abs() < 1e-3, "{i}");
+        }
+        let tr = Tensor::from_slice(&[1.0f32, 0.0]).view([1, 2, 1, 1]);
+        let c = t.colour(&raw, Some(&tr)).view([-1]);
+        assert!((c.double_value(&[2]) - 125.0).abs() < 1e-3 && c.double_value(&[4]).abs() < 1e-6);
+    }
+}
