@@ -1,0 +1,107 @@
+//! AdamW (Loshchilov & Hutter 2019) written out, so that its state (first and second moments, step
+//! count) can be saved and restored exactly; tch's built-in optimiser hides its state.
+//!
+//! Per parameter `p` with gradient `g`, at step `t` (from 1):
+//! `m ← β1 m + (1 − β1) g`, `v ← β2 v + (1 − β2) g²`,
+//! `p ← p − lr · (m / (1 − β1^t)) / (√(v / (1 − β2^t)) + ε) − lr · wd · p`.
+//! Moments are kept in fp32 whatever the compute precision.
+
+use tch::{Kind, Tensor};
+
+/// Hyper-parameters (Goliath defaults: lr 5e-4).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AdamWConfig {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    pub weight_decay: f64,
+}
+
+impl Default for AdamWConfig {
+    fn default() -> Self {
+        AdamWConfig { lr: 5e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01 }
+    }
+}
+
+/// The optimiser over a fixed, named list of parameters.
+pub struct AdamW {
+    pub config: AdamWConfig,
+    pub params: Vec<(String, Tensor)>,
+    pub m: Vec<Tensor>,
+    pub v: Vec<Tensor>,
+    pub step: u64,
+}
+
+impl AdamW {
+    /// Named parameters, e.g. `VarStore::variables()` sorted by name (the order is the checkpoint
+    /// order).
+    pub fn new(mut params: Vec<(String, Tensor)>, config: AdamWConfig) -> AdamW {
+        params.sort_by(|a, b| a.0.cmp(&b.0));
+        let zeros = |p: &Tensor| p.zeros_like().to_kind(Kind::Float);
+        let m = params.iter().map(|(_, p)| zeros(p)).collect();
+        let v = params.iter().map(|(_, p)| zeros(p)).collect();
+        AdamW { config, params, m, v, step: 0 }
+    }
+
+    pub fn zero_grad(&mut self) {
+        for (_, p) in &mut self.params {
+            let mut g = p.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+        }
+    }
+
+    /// One update from the gradients currently stored on the parameters.
+    pub fn step(&mut self) {
+        self.step += 1;
+        let c = self.config;
+        let t = self.step as i32;
+        let bc1 = 1.0 - c.beta1.powi(t);
+        let bc2 = 1.0 - c.beta2.powi(t);
+        tch::no_grad(|| {
+            for (i, (_, p)) in self.params.iter_mut().enumerate() {
+                let g = p.grad();
+                if !g.defined() {
+                    continue;
+                }
+                let g = g.to_kind(Kind::Float);
+                let m = &mut self.m[i];
+                let v = &mut self.v[i];
+                let _ = m.g_mul_scalar_(c.beta1).g_add_(&(&g * (1.0 - c.beta1)));
+                let _ = v.g_mul_scalar_(c.beta2).g_add_(&(&g * &g * (1.0 - c.beta2)));
+                let denom = (&*v / bc2).sqrt() + c.eps;
+                let update = (&*m / bc1) / denom * c.lr + p.to_kind(Kind::Float) * (c.lr * c.weight_decay);
+                let _ = p.g_sub_(&update.to_kind(p.kind()));
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matches_the_formula_on_a_scalar_quadratic() {
+        let p = Tensor::from_slice(&[1.5f64]).set_requires_grad(true);
+        let cfg = AdamWConfig { lr: 0.1, weight_decay: 0.05, ..Default::default() };
+        let mut opt = AdamW::new(vec![("p".into(), p.shallow_clone())], cfg);
+        let (mut x, mut m, mut v) = (1.5f64, 0.0f64, 0.0f64);
+        for t in 1..=20 {
+            opt.zero_grad();
+            (&p * &p * 3.0).sum(Kind::Double).backward();
+            opt.step();
+            let g = 6.0 * x;
+            m = 0.9 * m + 0.1 * g;
+            v = 0.999 * v + 0.001 * g * g;
+            let mh = m / (1.0 - 0.9f64.powi(t));
+            let vh = v / (1.0 - 0.999f64.powi(t));
+            x -= 0.1 * mh / (vh.sqrt() + 1e-8) + 0.1 * 0.05 * x;
+            // Moments are fp32, so agreement is to fp32 precision.
+            assert!((p.double_value(&[0]) - x).abs() < 1e-5, "step {t}");
+        }
+        assert!(x.abs() < 1.5);
+    }
+}

@@ -1,0 +1,109 @@
+//! Training losses (DESIGN §3, Goliath defaults).
+//!
+//! - masked L2 on the 0–255 linear scale, scaled by 1/625 and averaged over masked pixels and
+//!   channels;
+//! - a structural term in place of the VGG perceptual loss (which needs weights we cannot load
+//!   offline): 1 − SSIM on tone-mapped images, with exactly the SSIM of `rh_core::metrics`
+//!   (11×11 Gaussian, σ = 1.5, valid windows), differentiable;
+//! - a penalty on negative predicted colours: mean of ReLU(−c).
+//! Images are `[B, 3, H, W]`; masks `[B, 1, H, W]` in {0, 1}.
+
+use tch::{Kind, Tensor};
+
+/// Scale of the L2 term on the 0–255 scale.
+pub const L2_SCALE: f64 = 1.0 / 625.0;
+
+/// Masked L2 (0–255 scale) × 1/625.
+pub fn masked_l2(pred: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
+    let d = (pred - target) * mask;
+    let n = (mask.sum(Kind::Float) * pred.size()[1] as f64).clamp_min(1.0);
+    d.pow_tensor_scalar(2).sum(Kind::Float) / n * L2_SCALE
+}
+
+/// Mean of ReLU(−c): pushes colours to stay non-negative.
+pub fn negative_penalty(colour: &Tensor) -> Tensor {
+    (-colour).relu().mean(Kind::Float)
+}
+
+/// The normalised 11-tap Gaussian (σ = 1.5) as an outer-product 2D kernel `[C, 1, 11, 11]`.
+fn gaussian_kernel(channels: i64, kind: Kind, device: tch::Device) -> Tensor {
+    let taps: Vec<f64> = (0..11).map(|i| (-0.5 * ((i as f64 - 5.0) / 1.5).powi(2)).exp()).collect();
+    let s: f64 = taps.iter().sum();
+    let g = Tensor::from_slice(&taps.iter().map(|t| t / s).collect::<Vec<_>>()).to_kind(kind).to_device(device);
+    g.outer(&g).view([1, 1, 11, 11]).repeat([channels, 1, 1, 1])
+}
+
+/// Mean SSIM of display images in [0, 1], `[B, C, H, W]`, over valid windows and channels
+/// (optionally only at window centres where `mask` > 0.5). Differentiable.
+pub fn ssim(a: &Tensor, b: &Tensor, mask: Option<&Tensor>) -> Tensor {
+    let c = a.size()[1];
+    let k = gaussian_kernel(c, a.kind(), a.device());
+    let f = |x: &Tensor| x.conv2d::<Tensor>(&k, None, [1, 1], [0, 0], [1, 1], c);
+    let (mx, my) = (f(a), f(b));
+    let vx = f(&(a * a)) - &mx * &mx;
+    let vy = f(&(b * b)) - &my * &my;
+    let vxy = f(&(a * b)) - &mx * &my;
+    let (c1, c2) = (0.01f64.powi(2), 0.03f64.powi(2));
+    let map = ((&mx * &my * 2.0 + c1) * (vxy * 2.0 + c2)) / ((&mx * &mx + &my * &my + c1) * (vx + vy + c2));
+    match mask {
+        None => map.mean(Kind::Float),
+        Some(m) => {
+            let s = m.size();
+            let centre = m.narrow(2, 5, s[2] - 10).narrow(3, 5, s[3] - 10).gt(0.5).to_kind(map.kind());
+            let per_channel = (&map * &centre).sum_dim_intlist(&[0i64, 2, 3][..], false, Kind::Float)
+                / centre.sum(Kind::Float).clamp_min(1.0);
+            per_channel.mean(Kind::Float)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rh_core::{GrayImage, RgbImage, Vec3};
+    use tch::Device;
+
+    fn to_tensor(img: &RgbImage) -> Tensor {
+        let v: Vec<f32> = img.data.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+        Tensor::from_slice(&v).view([1, img.height as i64, img.width as i64, 3]).permute([0, 3, 1, 2]).contiguous()
+    }
+
+    fn pattern(w: u32, h: u32, k: f32) -> RgbImage {
+        let data = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                Vec3::new(((x * k).sin() * 0.5 + 0.5), ((y * 0.3 + k).cos() * 0.4 + 0.5), ((x + y) * 0.05 * k).fract())
+            })
+            .collect();
+        RgbImage { width: w, height: h, data }
+    }
+
+    #[test]
+    fn ssim_loss_equals_the_metric() {
+        let (a, b) = (pattern(23, 19, 0.7), pattern(23, 19, 0.9));
+        let mut mask = GrayImage::new(23, 19);
+        for y in 3..15 {
+            for x in 4..20 {
+                mask.set(x, y, 1.0);
+            }
+        }
+        let (ta, tb) = (to_tensor(&a), to_tensor(&b));
+        let tm = Tensor::from_slice(&mask.data).view([1, 1, 19, 23]);
+        for m in [None, Some(&mask)] {
+            let reference = rh_core::metrics::ssim(&a, &b, m).unwrap();
+            let ours = ssim(&ta, &tb, m.map(|_| &tm)).double_value(&[]);
+            assert!((ours - reference).abs() < 1e-5, "{ours} vs {reference}");
+        }
+    }
+
+    #[test]
+    fn masked_l2_and_penalty_follow_their_definitions() {
+        let p = Tensor::from_slice(&[10.0f32, -5.0, 30.0, 0.0]).view([1, 1, 2, 2]);
+        let t = Tensor::from_slice(&[0.0f32, 0.0, 0.0, 100.0]).view([1, 1, 2, 2]);
+        let m = Tensor::from_slice(&[1.0f32, 1.0, 0.0, 0.0]).view([1, 1, 2, 2]);
+        let l = masked_l2(&p, &t, &m).double_value(&[]);
+        assert!((l - (100.0 + 25.0) / 2.0 / 625.0).abs() < 1e-6);
+        assert!((negative_penalty(&p).double_value(&[]) - 5.0 / 4.0).abs() < 1e-6);
+        let _ = Device::Cpu;
+    }
+}
