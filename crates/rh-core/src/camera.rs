@@ -32,10 +32,10 @@ impl Camera {
     /// horizontal field of view; pixels are square and the principal point is the image centre.
     pub fn look_at(origin: Vec3, target: Vec3, up: Vec3, fov_x_deg: f32, width: u32, height: u32) -> Result<Self> {
         let forward = target - origin;
-        if !(forward.length() > 1e-9) || !origin.is_finite() || !target.is_finite() {
+        if forward.length() <= 1e-9 || !forward.is_finite() {
             return Err(CoreError::invalid("camera", "origin and target must be finite and distinct"));
         }
-        if !(fov_x_deg > 0.0 && fov_x_deg < 180.0) {
+        if !(0.0..180.0).contains(&fov_x_deg) || fov_x_deg == 0.0 {
             return Err(CoreError::invalid("camera.fov_x_deg", format!("{fov_x_deg} is not in (0, 180)")));
         }
         if width == 0 || height == 0 {

@@ -9,6 +9,7 @@
 //!
 //! Nothing here knows about tensors.
 
+pub mod bvh;
 pub mod camera;
 pub mod error;
 pub mod geometry;
@@ -18,6 +19,7 @@ pub mod mesh;
 pub mod metrics;
 pub mod tonemap;
 
+pub use bvh::{Hit, TriangleBvh};
 pub use camera::Camera;
 pub use error::{CoreError, Result};
 pub use geometry::{Aabb, Ray};

@@ -6,6 +6,7 @@
 //!   offline): 1 − SSIM on tone-mapped images, with exactly the SSIM of `rh_core::metrics`
 //!   (11×11 Gaussian, σ = 1.5, valid windows), differentiable;
 //! - a penalty on negative predicted colours: mean of ReLU(−c).
+//!
 //! Images are `[B, 3, H, W]`; masks `[B, 1, H, W]` in {0, 1}.
 
 use tch::{Kind, Tensor};
@@ -72,7 +73,7 @@ mod tests {
         let data = (0..w * h)
             .map(|i| {
                 let (x, y) = ((i % w) as f32, (i / w) as f32);
-                Vec3::new(((x * k).sin() * 0.5 + 0.5), ((y * 0.3 + k).cos() * 0.4 + 0.5), ((x + y) * 0.05 * k).fract())
+                Vec3::new((x * k).sin() * 0.5 + 0.5, (y * 0.3 + k).cos() * 0.4 + 0.5, ((x + y) * 0.05 * k).fract())
             })
             .collect();
         RgbImage { width: w, height: h, data }
