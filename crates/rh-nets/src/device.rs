@@ -40,7 +40,9 @@ pub struct Runtime {
 fn cpu_flags() -> Vec<String> {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("flags")).map(|l| l.split_whitespace().map(String::from).collect()))
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("flags")).map(|l| l.split_whitespace().map(String::from).collect())
+        })
         .unwrap_or_default()
 }
 

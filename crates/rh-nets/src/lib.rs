@@ -6,6 +6,7 @@
 //! with a 1×1 skip, and the joint encoder that turns θ ∈ R^25 into a 64-channel feature map.
 
 pub mod device;
+pub mod ggx;
 pub mod joint_encoder;
 pub mod layers;
 pub mod student;

@@ -57,7 +57,11 @@ impl OlatTeacher {
         let mut decoder = Vec::new();
         for (i, &out) in dec_out.iter().enumerate() {
             let level = LEVELS - 1 - i;
-            let c_in = if i == 0 { ENCODER_WIDTH + crate::joint_encoder::JOINT_FEATURES } else { DECODER_WIDTH + ENCODER_WIDTH };
+            let c_in = if i == 0 {
+                ENCODER_WIDTH + crate::joint_encoder::JOINT_FEATURES
+            } else {
+                DECODER_WIDTH + ENCODER_WIDTH
+            };
             decoder.push(WnConv2d::new(&(path / format!("dec{level}")), c_in, out, 3, (res(level), res(level))));
         }
         OlatTeacher { joint: JointEncoder::new(&(path / "joint"), slab >> (LEVELS - 1)), encoder, decoder, s, slab }
@@ -132,9 +136,13 @@ mod tests {
         let (s, slab) = (8, 512);
         let vs = VarStore::new(Device::Cpu);
         let t = OlatTeacher::new(&vs.root(), s, slab);
-        let enc = conv_params(56, 64, 3, 512) + conv_params(64, 64, 3, 256) + conv_params(64, 64, 3, 128)
+        let enc = conv_params(56, 64, 3, 512)
+            + conv_params(64, 64, 3, 256)
+            + conv_params(64, 64, 3, 128)
             + conv_params(64, 64, 3, 64);
-        let dec = conv_params(128, 128, 3, 64) + conv_params(192, 128, 3, 128) + conv_params(192, 128, 3, 256)
+        let dec = conv_params(128, 128, 3, 64)
+            + conv_params(192, 128, 3, 128)
+            + conv_params(192, 128, 3, 256)
             + conv_params(192, 32, 3, 512);
         let joint_block = |ci, co| conv_params(ci, co, 3, 64) + conv_params(co, co, 3, 64) + conv_params(ci, co, 1, 64);
         let joint = joint_block(25, 16) + joint_block(16, 64);

@@ -84,8 +84,8 @@ impl Checkpoint {
         let state_path = path.join("state.json");
         let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
         let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| ck_err(&state_path, e.to_string()))?;
-        let state: TrainState = serde_json::from_value(v["state"].clone())
-            .map_err(|e| ck_err(&state_path, format!("field state: {e}")))?;
+        let state: TrainState =
+            serde_json::from_value(v["state"].clone()).map_err(|e| ck_err(&state_path, format!("field state: {e}")))?;
         let adam_step = v["adam_step"].as_u64().ok_or_else(|| ck_err(&state_path, "missing field adam_step"))?;
         let read = |file: &str| -> Result<std::collections::HashMap<String, Tensor>> {
             let p = path.join(file);
@@ -99,7 +99,10 @@ impl Checkpoint {
         let take = |map: &std::collections::HashMap<String, Tensor>, key: &str, like: &Tensor, file: &str| {
             let t = map.get(key).ok_or_else(|| ck_err(&path.join(file), format!("missing tensor {key}")))?;
             if t.size() != like.size() {
-                return Err(ck_err(&path.join(file), format!("tensor {key}: shape {:?}, expected {:?}", t.size(), like.size())));
+                return Err(ck_err(
+                    &path.join(file),
+                    format!("tensor {key}: shape {:?}, expected {:?}", t.size(), like.size()),
+                ));
             }
             Ok(t.shallow_clone())
         };
