@@ -7,8 +7,10 @@
 
 pub mod device;
 pub mod ggx;
+pub mod ggx_baseline;
 pub mod joint_encoder;
 pub mod layers;
+pub mod plan;
 pub mod student;
 pub mod teacher;
 

@@ -31,29 +31,39 @@ pub fn resize(x: &Tensor, factor: f64) -> Tensor {
     x.upsample_bilinear2d([h, w], false, None, None)
 }
 
-/// The teacher network.
+/// The U-Net shared by the teacher and the GGX baseline: features `[B, C_in, wS, wS]` and θ in,
+/// `[B, C_out, wS, wS]` out.
 #[derive(Debug)]
-pub struct OlatTeacher {
+pub struct UNet {
     pub joint: JointEncoder,
     pub encoder: Vec<WnConv2d>,
     pub decoder: Vec<WnConv2d>,
+    /// Slab side `wS`.
+    pub slab: i64,
+}
+
+/// The teacher network: a U-Net from 7S feature channels to 4S outputs.
+#[derive(Debug)]
+pub struct OlatTeacher {
+    pub unet: UNet,
     /// Voxels per primitive side `S`.
     pub s: i64,
     /// Slab side `wS`.
     pub slab: i64,
 }
 
-impl OlatTeacher {
-    /// `slab` = wS must be divisible by 8.
-    pub fn new(path: &nn::Path, s: i64, slab: i64) -> OlatTeacher {
+impl UNet {
+    /// `slab` = wS must be divisible by 8 (every preset's slab is; configs are validated before
+    /// networks are built).
+    pub fn new(path: &nn::Path, c_in: i64, c_out: i64, slab: i64) -> UNet {
         assert!(slab % 8 == 0, "slab side must be divisible by 8");
         let res = |k: usize| slab >> k;
-        let enc_in = [7 * s, ENCODER_WIDTH, ENCODER_WIDTH, ENCODER_WIDTH];
+        let enc_in = [c_in, ENCODER_WIDTH, ENCODER_WIDTH, ENCODER_WIDTH];
         let encoder = (0..LEVELS)
             .map(|k| WnConv2d::new(&(path / format!("enc{k}")), enc_in[k], ENCODER_WIDTH, 3, (res(k), res(k))))
             .collect();
         // Decoder level k (from the bottleneck up): input = previous output (+ skip).
-        let dec_out = [DECODER_WIDTH, DECODER_WIDTH, DECODER_WIDTH, 4 * s];
+        let dec_out = [DECODER_WIDTH, DECODER_WIDTH, DECODER_WIDTH, c_out];
         let mut decoder = Vec::new();
         for (i, &out) in dec_out.iter().enumerate() {
             let level = LEVELS - 1 - i;
@@ -64,11 +74,10 @@ impl OlatTeacher {
             };
             decoder.push(WnConv2d::new(&(path / format!("dec{level}")), c_in, out, 3, (res(level), res(level))));
         }
-        OlatTeacher { joint: JointEncoder::new(&(path / "joint"), slab >> (LEVELS - 1)), encoder, decoder, s, slab }
+        UNet { joint: JointEncoder::new(&(path / "joint"), slab >> (LEVELS - 1)), encoder, decoder, slab }
     }
 
-    /// Raw network output `[B, 4S, wS, wS]` (shadow logit and raw RGB per slice).
-    pub fn forward_raw(&self, features: &Tensor, theta: &Tensor) -> Tensor {
+    pub fn forward(&self, features: &Tensor, theta: &Tensor) -> Tensor {
         let mut skips = Vec::with_capacity(LEVELS);
         let mut x = features.shallow_clone();
         for (k, conv) in self.encoder.iter().enumerate() {
@@ -90,6 +99,17 @@ impl OlatTeacher {
             }
         }
         x
+    }
+}
+
+impl OlatTeacher {
+    pub fn new(path: &nn::Path, s: i64, slab: i64) -> OlatTeacher {
+        OlatTeacher { unet: UNet::new(path, 7 * s, 4 * s, slab), s, slab }
+    }
+
+    /// Raw network output `[B, 4S, wS, wS]` (shadow logit and raw RGB per slice).
+    pub fn forward_raw(&self, features: &Tensor, theta: &Tensor) -> Tensor {
+        self.unet.forward(features, theta)
     }
 
     /// Splits the raw output into (shadow logit `[B, S, H, W]`, raw RGB `[B, 3S, H, W]` ordered
@@ -154,7 +174,7 @@ mod tests {
         assert_eq!(raw.size(), vec![2, 16, 16, 16]);
         let c = t_tiny.colour(&raw, None);
         assert_eq!(c.size(), vec![2, 12, 16, 16]);
-        assert_eq!(t.joint.resolution, 64);
+        assert_eq!(t.unet.joint.resolution, 64);
     }
 
     #[test]
