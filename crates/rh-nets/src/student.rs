@@ -3,8 +3,8 @@
 //! Input `[B, 76, U, U]` in UV space: visibility-aware diffuse (3) and specular (3 Phong lobes ×
 //! RGB = 9) features, plus the 64-channel joint feature at resolution U. An 8-layer CNN with
 //! channels (76, 256, 256, 128, 128, 64, 64, 32, 3S) decodes it to the RGB slab `[B, 3S, wS, wS]`;
-//! the slab is `wS = 4U` at every preset, so the decoder upsamples bilinearly ×2 before its 3rd
-//! and 5th layers. Output colour `C = ReLU(λs·T) + λb` (as DESIGN §3 states), 0–255 scale.
+//! the slab is `wS = 4U` at the `cpu` and `paper` presets (2U at `tiny`), so the decoder
+//! upsamples bilinearly ×2 before its 3rd and 5th layers (only the 3rd at ratio 2). Output colour `C = ReLU(λs·T) + λb` (as DESIGN §3 states), 0–255 scale.
 
 use tch::Tensor;
 use tch::nn::{self, Module};
@@ -17,7 +17,7 @@ use crate::teacher::{LAMBDA_B, LAMBDA_S, resize};
 pub const LIGHT_FEATURES: i64 = 12;
 /// Decoder widths after the 76-channel input (the last, 3S, is added per preset).
 pub const WIDTHS: [i64; 7] = [256, 256, 128, 128, 64, 64, 32];
-/// Layers (0-based) preceded by a bilinear ×2 upsampling.
+/// Layers (0-based) that may be preceded by a bilinear ×2 upsampling, in order of use.
 pub const UPSAMPLE_BEFORE: [usize; 2] = [2, 4];
 
 /// The student network.
@@ -27,23 +27,34 @@ pub struct Student {
     pub layers: Vec<WnConv2d>,
     pub s: i64,
     pub uv: i64,
+    /// Layers preceded by a ×2 upsampling (a prefix of [`UPSAMPLE_BEFORE`]).
+    pub upsample_before: Vec<usize>,
 }
 
 impl Student {
-    /// `uv` = U, the student feature resolution; the slab is 4U.
-    pub fn new(path: &nn::Path, s: i64, uv: i64) -> Student {
+    /// `uv` = U, the student feature resolution; `slab` = wS must be U, 2U or 4U (every preset's
+    /// is; configs are validated before networks are built).
+    pub fn new(path: &nn::Path, s: i64, uv: i64, slab: i64) -> Student {
+        let ups = match slab / uv {
+            1 => 0,
+            2 => 1,
+            4 => 2,
+            _ => panic!("student slab {slab} must be 1, 2 or 4 times the UV resolution {uv}"),
+        };
+        assert_eq!(slab % uv, 0, "student slab must be a multiple of the UV resolution");
+        let upsample_before = UPSAMPLE_BEFORE[..ups].to_vec();
         let mut chans = vec![LIGHT_FEATURES + crate::joint_encoder::JOINT_FEATURES];
         chans.extend_from_slice(&WIDTHS);
         chans.push(3 * s);
         let mut res = uv;
         let mut layers = Vec::new();
         for i in 0..chans.len() - 1 {
-            if UPSAMPLE_BEFORE.contains(&i) {
+            if upsample_before.contains(&i) {
                 res *= 2;
             }
             layers.push(WnConv2d::new(&(path / format!("conv{i}")), chans[i], chans[i + 1], 3, (res, res)));
         }
-        Student { joint: JointEncoder::new(&(path / "joint"), uv), layers, s, uv }
+        Student { joint: JointEncoder::new(&(path / "joint"), uv), layers, s, uv, upsample_before }
     }
 
     /// Raw output `T` `[B, 3S, 4U, 4U]` from lighting features `[B, 12, U, U]` and θ `[B, 25]`.
@@ -51,7 +62,7 @@ impl Student {
         let j = self.joint.forward_theta(theta).to_kind(light_features.kind());
         let mut x = Tensor::cat(&[light_features.shallow_clone(), j], 1);
         for (i, conv) in self.layers.iter().enumerate() {
-            if UPSAMPLE_BEFORE.contains(&i) {
+            if self.upsample_before.contains(&i) {
                 x = resize(&x, 2.0);
             }
             x = conv.forward(&x);
@@ -76,7 +87,7 @@ mod tests {
     #[test]
     fn paper_preset_shapes_and_parameter_count() {
         let vs = VarStore::new(Device::Cpu);
-        let _ = Student::new(&vs.root(), 8, 128);
+        let _ = Student::new(&vs.root(), 8, 128, 512);
         let conv = |ci: i64, co: i64, hw: i64| co * ci * 9 + co + co * hw * hw;
         let chans = [76, 256, 256, 128, 128, 64, 64, 32, 24];
         let res = [128, 128, 256, 256, 512, 512, 512, 512];
@@ -87,9 +98,9 @@ mod tests {
         };
         assert_eq!(crate::layers::parameter_count(&vs), layers + jb(25, 16) + jb(16, 64));
         let vs = VarStore::new(Device::Cpu);
-        let tiny = Student::new(&vs.root(), 4, 4);
+        let tiny = Student::new(&vs.root(), 4, 8, 16);
         let out = tiny.forward_raw(
-            &Tensor::zeros([1, 12, 4, 4], (Kind::Float, Device::Cpu)),
+            &Tensor::zeros([1, 12, 8, 8], (Kind::Float, Device::Cpu)),
             &Tensor::zeros([1, 25], (Kind::Float, Device::Cpu)),
         );
         assert_eq!(out.size(), vec![1, 12, 16, 16]);
