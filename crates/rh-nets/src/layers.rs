@@ -46,9 +46,22 @@ impl WnConv2d {
     }
 }
 
+/// Whether a 4D tensor has channels-last (NHWC) strides.
+pub fn is_channels_last(x: &Tensor) -> bool {
+    let st = x.stride();
+    x.dim() == 4 && st[1] == 1 && x.size()[1] > 1
+}
+
+/// The same values with channels-last strides (tch has no memory-format call; libtorch's
+/// convolutions keep this layout, which is what makes bf16 fast on CPUs).
+pub fn channels_last(x: &Tensor) -> Tensor {
+    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
 impl Module for WnConv2d {
     fn forward(&self, x: &Tensor) -> Tensor {
         let w = self.weight().to_kind(x.kind());
+        let w = if is_channels_last(x) { channels_last(&w) } else { w };
         let p = self.kernel / 2;
         let y = x.conv2d::<Tensor>(&w, None, [1, 1], [p, p], [1, 1], 1);
         y + self.bias.to_kind(x.kind()).unsqueeze(0)
