@@ -1,0 +1,118 @@
+//! The CLI as a user meets it: `rhands pose`, `rhands metrics`, `rhands demo`; bad input gives a
+//! one-line error and exit code 1 or 2, never a panic (101), and nothing under the output name.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn rhands(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rhands")).args(args).output().expect("run rhands")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rhands-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn assert_clean_failure(out: &Output, needle: &str) {
+    let code = out.status.code().unwrap_or(-1);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(code == 1 || code == 2, "exit code {code}, stderr: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(err.contains(needle), "expected {needle:?} in: {err}");
+}
+
+fn obj_counts(p: &Path) -> (usize, usize) {
+    let s = std::fs::read_to_string(p).unwrap();
+    (s.lines().filter(|l| l.starts_with("v ")).count(), s.lines().filter(|l| l.starts_with("f ")).count())
+}
+
+#[test]
+fn pose_writes_meshes_with_one_topology_and_rejects_bad_theta() {
+    let d = tmp("pose");
+    let mut counts = Vec::new();
+    for pose in ["rest", "fist", "spread"] {
+        let p = d.join(format!("{pose}.obj"));
+        let out = rhands(&["pose", "--hand", "left", "--pose", pose, "--out", p.to_str().unwrap()]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        counts.push(obj_counts(&p));
+    }
+    assert!(counts.windows(2).all(|w| w[0] == w[1]) && counts[0].0 >= 5000, "{counts:?}");
+    let glb = d.join("a.glb");
+    let png = d.join("a.png");
+    let out =
+        rhands(&["pose", "--pose", "ok", "--out", glb.to_str().unwrap(), "--preview", png.to_str().unwrap()]);
+    assert!(out.status.success());
+    assert_eq!(&std::fs::read(&glb).unwrap()[..4], b"glTF");
+    assert!(rh_core::io::read_rgb(&png).is_ok());
+
+    let target = d.join("bad.obj");
+    let t = |name: &str, text: &str| {
+        let p = d.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let short = t("short.json", "[0.1, 0.2]");
+    let nonnum = t("nonnum.json", &format!("[{}\"x\"]", "0.0, ".repeat(24)));
+    let nan = t("nan.json", &format!("[{}NaN]", "0.0, ".repeat(24)));
+    let huge = t("huge.json", &format!("[{}1e300]", "0.0, ".repeat(24)));
+    for (file, needle) in [(&short, "25"), (&nonnum, "nonnum.json"), (&nan, "nan.json"), (&huge, "theta[24]")] {
+        let out = rhands(&["pose", "--theta", file.to_str().unwrap(), "--out", target.to_str().unwrap()]);
+        assert_clean_failure(&out, needle);
+    }
+    assert_clean_failure(
+        &rhands(&["pose", "--theta", d.join("missing.json").to_str().unwrap(), "--out", target.to_str().unwrap()]),
+        "missing.json",
+    );
+    assert_clean_failure(&rhands(&["pose", "--pose", "wave", "--out", target.to_str().unwrap()]), "wave");
+    assert_clean_failure(&rhands(&["pose", "--pose", "fist", "--out", d.join("x.stl").to_str().unwrap()]), "x.stl");
+    let corrupt = t("corrupt.glb", "glTF garbage");
+    assert_clean_failure(
+        &rhands(&["pose", "--subject", corrupt.to_str().unwrap(), "--out", target.to_str().unwrap()]),
+        "corrupt.glb",
+    );
+    assert_clean_failure(&rhands(&["pose", "--root-deg", "1,2", "--out", target.to_str().unwrap()]), "root-deg");
+    assert!(!target.exists(), "a failed run must not leave its output");
+    std::fs::remove_dir_all(d).ok();
+}
+
+#[test]
+fn metrics_prints_json_and_rejects_bad_images() {
+    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/ssim");
+    let out = rhands(&["metrics", fx.join("a2.png").to_str().unwrap(), fx.join("b2.png").to_str().unwrap()]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let expected: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fx.join("expected.json")).unwrap()).unwrap();
+    assert!((v["ssim"].as_f64().unwrap() - expected["pair2"]["ssim"].as_f64().unwrap()).abs() < 1e-4);
+    let d = tmp("metrics");
+    let bad = d.join("bad.png");
+    std::fs::write(&bad, b"\x89PNG\r\n\x1a\nbroken").unwrap();
+    assert_clean_failure(&rhands(&["metrics", bad.to_str().unwrap(), fx.join("a0.png").to_str().unwrap()]), "bad.png");
+    assert_clean_failure(
+        &rhands(&["metrics", fx.join("a0.png").to_str().unwrap(), fx.join("a1.png").to_str().unwrap()]),
+        "differ",
+    );
+    assert_clean_failure(&rhands(&["metrics", "--bogus"]), "--bogus");
+    std::fs::remove_dir_all(d).ok();
+}
+
+#[test]
+fn demo_writes_meshes_previews_and_config() {
+    let d = tmp("demo");
+    let out = rhands(&["--quiet", "demo", "--out", d.to_str().unwrap(), "--subjects", "1", "--preview-size", "64"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let names = rh_hand::pose_names();
+    for name in names {
+        for side in ["right", "left"] {
+            for ext in ["obj", "ply", "glb"] {
+                assert!(d.join("meshes").join(format!("subject0_{side}_{name}.{ext}")).exists());
+            }
+        }
+    }
+    let sheet = rh_core::io::read_rgb(&d.join("previews/contact_sheet.png")).unwrap();
+    assert_eq!((sheet.width, sheet.height), (64 * names.len() as u32, 128));
+    let cfg = std::fs::read_to_string(d.join("config.toml")).unwrap();
+    assert!(cfg.contains("subject0") && cfg.contains("preview_size = 64"));
+    std::fs::remove_dir_all(d).ok();
+}
