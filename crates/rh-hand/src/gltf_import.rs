@@ -1,0 +1,339 @@
+//! Import of skinned glTF 2.0 hands (WebXR "generic-hand" naming) into our rig and pose space.
+//!
+//! Steps: read the first skinned mesh (positions, UVs, JOINTS_0/WEIGHTS_0, indices) and the
+//! skin's inverse bind matrices; joint rest positions are `IBM⁻¹ · 0` in mesh space. Joints are
+//! matched **by WebXR name** (the skeleton is flat and the two files list joints in different
+//! orders), chains are rebuilt from the names, and every rest frame is recomputed from joint
+//! positions (local +y towards the child joint, +z volar) so flexion axes match the procedural
+//! hand. The mesh is moved into the canonical frame (wrist at the origin, middle MCP on +y, palm
+//! +z); the palm side is the side the fingers curl towards in the bind pose. A left-hand file
+//! is mirrored into the internal right-hand representation. Vertices duplicated at UV seams are
+//! merged by position so the mesh is closed; UVs stay face-varying. Any malformed input gives a
+//! [`HandError`] naming the file and the field, never a panic.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use glam::{Affine3A, Mat3, Mat4, Vec2, Vec3};
+use rh_core::TriMesh;
+
+use crate::error::{HandError, Result};
+use crate::model::HandModel;
+use crate::pose::{PINKY_ARCH, RING_ARCH, Side, THUMB_BASE, WRIST_DEVIATION, WRIST_FLEXION, finger_base};
+use crate::procedural::arch_axis;
+use crate::rig::{Dof, Joint, JointRole, Rig, frame_from, thumb_cmc_dofs};
+use crate::skin_maps::{SKIN_MAP_SIZE, generate};
+use crate::skinning::SkinWeights;
+use crate::subject::SubjectParams;
+
+/// The 25 WebXR joint names in our rig order.
+pub const WEBXR_JOINTS: [&str; 25] = [
+    "wrist",
+    "thumb-metacarpal",
+    "thumb-phalanx-proximal",
+    "thumb-phalanx-distal",
+    "thumb-tip",
+    "index-finger-metacarpal",
+    "index-finger-phalanx-proximal",
+    "index-finger-phalanx-intermediate",
+    "index-finger-phalanx-distal",
+    "index-finger-tip",
+    "middle-finger-metacarpal",
+    "middle-finger-phalanx-proximal",
+    "middle-finger-phalanx-intermediate",
+    "middle-finger-phalanx-distal",
+    "middle-finger-tip",
+    "ring-finger-metacarpal",
+    "ring-finger-phalanx-proximal",
+    "ring-finger-phalanx-intermediate",
+    "ring-finger-phalanx-distal",
+    "ring-finger-tip",
+    "pinky-finger-metacarpal",
+    "pinky-finger-phalanx-proximal",
+    "pinky-finger-phalanx-intermediate",
+    "pinky-finger-phalanx-distal",
+    "pinky-finger-tip",
+];
+
+/// Raw skinned mesh as stored in the file (mesh space), before merging and canonicalisation.
+#[derive(Clone, Debug)]
+pub struct RawSkinnedMesh {
+    pub positions: Vec<Vec3>,
+    pub uvs: Vec<Vec2>,
+    pub triangles: Vec<[u32; 3]>,
+    /// Per vertex: four (index into `joint_names`, weight).
+    pub joints: Vec<[u16; 4]>,
+    pub weights: Vec<[f32; 4]>,
+    pub joint_names: Vec<String>,
+    /// Joint bind positions in mesh space (`IBM⁻¹ · 0`).
+    pub joint_positions: Vec<Vec3>,
+}
+
+fn fmt_err(path: &Path, field: &str, what: impl std::fmt::Display) -> HandError {
+    HandError::format(path, field, what.to_string())
+}
+
+/// Checks that an accessor lies inside its buffer (the gltf crate trusts the file here).
+fn check_accessor(path: &Path, acc: &gltf::Accessor, buffers: &[gltf::buffer::Data], field: &str) -> Result<()> {
+    let view = acc.view().ok_or_else(|| fmt_err(path, field, "sparse or view-less accessors are not supported"))?;
+    let buf = buffers.get(view.buffer().index()).ok_or_else(|| fmt_err(path, field, "buffer missing"))?;
+    let view_end = view.offset().checked_add(view.length()).ok_or_else(|| fmt_err(path, field, "overflow"))?;
+    if view_end > buf.len() {
+        return Err(fmt_err(
+            path,
+            field,
+            format!("buffer view ends at {view_end} past the buffer's {} bytes", buf.len()),
+        ));
+    }
+    let elem = acc.size();
+    let stride = view.stride().unwrap_or(elem);
+    if acc.count() > 0 {
+        let need = acc.offset() + stride * (acc.count() - 1) + elem;
+        if need > view.length() {
+            return Err(fmt_err(path, field, format!("accessor needs {need} bytes, view has {}", view.length())));
+        }
+    }
+    Ok(())
+}
+
+/// Reads the first skinned mesh of a glTF/GLB file.
+pub fn read_skinned_mesh(path: &Path) -> Result<RawSkinnedMesh> {
+    let bytes = std::fs::read(path).map_err(|e| HandError::io(path, e))?;
+    let is_gltf_text = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("gltf"));
+    let imported = if is_gltf_text { gltf::import(path) } else { gltf::import_slice(&bytes) };
+    let (doc, buffers, _images) = imported.map_err(|e| fmt_err(path, "glTF", e))?;
+    // The reader indexes buffers with offsets from the file; guard against any panic on data
+    // that passed validation but is still inconsistent.
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_document(path, &doc, &buffers)))
+        .unwrap_or_else(|_| Err(fmt_err(path, "glTF", "inconsistent buffer data")))
+}
+
+fn read_document(path: &Path, doc: &gltf::Document, buffers: &[gltf::buffer::Data]) -> Result<RawSkinnedMesh> {
+    let node = doc
+        .nodes()
+        .find(|n| n.mesh().is_some() && n.skin().is_some())
+        .ok_or_else(|| fmt_err(path, "nodes", "no node with both a mesh and a skin"))?;
+    let (Some(mesh), Some(skin)) = (node.mesh(), node.skin()) else {
+        return Err(fmt_err(path, "nodes", "no skinned mesh"));
+    };
+    let prim = mesh.primitives().next().ok_or_else(|| fmt_err(path, "meshes[0].primitives", "empty"))?;
+    if prim.mode() != gltf::mesh::Mode::Triangles {
+        return Err(fmt_err(path, "primitive.mode", "only triangle lists are supported"));
+    }
+    for (sem, name) in [
+        (gltf::Semantic::Positions, "POSITION"),
+        (gltf::Semantic::TexCoords(0), "TEXCOORD_0"),
+        (gltf::Semantic::Joints(0), "JOINTS_0"),
+        (gltf::Semantic::Weights(0), "WEIGHTS_0"),
+    ] {
+        let acc = prim.get(&sem).ok_or_else(|| fmt_err(path, name, "attribute missing"))?;
+        check_accessor(path, &acc, buffers, name)?;
+    }
+    if let Some(acc) = prim.indices() {
+        check_accessor(path, &acc, buffers, "indices")?;
+    }
+    let ibm_acc = skin.inverse_bind_matrices().ok_or_else(|| fmt_err(path, "skin.inverseBindMatrices", "missing"))?;
+    check_accessor(path, &ibm_acc, buffers, "skin.inverseBindMatrices")?;
+
+    let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+    let positions: Vec<Vec3> =
+        reader.read_positions().ok_or_else(|| fmt_err(path, "POSITION", "unreadable"))?.map(Vec3::from_array).collect();
+    let n = positions.len();
+    let uvs: Vec<Vec2> = reader
+        .read_tex_coords(0)
+        .ok_or_else(|| fmt_err(path, "TEXCOORD_0", "unreadable"))?
+        .into_f32()
+        .map(Vec2::from_array)
+        .collect();
+    let joints: Vec<[u16; 4]> =
+        reader.read_joints(0).ok_or_else(|| fmt_err(path, "JOINTS_0", "unreadable"))?.into_u16().collect();
+    let weights: Vec<[f32; 4]> =
+        reader.read_weights(0).ok_or_else(|| fmt_err(path, "WEIGHTS_0", "unreadable"))?.into_f32().collect();
+    for (name, len) in [("TEXCOORD_0", uvs.len()), ("JOINTS_0", joints.len()), ("WEIGHTS_0", weights.len())] {
+        if len != n {
+            return Err(fmt_err(path, name, format!("{len} values for {n} positions")));
+        }
+    }
+    let indices: Vec<u32> = match reader.read_indices() {
+        Some(i) => i.into_u32().collect(),
+        None => (0..n as u32).collect(),
+    };
+    if !indices.len().is_multiple_of(3) {
+        return Err(fmt_err(path, "indices", format!("{} is not a multiple of 3", indices.len())));
+    }
+    if let Some(&bad) = indices.iter().find(|&&i| i as usize >= n) {
+        return Err(fmt_err(path, "indices", format!("index {bad} past {n} vertices")));
+    }
+    let triangles: Vec<[u32; 3]> = indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let joint_names: Vec<String> =
+        skin.joints().map(|j| j.name().map(str::to_string).unwrap_or_else(|| format!("node{}", j.index()))).collect();
+    let ibms: Vec<Mat4> =
+        reader_ibm(&skin, buffers).ok_or_else(|| fmt_err(path, "skin.inverseBindMatrices", "unreadable"))?;
+    if ibms.len() != joint_names.len() {
+        return Err(fmt_err(
+            path,
+            "skin.inverseBindMatrices",
+            format!("{} for {} joints", ibms.len(), joint_names.len()),
+        ));
+    }
+    let mut joint_positions = Vec::with_capacity(ibms.len());
+    for (k, m) in ibms.iter().enumerate() {
+        if !m.is_finite() || m.determinant().abs() < 1e-12 {
+            return Err(fmt_err(path, &format!("skin.inverseBindMatrices[{k}]"), "singular or not finite"));
+        }
+        joint_positions.push(m.inverse().w_axis.truncate());
+    }
+    for (v, j) in joints.iter().enumerate() {
+        if j.iter().any(|&k| k as usize >= joint_names.len()) {
+            return Err(fmt_err(path, &format!("JOINTS_0[{v}]"), "joint index past the skin's joints"));
+        }
+    }
+    if let Some(v) = positions.iter().position(|p| !p.is_finite()) {
+        return Err(fmt_err(path, &format!("POSITION[{v}]"), "not finite"));
+    }
+    Ok(RawSkinnedMesh { positions, uvs, triangles, joints, weights, joint_names, joint_positions })
+}
+
+fn reader_ibm(skin: &gltf::Skin, buffers: &[gltf::buffer::Data]) -> Option<Vec<Mat4>> {
+    let r = skin.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+    Some(r.read_inverse_bind_matrices()?.map(|m| Mat4::from_cols_array_2d(&m)).collect())
+}
+
+/// Merges vertices at identical positions (to 1e-6 m); returns the merged positions and the
+/// old → new index map.
+fn merge_by_position(positions: &[Vec3]) -> (Vec<Vec3>, Vec<u32>) {
+    let mut map: HashMap<[i64; 3], u32> = HashMap::new();
+    let mut out = Vec::new();
+    let remap = positions
+        .iter()
+        .map(|p| {
+            let key = [p.x, p.y, p.z].map(|c| (c as f64 * 1e6).round() as i64);
+            *map.entry(key).or_insert_with(|| {
+                out.push(*p);
+                (out.len() - 1) as u32
+            })
+        })
+        .collect();
+    (out, remap)
+}
+
+/// Loads a glTF hand as a [`HandModel`] of `side` (a file of the other side is mirrored).
+pub(crate) fn load_gltf(path: &Path, side: Side) -> Result<HandModel> {
+    let raw = read_skinned_mesh(path)?;
+    // Our joint index of every file joint, by name.
+    let mut ours = vec![usize::MAX; raw.joint_names.len()];
+    let mut pos = [Vec3::ZERO; 25];
+    for (k, want) in WEBXR_JOINTS.iter().enumerate() {
+        let f = raw
+            .joint_names
+            .iter()
+            .position(|n| n == want)
+            .ok_or_else(|| fmt_err(path, "skin.joints", format!("no joint named {want:?}")))?;
+        ours[f] = k;
+        pos[k] = raw.joint_positions[f];
+    }
+    // Canonical frame: wrist at the origin, middle MCP on +y, palm +z.
+    let wrist = pos[0];
+    let y = (pos[11] - wrist).try_normalize().ok_or_else(|| fmt_err(path, "skin", "degenerate joints"))?;
+    let lateral = pos[6] - pos[21];
+    let lateral = (lateral - y * lateral.dot(y)).try_normalize().ok_or_else(|| fmt_err(path, "skin", "degenerate"))?;
+    let c = lateral.cross(y);
+    // Fingers curl towards the palm in the bind pose.
+    let curl: f32 = [6usize, 11, 16, 21].iter().map(|&m| (pos[m + 3] - pos[m]).dot(c)).sum();
+    let palm = if curl >= 0.0 { c } else { -c };
+    let x_axis = y.cross(palm);
+    let file_is_right = lateral.dot(x_axis) > 0.0;
+    let to_canon =
+        Affine3A::from_mat3(Mat3::from_cols(x_axis, y, palm).transpose()) * Affine3A::from_translation(-wrist);
+    let mirror_x = |v: Vec3| if file_is_right { v } else { Vec3::new(-v.x, v.y, v.z) };
+    let canon = |p: Vec3| mirror_x(to_canon.transform_point3(p));
+    let jp: Vec<Vec3> = pos.iter().map(|&p| canon(p)).collect();
+    // Mesh: canonical right-hand coordinates, merged at seams, face-varying UVs kept.
+    let (merged, remap) = merge_by_position(&raw.positions);
+    let mut mesh = TriMesh {
+        positions: merged.iter().map(|&p| canon(p)).collect(),
+        normals: Vec::new(),
+        triangles: raw.triangles.iter().map(|t| t.map(|v| remap[v as usize])).collect(),
+        uvs: raw.uvs.iter().map(|uv| uv.clamp(Vec2::ZERO, Vec2::ONE)).collect(),
+        uv_triangles: raw.triangles.clone(),
+    };
+    if !file_is_right {
+        // Positions were mirrored by `canon`; flip the winding so normals point out again.
+        mesh.triangles.iter_mut().for_each(|t| t.swap(1, 2));
+        mesh.uv_triangles.iter_mut().for_each(|t| t.swap(1, 2));
+    }
+    mesh.recompute_normals();
+    let mut weights = SkinWeights::default();
+    let mut first_of = vec![usize::MAX; merged.len()];
+    for (v, &m) in remap.iter().enumerate() {
+        if first_of[m as usize] == usize::MAX {
+            first_of[m as usize] = v;
+        }
+    }
+    for &v in &first_of {
+        let pairs = (0..4).map(|k| (ours[raw.joints[v][k] as usize] as u16, raw.weights[v][k]));
+        weights.push_normalized(pairs.filter(|(j, _)| *j != u16::MAX), 0);
+    }
+    let rig = gltf_rig(&jp).map_err(|e| match e {
+        HandError::Invalid { field, what } => HandError::format(path, field, what),
+        other => other,
+    })?;
+    let subject = SubjectParams::default_subject();
+    let skin = generate(&mesh, &weights, &rig, subject.skin_tone, subject.seed, SKIN_MAP_SIZE);
+    let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "gltf".into());
+    HandModel::from_parts(name, side, rig, mesh, weights, skin)
+}
+
+/// Builds our rig from the 25 canonical (right-hand) WebXR joint positions.
+fn gltf_rig(p: &[Vec3]) -> Result<Rig> {
+    let frame = |o: Vec3, child: Vec3, volar: Vec3, name: &str| {
+        frame_from(o, child - o, volar).ok_or_else(|| HandError::invalid(format!("joint {name}"), "degenerate frame"))
+    };
+    let dof = |theta, axis| Dof { theta, axis };
+    let mut joints = Vec::with_capacity(25);
+    joints.push(Joint {
+        name: WEBXR_JOINTS[0].into(),
+        role: JointRole::Root,
+        parent: None,
+        rest: Affine3A::from_translation(p[0]),
+        dofs: vec![dof(WRIST_DEVIATION, Vec3::NEG_Z), dof(WRIST_FLEXION, Vec3::X)],
+    });
+    let thumb_volar = crate::subject::THUMB_VOLAR;
+    for d in 0..5usize {
+        let first = if d == 0 { 1 } else { 5 * d };
+        let chain: Vec<usize> = (first..first + if d == 0 { 4 } else { 5 }).collect();
+        let volar = if d == 0 { thumb_volar } else { Vec3::Z };
+        for (k, &j) in chain.iter().enumerate() {
+            let is_tip = k + 1 == chain.len();
+            let child = if is_tip { p[j] + (p[j] - p[chain[k - 1]]) } else { p[chain[k + 1]] };
+            let rest = frame(p[j], child, volar, WEBXR_JOINTS[j])?;
+            let parent = Some(if k == 0 { 0 } else { chain[k - 1] });
+            // Segment of the digit's articulated joints: thumb CMC/MCP/IP; finger MCP/PIP/DIP.
+            let seg = if d == 0 { k } else { k.wrapping_sub(1) };
+            let role = if is_tip {
+                JointRole::Tip { digit: d as u8 }
+            } else if seg < 3 {
+                JointRole::Digit { digit: d as u8, segment: seg as u8 }
+            } else {
+                JointRole::Palm
+            };
+            let dofs = match (d, seg) {
+                _ if is_tip => vec![],
+                (0, 0) => thumb_cmc_dofs(&rest, THUMB_BASE, THUMB_BASE + 1, THUMB_BASE + 2),
+                (0, 1) => vec![dof(THUMB_BASE + 3, Vec3::X)],
+                (0, 2) => vec![dof(THUMB_BASE + 4, Vec3::X)],
+                (3, usize::MAX) => vec![dof(RING_ARCH, arch_axis())],
+                (4, usize::MAX) => vec![dof(PINKY_ARCH, arch_axis())],
+                (_, usize::MAX) => vec![],
+                (f, 0) => {
+                    let b = finger_base(f - 1);
+                    let abd = if f <= 2 { Vec3::NEG_Z } else { Vec3::Z };
+                    vec![dof(b, abd), dof(b + 1, Vec3::X)]
+                }
+                (f, s) => vec![dof(finger_base(f - 1) + 1 + s, Vec3::X)],
+            };
+            joints.push(Joint { name: WEBXR_JOINTS[j].into(), role, parent, rest, dofs });
+        }
+    }
+    Rig::new(joints)
+}
