@@ -129,7 +129,16 @@ pub fn read_gray(path: &Path) -> Result<GrayImage> {
 }
 
 fn read_hdr(path: &Path) -> Result<RgbImage> {
-    let img = decode(path, image::ImageFormat::Hdr)?;
+    let mut bytes = read_bytes(path)?;
+    // Many tools write the signature `#?RGBE` instead of `#?RADIANCE`; the `image` crate accepts
+    // only the latter, and the rest of the header and data are the same.
+    if let Some(rest) = bytes.strip_prefix(b"#?RGBE") {
+        let mut fixed = b"#?RADIANCE".to_vec();
+        fixed.extend_from_slice(rest);
+        bytes = fixed;
+    }
+    let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Hdr)
+        .map_err(|e| CoreError::format(path, e.to_string()))?;
     let (w, h) = (img.width(), img.height());
     let px = img.into_rgb32f();
     let data: Vec<Vec3> = px.pixels().map(|p| Vec3::new(p[0], p[1], p[2])).collect();
@@ -291,6 +300,14 @@ mod tests {
             assert!(read_display(&p).unwrap().max_abs_diff(&disp) <= tol);
         }
         std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn shared_rgbe_signature_env_maps_load() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/envmaps/studio.hdr");
+        let img = read_rgb(&p).unwrap();
+        assert_eq!((img.width, img.height), (512, 256));
+        assert!(img.data.iter().all(|p| p.min_element() >= 0.0) && img.data.iter().any(|p| p.max_element() > 1.0));
     }
 
     #[test]

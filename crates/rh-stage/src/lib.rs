@@ -14,14 +14,21 @@
 //! - [`capture`]: OLAT capture writer and reader ([`Capture::open`]).
 
 pub mod brdf;
+pub mod capture;
+pub mod dataset;
 pub mod error;
 pub mod geometry;
 pub mod material;
+pub mod obj;
 pub mod render;
 pub mod rng;
+pub mod scene;
 pub mod sss;
 
+pub use capture::{CaptureConfig, CaptureSummary, capture};
+pub use dataset::Capture;
 pub use error::{Result, StageError};
 pub use geometry::{StageGeometry, StageObject};
 pub use material::{Material, SkinParams, SkinTextures};
 pub use render::{GBuffer, LitScene, Rendered, ShadedPoints, render};
+pub use scene::{PosedHand, Scene, SceneLight, SceneObject, render_unlit_albedo};

@@ -1,0 +1,492 @@
+//! A bounding volume hierarchy over triangles, for closest-hit and any-hit (shadow) ray queries.
+//!
+//! Build: binned surface-area heuristic (16 bins per axis on the triangle centroids; cost =
+//! 1 + Σ_children area(child)/area(parent)·count(child), a leaf costs its triangle count), with
+//! large subtrees built in parallel by `rayon::join`. The tree is then flattened depth first
+//! (the left child follows its parent; the right child's index is stored), and the triangles are
+//! stored in leaf order as (v0, e1 = v1 − v0, e2 = v2 − v0) for the Möller–Trumbore test.
+//!
+//! Traversal is ordered: at an interior node both child boxes are tested and the nearer one is
+//! visited first; the closest-hit query shrinks `t_max` as hits are found.
+//!
+//! Hits report barycentrics of corners 1 and 2: the hit point is
+//! `(1 − b1 − b2)·p0 + b1·p1 + b2·p2` for the triangle's corners in mesh order. A hit is accepted
+//! for `t_min < t < t_max` and barycentrics in [0, 1] (edges inclusive, so a ray through a shared
+//! edge hits one of the two triangles: watertight enough for closed meshes).
+
+use glam::Vec3;
+
+use crate::{Aabb, Ray, TriMesh};
+
+/// A ray-triangle intersection.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Ray parameter of the hit (distance when the ray direction is unit length).
+    pub t: f32,
+    /// Index of the triangle in the mesh the BVH was built from.
+    pub triangle: u32,
+    /// Barycentric weight of corner 1.
+    pub b1: f32,
+    /// Barycentric weight of corner 2.
+    pub b2: f32,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Node {
+    min: Vec3,
+    max: Vec3,
+    /// Leaf: first triangle (in leaf order). Interior: index of the right child.
+    offset: u32,
+    /// Leaf: number of triangles (> 0). Interior: 0.
+    count: u32,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Tri {
+    v0: Vec3,
+    e1: Vec3,
+    e2: Vec3,
+}
+
+/// A flattened triangle BVH (see the module doc).
+#[derive(Clone, Debug)]
+pub struct TriangleBvh {
+    nodes: Vec<Node>,
+    tris: Vec<Tri>,
+    /// Original triangle index of each stored triangle.
+    ids: Vec<u32>,
+}
+
+const BINS: usize = 16;
+const MAX_LEAF: usize = 8;
+const PARALLEL_THRESHOLD: usize = 4096;
+
+struct PrimInfo {
+    bounds: Aabb,
+    centroid: Vec3,
+}
+
+enum BuildNode {
+    Leaf { bounds: Aabb, first: usize, count: usize },
+    Inner { bounds: Aabb, left: Box<BuildNode>, right: Box<BuildNode> },
+}
+
+/// Möller–Trumbore: `(t, b1, b2)` when the ray hits the triangle `(v0, v0 + e1, v0 + e2)` with
+/// `t_min < t < t_max`.
+#[inline(always)]
+fn intersect_tri(o: Vec3, d: Vec3, v0: Vec3, e1: Vec3, e2: Vec3, t_min: f32, t_max: f32) -> Option<(f32, f32, f32)> {
+    let p = d.cross(e2);
+    let det = e1.dot(p);
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let s = o - v0;
+    let b1 = s.dot(p) * inv;
+    if !(0.0..=1.0).contains(&b1) {
+        return None;
+    }
+    let q = s.cross(e1);
+    let b2 = d.dot(q) * inv;
+    if b2 < 0.0 || b1 + b2 > 1.0 {
+        return None;
+    }
+    let t = e2.dot(q) * inv;
+    (t > t_min && t < t_max).then_some((t, b1, b2))
+}
+
+/// The plain reference: tests every triangle of `mesh` and keeps the closest hit.
+pub fn intersect_brute_force(mesh: &TriMesh, ray: &Ray, t_min: f32, t_max: f32) -> Option<Hit> {
+    let mut best: Option<Hit> = None;
+    let mut t_max = t_max;
+    for i in 0..mesh.triangles.len() {
+        let [a, b, c] = mesh.corners(i);
+        if let Some((t, b1, b2)) = intersect_tri(ray.origin, ray.dir, a, b - a, c - a, t_min, t_max) {
+            t_max = t;
+            best = Some(Hit { t, triangle: i as u32, b1, b2 });
+        }
+    }
+    best
+}
+
+impl TriangleBvh {
+    /// Builds the BVH over the triangles of `mesh` (indices must be valid: see
+    /// [`TriMesh::validate`]; out-of-range indices panic).
+    pub fn new(mesh: &TriMesh) -> TriangleBvh {
+        let corners: Vec<[Vec3; 3]> = (0..mesh.triangles.len()).map(|i| mesh.corners(i)).collect();
+        TriangleBvh::from_triangles(&corners)
+    }
+
+    /// Builds the BVH over a triangle soup; triangle `i` of the soup is reported as `i`.
+    pub fn from_triangles(corners: &[[Vec3; 3]]) -> TriangleBvh {
+        let info: Vec<PrimInfo> = corners
+            .iter()
+            .map(|c| {
+                let bounds = Aabb::from_points(c.iter());
+                PrimInfo { bounds, centroid: bounds.center() }
+            })
+            .collect();
+        let mut order: Vec<u32> = (0..corners.len() as u32).collect();
+        let mut nodes = Vec::with_capacity(2 * corners.len());
+        if !corners.is_empty() {
+            let root = build(&info, &mut order, 0);
+            flatten(&root, &mut nodes);
+        }
+        let tris = order
+            .iter()
+            .map(|&i| {
+                let [a, b, c] = corners[i as usize];
+                Tri { v0: a, e1: b - a, e2: c - a }
+            })
+            .collect();
+        TriangleBvh { nodes, tris, ids: order }
+    }
+
+    /// Number of triangles.
+    pub fn triangle_count(&self) -> usize {
+        self.tris.len()
+    }
+
+    /// Number of nodes of the flattened tree.
+    pub fn node_count(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// Bounds of all triangles (`Aabb::EMPTY` for an empty BVH).
+    pub fn bounds(&self) -> Aabb {
+        self.nodes.first().map(|n| Aabb { min: n.min, max: n.max }).unwrap_or(Aabb::EMPTY)
+    }
+
+    /// The closest hit with `t_min < t < t_max`.
+    pub fn intersect(&self, ray: &Ray, t_min: f32, t_max: f32) -> Option<Hit> {
+        self.traverse::<false>(ray, t_min, t_max)
+    }
+
+    /// Whether anything is hit with `t_min < t < t_max` (any hit; shadow rays).
+    pub fn occluded(&self, ray: &Ray, t_min: f32, t_max: f32) -> bool {
+        self.traverse::<true>(ray, t_min, t_max).is_some()
+    }
+
+    #[inline]
+    fn slab(&self, n: &Node, o: Vec3, inv: Vec3, t_min: f32, t_max: f32) -> Option<f32> {
+        let a = (n.min - o) * inv;
+        let b = (n.max - o) * inv;
+        let t0 = a.min(b).max_element().max(t_min);
+        let t1 = a.max(b).min_element().min(t_max);
+        (t0 <= t1).then_some(t0)
+    }
+
+    fn traverse<const ANY: bool>(&self, ray: &Ray, t_min: f32, mut t_max: f32) -> Option<Hit> {
+        if self.nodes.is_empty() {
+            return None;
+        }
+        let (o, d) = (ray.origin, ray.dir);
+        let inv = Vec3::ONE / d;
+        let mut best: Option<(f32, u32, f32, f32)> = None;
+        let mut stack = [0u32; 64];
+        let mut sp = 0usize;
+        self.slab(&self.nodes[0], o, inv, t_min, t_max)?;
+        let mut current = 0usize;
+        loop {
+            let n = self.nodes[current];
+            if n.count > 0 {
+                let first = n.offset as usize;
+                for (k, tri) in self.tris[first..first + n.count as usize].iter().enumerate() {
+                    if let Some((t, b1, b2)) = intersect_tri(o, d, tri.v0, tri.e1, tri.e2, t_min, t_max) {
+                        best = Some((t, (first + k) as u32, b1, b2));
+                        if ANY {
+                            return best.map(|(t, i, b1, b2)| Hit { t, triangle: self.ids[i as usize], b1, b2 });
+                        }
+                        t_max = t;
+                    }
+                }
+            } else {
+                let (l, r) = (current + 1, n.offset as usize);
+                let tl = self.slab(&self.nodes[l], o, inv, t_min, t_max);
+                let tr = self.slab(&self.nodes[r], o, inv, t_min, t_max);
+                match (tl, tr) {
+                    (Some(a), Some(b)) => {
+                        let (near, far) = if a <= b { (l, r) } else { (r, l) };
+                        // The depth of a binned-SAH tree over < 2^32 triangles stays far below 64 in
+                        // practice; fall back to visiting without pushing only if it does not.
+                        if sp < stack.len() {
+                            stack[sp] = far as u32;
+                            sp += 1;
+                            current = near;
+                        } else {
+                            current = near;
+                            if let Some(h) = self.traverse_from::<ANY>(far, ray, t_min, t_max) {
+                                t_max = h.0;
+                                best = Some(h);
+                                if ANY {
+                                    return best.map(|(t, i, b1, b2)| Hit {
+                                        t,
+                                        triangle: self.ids[i as usize],
+                                        b1,
+                                        b2,
+                                    });
+                                }
+                            }
+                        }
+                        continue;
+                    }
+                    (Some(_), None) => {
+                        current = l;
+                        continue;
+                    }
+                    (None, Some(_)) => {
+                        current = r;
+                        continue;
+                    }
+                    (None, None) => {}
+                }
+            }
+            // Pop the next node that can still contain a closer hit.
+            loop {
+                if sp == 0 {
+                    return best.map(|(t, i, b1, b2)| Hit { t, triangle: self.ids[i as usize], b1, b2 });
+                }
+                sp -= 1;
+                let c = stack[sp] as usize;
+                if self.slab(&self.nodes[c], o, inv, t_min, t_max).is_some() {
+                    current = c;
+                    break;
+                }
+            }
+        }
+    }
+
+    /// Unordered recursive traversal of the subtree at `node` (only used past a stack overflow).
+    fn traverse_from<const ANY: bool>(
+        &self,
+        node: usize,
+        ray: &Ray,
+        t_min: f32,
+        t_max: f32,
+    ) -> Option<(f32, u32, f32, f32)> {
+        let inv = Vec3::ONE / ray.dir;
+        let n = self.nodes[node];
+        self.slab(&n, ray.origin, inv, t_min, t_max)?;
+        if n.count > 0 {
+            let mut best = None;
+            let mut t_max = t_max;
+            let first = n.offset as usize;
+            for (k, tri) in self.tris[first..first + n.count as usize].iter().enumerate() {
+                if let Some((t, b1, b2)) = intersect_tri(ray.origin, ray.dir, tri.v0, tri.e1, tri.e2, t_min, t_max) {
+                    t_max = t;
+                    best = Some((t, (first + k) as u32, b1, b2));
+                    if ANY {
+                        break;
+                    }
+                }
+            }
+            return best;
+        }
+        let a = self.traverse_from::<ANY>(node + 1, ray, t_min, t_max);
+        let t2 = a.map_or(t_max, |h| h.0);
+        if ANY && a.is_some() {
+            return a;
+        }
+        self.traverse_from::<ANY>(n.offset as usize, ray, t_min, t2).or(a)
+    }
+}
+
+fn leaf(info: &[PrimInfo], order: &[u32], first: usize) -> BuildNode {
+    let bounds = order.iter().fold(Aabb::EMPTY, |b, &i| b.union(info[i as usize].bounds));
+    BuildNode::Leaf { bounds, first, count: order.len() }
+}
+
+/// Builds the subtree over `order` (a slice of the global order starting at `first`), partitioning
+/// it in place.
+fn build(info: &[PrimInfo], order: &mut [u32], first: usize) -> BuildNode {
+    let n = order.len();
+    if n <= 2 {
+        return leaf(info, order, first);
+    }
+    let mut bounds = Aabb::EMPTY;
+    let mut cbounds = Aabb::EMPTY;
+    for &i in order.iter() {
+        bounds = bounds.union(info[i as usize].bounds);
+        cbounds = cbounds.grow(info[i as usize].centroid);
+    }
+    let ext = cbounds.extent();
+    // Best split over all axes: (cost, axis, bin boundary).
+    let mut best: Option<(f32, usize, usize)> = None;
+    for axis in 0..3 {
+        if ext[axis] <= 0.0 {
+            continue;
+        }
+        let scale = BINS as f32 / ext[axis];
+        let bin_of = |c: Vec3| (((c[axis] - cbounds.min[axis]) * scale) as usize).min(BINS - 1);
+        let mut bin_bounds = [Aabb::EMPTY; BINS];
+        let mut bin_count = [0usize; BINS];
+        for &i in order.iter() {
+            let b = bin_of(info[i as usize].centroid);
+            bin_bounds[b] = bin_bounds[b].union(info[i as usize].bounds);
+            bin_count[b] += 1;
+        }
+        let mut right_area = [0.0f32; BINS];
+        let mut right_count = [0usize; BINS];
+        let (mut acc, mut cnt) = (Aabb::EMPTY, 0);
+        for b in (1..BINS).rev() {
+            acc = acc.union(bin_bounds[b]);
+            cnt += bin_count[b];
+            right_area[b] = acc.half_area();
+            right_count[b] = cnt;
+        }
+        let (mut acc, mut cnt) = (Aabb::EMPTY, 0);
+        for b in 1..BINS {
+            acc = acc.union(bin_bounds[b - 1]);
+            cnt += bin_count[b - 1];
+            if cnt == 0 || right_count[b] == 0 {
+                continue;
+            }
+            let cost = acc.half_area() * cnt as f32 + right_area[b] * right_count[b] as f32;
+            if best.is_none_or(|(c, _, _)| cost < c) {
+                best = Some((cost, axis, b));
+            }
+        }
+    }
+    let parent_area = bounds.half_area().max(f32::MIN_POSITIVE);
+    let mid = match best {
+        Some((cost, axis, b)) => {
+            let split_cost = 1.0 + cost / parent_area;
+            if n <= MAX_LEAF && split_cost >= n as f32 {
+                return BuildNode::Leaf { bounds, first, count: n };
+            }
+            let scale = BINS as f32 / ext[axis];
+            let lo = cbounds.min[axis];
+            let mut m = 0;
+            for k in 0..n {
+                let c = info[order[k] as usize].centroid[axis];
+                if ((((c - lo) * scale) as usize).min(BINS - 1)) < b {
+                    order.swap(k, m);
+                    m += 1;
+                }
+            }
+            m
+        }
+        // All centroids coincide: split by index if the leaf would be too large.
+        None if n <= MAX_LEAF => return BuildNode::Leaf { bounds, first, count: n },
+        None => n / 2,
+    };
+    let (lo, hi) = order.split_at_mut(mid);
+    let (left, right) = if n > PARALLEL_THRESHOLD {
+        rayon::join(|| build(info, lo, first), || build(info, hi, first + mid))
+    } else {
+        (build(info, lo, first), build(info, hi, first + mid))
+    };
+    BuildNode::Inner { bounds, left: Box::new(left), right: Box::new(right) }
+}
+
+fn flatten(node: &BuildNode, out: &mut Vec<Node>) -> usize {
+    let index = out.len();
+    match node {
+        BuildNode::Leaf { bounds, first, count } => {
+            out.push(Node { min: bounds.min, max: bounds.max, offset: *first as u32, count: *count as u32 });
+        }
+        BuildNode::Inner { bounds, left, right } => {
+            out.push(Node { min: bounds.min, max: bounds.max, offset: 0, count: 0 });
+            flatten(left, out);
+            let r = flatten(right, out);
+            out[index].offset = r as u32;
+        }
+    }
+    index
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic generator (xorshift) so the test needs no dependency.
+    struct Rng(u64);
+    impl Rng {
+        fn f(&mut self) -> f32 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 40) as f32 / (1u64 << 24) as f32
+        }
+        fn v(&mut self) -> Vec3 {
+            Vec3::new(self.f(), self.f(), self.f()) * 2.0 - 1.0
+        }
+    }
+
+    fn scene() -> TriMesh {
+        let mut m = TriMesh::uv_sphere(Vec3::ZERO, 0.6, 24, 48);
+        m.append(&TriMesh::uv_sphere(Vec3::new(0.5, 0.3, 0.1), 0.3, 12, 24));
+        // A triangle soup on top, to test overlapping boxes.
+        let mut rng = Rng(7);
+        let mut soup = TriMesh::default();
+        for _ in 0..500 {
+            let c = rng.v();
+            let base = soup.positions.len() as u32;
+            for _ in 0..3 {
+                soup.positions.push(c + rng.v() * 0.15);
+                soup.normals.push(Vec3::Z);
+            }
+            soup.triangles.push([base, base + 1, base + 2]);
+        }
+        m.uv_triangles.clear();
+        m.uvs.clear();
+        m.append(&soup);
+        m
+    }
+
+    #[test]
+    fn bvh_hits_equal_brute_force_hits() {
+        let mesh = scene();
+        let bvh = TriangleBvh::new(&mesh);
+        assert_eq!(bvh.triangle_count(), mesh.triangles.len());
+        let mut rng = Rng(12345);
+        let (mut hits, mut occl) = (0, 0);
+        for k in 0..4000 {
+            let origin = rng.v() * 2.0;
+            let target = rng.v() * 0.7;
+            let ray = Ray::new(origin, (target - origin).normalize());
+            let t_max = if k % 3 == 0 { 1.0 + rng.f() } else { f32::INFINITY };
+            let a = bvh.intersect(&ray, 1e-4, t_max);
+            let b = intersect_brute_force(&mesh, &ray, 1e-4, t_max);
+            match (a, b) {
+                (Some(a), Some(b)) => {
+                    hits += 1;
+                    if a.triangle == b.triangle {
+                        assert_eq!(a, b);
+                    } else {
+                        // A tie at a shared edge or vertex: same distance, either triangle.
+                        assert!((a.t - b.t).abs() <= 1e-5 * b.t.max(1.0), "{a:?} vs {b:?}");
+                    }
+                }
+                (None, None) => {}
+                (a, b) => panic!("ray {k}: bvh {a:?} vs brute force {b:?}"),
+            }
+            let occluded = bvh.occluded(&ray, 1e-4, t_max);
+            assert_eq!(occluded, b.is_some(), "ray {k}");
+            occl += occluded as usize;
+        }
+        assert!(hits > 1000 && occl == hits, "{hits} hits, {occl} occluded");
+    }
+
+    #[test]
+    fn hit_barycentrics_reconstruct_the_point_and_degenerate_cases_work() {
+        let mesh = TriMesh::uv_sphere(Vec3::ZERO, 1.0, 16, 32);
+        let bvh = TriangleBvh::new(&mesh);
+        let ray = Ray::new(Vec3::new(0.1, 0.2, 5.0), -Vec3::Z);
+        let h = bvh.intersect(&ray, 0.0, f32::INFINITY).unwrap();
+        let [a, b, c] = mesh.corners(h.triangle as usize);
+        let p = a * (1.0 - h.b1 - h.b2) + b * h.b1 + c * h.b2;
+        assert!((p - ray.at(h.t)).length() < 1e-5);
+        assert!((p.length() - 1.0).abs() < 0.02);
+        // t_max before the surface: no hit; an empty BVH: no hit.
+        assert!(bvh.intersect(&ray, 0.0, 3.5).is_none());
+        assert!(!bvh.occluded(&ray, 0.0, 3.5));
+        let empty = TriangleBvh::from_triangles(&[]);
+        assert!(empty.intersect(&ray, 0.0, f32::INFINITY).is_none());
+        // Many coincident triangles (all centroids equal) still build and hit.
+        let same = vec![[Vec3::new(-1.0, -1.0, 0.0), Vec3::new(1.0, -1.0, 0.0), Vec3::new(0.0, 1.0, 0.0)]; 100];
+        let bvh = TriangleBvh::from_triangles(&same);
+        let h = bvh.intersect(&Ray::new(Vec3::new(0.0, 0.0, 1.0), -Vec3::Z), 0.0, 10.0).unwrap();
+        assert!((h.t - 1.0).abs() < 1e-6);
+    }
+}
