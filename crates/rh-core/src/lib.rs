@@ -16,6 +16,7 @@ pub mod geometry;
 pub mod image;
 pub mod io;
 pub mod mesh;
+pub mod rng;
 pub mod metrics;
 pub mod tonemap;
 

@@ -95,7 +95,7 @@ impl GBuffer {
         samples.par_chunks_mut((w * spp) as usize).enumerate().for_each(|(y, row)| {
             for x in 0..w {
                 let pixel = y as u64 * w as u64 + x as u64;
-                let mut rng = Rng::new(seed, pixel);
+                let mut rng = Rng::stream(seed, pixel);
                 for (k, o) in sample_offsets(spp, &mut rng).into_iter().enumerate() {
                     let ray = camera.ray(x as f32 + o.x, y as f32 + o.y);
                     row[(x * spp) as usize + k] = hit_sample(geom, &ray);

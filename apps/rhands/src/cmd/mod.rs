@@ -1,7 +1,13 @@
 //! Subcommands and what they share: logging, progress bars, one-line errors.
 
+pub mod bench;
+pub mod bench_pose;
+pub mod demo;
 pub mod info;
 pub mod metrics;
+pub mod pose;
+pub mod stage;
+pub mod volume;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -12,7 +18,10 @@ pub fn init_logging(quiet: bool) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     let _ =
-        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_target(false)
+        .try_init();
 }
 
 static QUIET: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
