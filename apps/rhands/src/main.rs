@@ -21,18 +21,34 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The main job: run the end-to-end demo on built-in defaults (see README).
+    Demo(cmd::demo::Args),
+    /// Pose a hand and write the mesh (.obj/.ply/.glb), or list the named poses.
+    Pose(cmd::pose::Args),
     /// Compare two images: prints {"mse", "psnr", "ssim"} as one JSON object.
     Metrics(cmd::metrics::Args),
     /// Show the machine, the tensor engine (torch) and the precision `auto` picks.
     Info(cmd::info::Args),
+    /// Render a scene through the volumetric primitives (render plan), visualise deep shadows,
+    /// export the primitive boxes.
+    Volume(cmd::volume::Args),
+    /// The synthetic light stage: render scene files, capture OLAT data sets.
+    Stage(cmd::stage::Args),
+    /// Benchmarks: timing tables with the machine, preset and medians.
+    Bench(cmd::bench::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     cmd::init_logging(cli.quiet);
     let result = match cli.command {
+        Command::Demo(a) => cmd::demo::run(a),
+        Command::Pose(a) => cmd::pose::run(a),
         Command::Metrics(a) => cmd::metrics::run(a),
         Command::Info(a) => cmd::info::run(a),
+        Command::Volume(a) => cmd::volume::run(a),
+        Command::Stage(a) => cmd::stage::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

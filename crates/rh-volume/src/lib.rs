@@ -1,12 +1,17 @@
 //! rh-volume: the geometry half of RelightableHands. A mixture of volumetric primitives on the
 //! posed mesh's UV atlas ([`PrimitiveGrid`]), a BVH over their boxes, the MVP ray marcher
 //! written out as a sparse linear [`RenderPlan`] (`image = W · slab`, opacity frozen), deep shadow
+//! maps ([`DeepShadow`]), per-voxel teacher features and the student's UV features.
 //!
 //! Plain Rust data only (no tensors): slabs and features are `Vec<f32>` in the layout documented
 //! in [`slab`]. Nothing here shares a code path with the light stage beyond `rh-core`.
 
+pub mod bake;
 pub mod bvh;
+pub mod coverage;
 pub mod error;
+pub mod export;
+pub mod features;
 pub mod grid;
 pub mod march;
 pub mod plan;
@@ -15,11 +20,12 @@ pub mod reference;
 pub mod sdf;
 pub mod shadow;
 pub mod slab;
+pub mod uvfeatures;
 pub mod uvmap;
 
 pub use error::{Result, VolumeError};
 pub use grid::{GridConfig, Primitive, PrimitiveGrid};
 pub use plan::RenderPlan;
 pub use preset::Preset;
-pub use slab::SlabLayout;
 pub use shadow::DeepShadow;
+pub use slab::SlabLayout;

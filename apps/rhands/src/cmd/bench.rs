@@ -8,6 +8,9 @@
 //! second with sharing (the capture path: G-buffers per camera, per-light work once per light)
 //! and without (every image rendered on its own: per-light work and primary rays per image);
 //! and one environment-map ground-truth image (1024 directional lights).
+//!
+//! `volume`: the MVP path (rh-volume) at a preset on one posed procedural hand: render plan build
+//! and apply, a deep shadow map, the teacher features, the student UV features for 128 lights.
 
 use std::path::PathBuf;
 use std::time::Instant;

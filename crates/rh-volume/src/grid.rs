@@ -1,0 +1,405 @@
+//! The mixture of volumetric primitives attached to a posed mesh (MVP, Lombardi et al. 2021).
+//!
+//! One primitive per UV texel centre `((i + ½)/w, (j + ½)/w)` of each hand's atlas; texels no
+//! chart covers (within a snap distance) are invalid and skipped (`valid`). A primitive is an
+//! S×S×S voxel box:
+//! - **position**: the surface point at the texel centre;
+//! - **frame** `R = [t b n]` (columns, local → world): the interpolated normal, the u direction
+//!   made orthogonal to it, the v direction made orthogonal to both (so the box's x, y axes follow
+//!   the atlas, as the slab does; the frame is left-handed where the atlas is mirrored);
+//! - **half-size**: along t and b, `overlap` × half the texel's footprint on the surface (the
+//!   surface Jacobian `∂p/∂(u,v)` times the texel size `1/w`, bounding the parallelogram); the
+//!   default `overlap = 1.5` because the alpha fade `exp(−8 Σ|y|⁸)` already dims the outer quarter
+//!   of a box; the smaller of the two is raised to at least `1/max_aspect` of the larger. Along n:
+//!   `thickness_ratio` × the larger tangent half-size, clamped to [`min_half_thickness`,
+//!   `max_half_thickness`]. Then [`crate::coverage`] grows boxes until every mesh vertex and
+//!   triangle centroid is covered (an atlas whose tiles do not line up with the texel grid leaves
+//!   rings of quads without a primitive). On the procedural hand at the cpu preset boxes end up
+//!   about 2.5 × 2.2 × 1.7 cm (median full size), at the paper preset 4× smaller;
+//! - **opacity** (frozen): voxel `(ix, iy, iz)` sits at local `y = 2·i/(S − 1) − 1` (the lattice of
+//!   the trilinear index `(y + 1)/2·(S − 1)`); from the signed distance `d` of its centre to the
+//!   meshes (all hands, positive outside), `α = density · occ(d + offset)`, `occ` = 1 on
+//!   `[−shell, −ramp]`, smoothstep ramps of width `ramp` on either side, 0 outside
+//!   `(−shell − ramp, 0)`: the field starts at the surface (offset 0 by default), so rays grazing a
+//!   silhouette do not fatten it. `shell`, `ramp`, the offset, the marching step and
+//!   `density = saturation / shell` (per metre) are global, from the median normal voxel spacing,
+//!   so overlapping boxes describe one consistent field. Where boxes overlap, a voxel's α is
+//!   divided by the summed alpha fade of the boxes containing it (when above 1), so the summed
+//!   density of MVP's marcher stays `density · occ` instead of growing with the overlap count.
+//!
+//! Each voxel also keeps the closest surface point's hand and UV (used to bake textures) and its
+//! signed distance (NaN where no surface lies within the query radius).
+
+use glam::{Mat2, Mat3, Vec2, Vec3};
+use rayon::prelude::*;
+use rh_core::{Aabb, TriMesh};
+
+use crate::bvh::BoxBvh;
+use crate::march::fade;
+use crate::sdf::SurfaceDistance;
+use crate::uvmap::{UvLocator, tangent_frame};
+use crate::{Result, SlabLayout, VolumeError};
+
+/// Knobs of the primitive construction (defaults documented on each field).
+#[derive(Clone, Debug, PartialEq)]
+pub struct GridConfig {
+    /// Tangent half-size as a multiple of half the texel footprint (1.5).
+    pub overlap: f32,
+    /// Half-thickness along the normal as a multiple of the larger tangent half-size (0.6).
+    pub thickness_ratio: f32,
+    /// Smallest half-thickness in metres (1.5 mm).
+    pub min_half_thickness: f32,
+    /// Largest half-thickness in metres (10 mm).
+    pub max_half_thickness: f32,
+    /// Largest tangent half-size in metres (5 cm), against degenerate UV triangles.
+    pub max_half_size: f32,
+    /// Largest ratio of the two tangent half-sizes (2): a texel squeezed by the UV map (a
+    /// sphere's pole, a stretched chart) still gets a box wide enough to be hit by rays.
+    pub max_aspect: f32,
+    /// Depth of the opaque shell inside the surface, in median normal voxel spacings (2).
+    pub shell_voxels: f32,
+    /// Width of the smooth ramps, in median normal voxel spacings (1).
+    pub ramp_voxels: f32,
+    /// The field starts this far inside the surface, in median normal voxel spacings (0):
+    /// trilinear interpolation spreads opacity outward by up to one voxel, which this offsets.
+    pub surface_offset_voxels: f32,
+    /// Opacity reaches 1 after `shell / saturation` at normal incidence (3).
+    pub saturation: f32,
+    /// Marching step in median normal voxel spacings (0.5).
+    pub step_voxels: f32,
+    /// Texel centres outside every chart snap to the closest chart within this many texels (0.5).
+    pub snap_texels: f32,
+    /// Grow boxes until every mesh vertex and triangle centroid is covered ([`crate::coverage`]).
+    pub cover_surface: bool,
+}
+
+impl Default for GridConfig {
+    fn default() -> Self {
+        GridConfig {
+            overlap: 1.5,
+            thickness_ratio: 0.6,
+            min_half_thickness: 0.0015,
+            max_half_thickness: 0.010,
+            max_half_size: 0.05,
+            max_aspect: 2.0,
+            shell_voxels: 2.0,
+            ramp_voxels: 1.0,
+            surface_offset_voxels: 0.0,
+            saturation: 3.0,
+            step_voxels: 0.5,
+            snap_texels: 0.5,
+            cover_surface: true,
+        }
+    }
+}
+
+/// One primitive (a valid slot of the slab).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Primitive {
+    /// Primitive index in the slab layout, `(h·w + j)·w + i`.
+    pub slot: u32,
+    /// Hand (mesh) the primitive belongs to.
+    pub hand: u16,
+    /// Box centre in world space (metres).
+    pub center: Vec3,
+    /// Local → world rotation (columns tangent, bitangent, normal; orthonormal).
+    pub rotation: Mat3,
+    /// Half-size along the local axes (metres).
+    pub half_size: Vec3,
+    /// UV of the centre in the hand's atlas.
+    pub uv: Vec2,
+    /// Local tangent-plane offset (metres along t, b) → UV offset (first order).
+    pub uv_per_metre: Mat2,
+}
+
+impl Primitive {
+    /// Local box coordinates `y = Rᵀ(x − centre) ⊙ (1 / half_size)`; inside when all |y_i| < 1.
+    pub fn local(&self, x: Vec3) -> Vec3 {
+        (self.rotation.transpose() * (x - self.center)) / self.half_size
+    }
+    /// World position of local coordinates `y`.
+    pub fn world(&self, y: Vec3) -> Vec3 {
+        self.center + self.rotation * (y * self.half_size)
+    }
+    /// Axis-aligned world bounds of the box.
+    pub fn aabb(&self) -> Aabb {
+        let r = self.rotation;
+        let e =
+            r.x_axis.abs() * self.half_size.x + r.y_axis.abs() * self.half_size.y + r.z_axis.abs() * self.half_size.z;
+        Aabb { min: self.center - e, max: self.center + e }
+    }
+}
+
+/// Per primitive: opacity, signed distance, hand and UV of its voxels.
+type VoxelColumns = (Vec<f32>, Vec<f32>, Vec<u16>, Vec<Vec2>);
+
+/// Smoothstep of `x` clamped to [0, 1].
+fn smooth01(x: f32) -> f32 {
+    let t = x.clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// The primitives of a posed mesh (or of the meshes of several hands).
+#[derive(Clone, Debug)]
+pub struct PrimitiveGrid {
+    pub layout: SlabLayout,
+    /// The valid primitives, by ascending slot.
+    pub primitives: Vec<Primitive>,
+    /// Per slot (`layout.primitive_slots()`): whether a primitive exists there.
+    pub valid: Vec<bool>,
+    /// Per primitive S³ voxels, order `[k][z][y][x]` (k the index in `primitives`): α in 1/m.
+    pub opacity: Vec<f32>,
+    /// Same order: signed distance of the voxel centre to the surface (NaN beyond the radius).
+    pub voxel_sdf: Vec<f32>,
+    /// Same order: hand and UV of the voxel centre's closest surface point (the primitive's own
+    /// first-order UV map where no surface is near).
+    pub voxel_hand: Vec<u16>,
+    pub voxel_uv: Vec<Vec2>,
+    /// Marching step in metres.
+    pub step: f32,
+    /// Shell depth, ramp width (metres) and density (1/m) of the opacity field.
+    pub shell: f32,
+    pub ramp: f32,
+    pub density: f32,
+}
+
+impl PrimitiveGrid {
+    /// Builds `w × w` primitives of `s³` voxels per mesh; mesh `h` is hand `h` of the slab.
+    pub fn build(meshes: &[&TriMesh], w: usize, s: usize, config: &GridConfig) -> Result<PrimitiveGrid> {
+        let layout = SlabLayout::new(meshes.len(), w, s)?;
+        if !(config.overlap > 0.0 && config.saturation > 0.0 && config.step_voxels > 0.0 && config.shell_voxels > 0.0) {
+            return Err(VolumeError::invalid(
+                "grid config",
+                "overlap, saturation, step_voxels, shell_voxels must be > 0",
+            ));
+        }
+        let mut valid = vec![false; layout.primitive_slots()];
+        let mut primitives = Vec::new();
+        for (h, mesh) in meshes.iter().enumerate() {
+            let loc = UvLocator::new(mesh).map_err(|e| VolumeError::invalid(format!("meshes[{h}]"), e.to_string()))?;
+            let found: Vec<Option<Primitive>> = (0..w * w)
+                .into_par_iter()
+                .map(|ij| {
+                    let (i, j) = (ij % w, ij / w);
+                    let uv = Vec2::new((i as f32 + 0.5) / w as f32, (j as f32 + 0.5) / w as f32);
+                    let sp = loc.locate(mesh, uv, config.snap_texels / w as f32)?;
+                    let [t, b, n] = tangent_frame(&sp);
+                    let texel = 1.0 / w as f32;
+                    let (jt, jb) =
+                        (Vec2::new(sp.dpdu.dot(t), sp.dpdv.dot(t)), Vec2::new(sp.dpdu.dot(b), sp.dpdv.dot(b)));
+                    let ht = (0.5 * config.overlap * texel * (jt.x.abs() + jt.y.abs())).min(config.max_half_size);
+                    let hb = (0.5 * config.overlap * texel * (jb.x.abs() + jb.y.abs())).min(config.max_half_size);
+                    if !(ht > 1e-7 && hb > 1e-7) {
+                        return None;
+                    }
+                    let aspect = config.max_aspect.max(1.0);
+                    let (ht, hb) = (ht.max(hb / aspect), hb.max(ht / aspect));
+                    let hn = (config.thickness_ratio * ht.max(hb))
+                        .clamp(config.min_half_thickness, config.max_half_thickness.max(config.min_half_thickness));
+                    let jac = Mat2::from_cols(Vec2::new(jt.x, jb.x), Vec2::new(jt.y, jb.y));
+                    let uv_per_metre = if jac.determinant().abs() > 1e-12 { jac.inverse() } else { Mat2::ZERO };
+                    Some(Primitive {
+                        slot: layout.primitive_index(h, i, j) as u32,
+                        hand: h as u16,
+                        center: sp.position,
+                        rotation: Mat3::from_cols(t, b, n),
+                        half_size: Vec3::new(ht, hb, hn),
+                        uv: sp.uv,
+                        uv_per_metre,
+                    })
+                })
+                .collect();
+            for p in found.into_iter().flatten() {
+                valid[p.slot as usize] = true;
+                primitives.push(p);
+            }
+        }
+        if primitives.is_empty() {
+            return Err(VolumeError::invalid("meshes", "no UV texel centre lies on any chart: no primitives"));
+        }
+        if config.cover_surface {
+            crate::coverage::cover_surface(&mut primitives, meshes, config.max_half_size);
+        }
+        let mut spacing: Vec<f32> = primitives.iter().map(|p| 2.0 * p.half_size.z / (s - 1) as f32).collect();
+        spacing.sort_by(f32::total_cmp);
+        let sp = spacing[spacing.len() / 2];
+        let (shell, ramp, offset) =
+            (config.shell_voxels * sp, config.ramp_voxels * sp, config.surface_offset_voxels * sp);
+        let density = config.saturation / shell;
+        let radius = shell + ramp + offset + 2.0 * sp;
+        let sdf = SurfaceDistance::new(meshes, radius);
+        let s3 = s * s * s;
+        let per_prim: Vec<VoxelColumns> = primitives
+            .par_iter()
+            .map(|p| {
+                let (mut a, mut d, mut hs, mut uvs) =
+                    (Vec::with_capacity(s3), Vec::with_capacity(s3), Vec::with_capacity(s3), Vec::with_capacity(s3));
+                for l in 0..s3 {
+                    let y = voxel_local(l, s);
+                    let x = p.world(y);
+                    match sdf.query(x) {
+                        Some(c) => {
+                            let dist = c.distance;
+                            let dd = dist + offset;
+                            let occ = smooth01(-dd / ramp) * smooth01((dd + shell + ramp) / ramp);
+                            a.push(density * occ);
+                            d.push(dist);
+                            hs.push(c.mesh);
+                            uvs.push(c.uv);
+                        }
+                        None => {
+                            a.push(0.0);
+                            d.push(f32::NAN);
+                            hs.push(p.hand);
+                            uvs.push(p.uv + p.uv_per_metre * Vec2::new(y.x * p.half_size.x, y.y * p.half_size.y));
+                        }
+                    }
+                }
+                (a, d, hs, uvs)
+            })
+            .collect();
+        let mut grid = PrimitiveGrid {
+            layout,
+            primitives,
+            valid,
+            opacity: Vec::with_capacity(per_prim.len() * s3),
+            voxel_sdf: Vec::with_capacity(per_prim.len() * s3),
+            voxel_hand: Vec::with_capacity(per_prim.len() * s3),
+            voxel_uv: Vec::with_capacity(per_prim.len() * s3),
+            step: config.step_voxels * sp,
+            shell,
+            ramp,
+            density,
+        };
+        for (a, d, h, u) in per_prim {
+            grid.opacity.extend(a);
+            grid.voxel_sdf.extend(d);
+            grid.voxel_hand.extend(h);
+            grid.voxel_uv.extend(u);
+        }
+        grid.normalise_overlap();
+        Ok(grid)
+    }
+
+    /// Divides each voxel's α by the summed alpha fade of all boxes containing its centre (when
+    /// above 1), so that where boxes overlap the summed density stays `density · occ(d)` instead of
+    /// growing with the overlap count.
+    fn normalise_overlap(&mut self) {
+        let boxes: Vec<_> = self.primitives.iter().map(|p| p.aabb()).collect();
+        let bvh = BoxBvh::build(&boxes);
+        let s3 = self.s().pow(3);
+        let scale: Vec<f32> = (0..self.opacity.len())
+            .into_par_iter()
+            .map(|i| {
+                if self.opacity[i] == 0.0 {
+                    return 1.0;
+                }
+                let x = self.voxel_position(i / s3, i % s3);
+                let mut coverage = 0.0;
+                bvh.for_each_hit(x, Vec3::X, 0.0, 0.0, |k| {
+                    let y = self.primitives[k as usize].local(x);
+                    if y.abs().max_element() <= 1.0 {
+                        coverage += fade(y);
+                    }
+                });
+                1.0 / coverage.max(1.0)
+            })
+            .collect();
+        for (a, s) in self.opacity.iter_mut().zip(scale) {
+            *a *= s;
+        }
+    }
+
+    /// Voxels per side.
+    pub fn s(&self) -> usize {
+        self.layout.s
+    }
+
+    /// Number of valid primitives.
+    pub fn len(&self) -> usize {
+        self.primitives.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.primitives.is_empty()
+    }
+
+    /// World bounds of all boxes.
+    pub fn bounds(&self) -> Aabb {
+        self.primitives.iter().fold(Aabb::EMPTY, |b, p| b.union(p.aabb()))
+    }
+
+    /// Slab voxel index of local voxel `l = (iz·S + iy)·S + ix` of primitive `k` (index in
+    /// `primitives`).
+    pub fn slab_voxel(&self, k: usize, l: usize) -> usize {
+        let s = self.layout.s;
+        self.layout.voxel_index(self.primitives[k].slot as usize, l % s, (l / s) % s, l / (s * s))
+    }
+
+    /// World position of voxel `l` of primitive `k`.
+    pub fn voxel_position(&self, k: usize, l: usize) -> Vec3 {
+        self.primitives[k].world(voxel_local(l, self.layout.s))
+    }
+}
+
+/// Local coordinates of the centre of voxel `l = (iz·S + iy)·S + ix` (corners of the box at ±1).
+pub fn voxel_local(l: usize, s: usize) -> Vec3 {
+    let f = |i: usize| 2.0 * i as f32 / (s - 1) as f32 - 1.0;
+    Vec3::new(f(l % s), f((l / s) % s), f(l / (s * s)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sphere_primitives_sit_on_the_surface_with_orthonormal_frames() {
+        let m = TriMesh::uv_sphere(Vec3::ZERO, 0.05, 32, 64);
+        let g = PrimitiveGrid::build(&[&m], 8, 4, &GridConfig::default()).unwrap();
+        assert_eq!(g.len(), 64, "a sphere's equirectangular atlas covers every texel");
+        for p in &g.primitives {
+            assert!((p.center.length() - 0.05).abs() < 5e-4);
+            let r = p.rotation;
+            assert!((r.transpose() * r).abs_diff_eq(Mat3::IDENTITY, 1e-5));
+            assert!(r.z_axis.dot(p.center.normalize()) > 0.99, "normal points outward");
+            assert!(p.half_size.min_element() > 0.0);
+            let y = Vec3::new(0.3, -0.7, 0.2);
+            assert!((p.local(p.world(y)) - y).length() < 1e-4);
+        }
+        // Voxels outside the surface have no opacity, voxels in the shell are opaque.
+        let s3 = 64;
+        let mut opaque = 0;
+        for k in 0..g.len() {
+            for l in 0..s3 {
+                let x = g.voxel_position(k, l);
+                let d = x.length() - 0.05;
+                if d > 2e-4 {
+                    assert_eq!(g.opacity[k * s3 + l], 0.0, "voxel at d = {d}");
+                }
+                if d < -g.ramp - 2e-4 && d > -g.shell + 2e-4 {
+                    // Full density, divided by the overlap of the boxes containing the voxel.
+                    let a = g.opacity[k * s3 + l];
+                    assert!(a > 0.1 * g.density && a <= g.density * 1.001, "voxel at d = {d}: α {a}");
+                    opaque += 1;
+                }
+                if !g.voxel_sdf[k * s3 + l].is_nan() {
+                    assert!((g.voxel_sdf[k * s3 + l] - d).abs() < 5e-4);
+                }
+            }
+        }
+        assert!(opaque > 0);
+    }
+
+    #[test]
+    fn texels_off_the_atlas_are_invalid() {
+        let mut m = TriMesh::uv_sphere(Vec3::ZERO, 0.05, 16, 32);
+        for uv in &mut m.uvs {
+            uv.x *= 0.5; // the atlas only covers the left half
+        }
+        let g = PrimitiveGrid::build(&[&m], 8, 4, &GridConfig::default()).unwrap();
+        // Columns 0..3 lie on the atlas; column 4's centre (u = 0.5625) is half a texel off and snaps.
+        assert_eq!(g.len(), 40);
+        for (slot, v) in g.valid.iter().enumerate() {
+            assert_eq!(*v, slot % 8 <= 4, "slot {slot}");
+        }
+    }
+}

@@ -1,0 +1,196 @@
+//! The MVP ray marcher over the primitive boxes (DESIGN §3), shared by the render plan and the
+//! deep shadow maps.
+//!
+//! - Local coordinates `y = Rᵀ(x − centre) ⊙ (1 / half_size)`, inside when every |y_i| < 1; along a
+//!   ray they are affine in `t`, so each crossed box keeps its local origin and direction.
+//! - Trilinear sampling with continuous index `(y + 1)/2 · (S − 1)`; alpha fade
+//!   `exp(−8 Σ|y_i|⁸)`.
+//! - Samples lie on the fixed lattice `t_k = k·dt` along the ray (dt = the grid's step), so
+//!   skipping empty space never moves a sample.
+//! - Overlapping primitives: their densities add, `α = Σ_p α_p`; the sample's colour is the
+//!   α-weighted mean `Σ_p α_p c_p / α` (order independent, linear in the colours).
+//! - Accumulation: `A' = min(A + α·dt, 1)`, colour += c·(A' − A); stop once A ≥ 1 − 10⁻⁴.
+//!   The caller adds the background: `final = colour + (1 − A)·bg`.
+
+use glam::Vec3;
+use rh_core::Ray;
+
+use crate::PrimitiveGrid;
+use crate::bvh::BoxBvh;
+use crate::grid::Primitive;
+
+/// The march stops once the accumulated opacity reaches this.
+pub const TERMINATE: f32 = 1.0 - 1e-4;
+
+/// A box crossed by a ray: primitive index `k`, parameter interval, local ray `y(t) = o + t·d`.
+#[derive(Clone, Copy, Debug)]
+pub struct Segment {
+    pub k: u32,
+    pub t0: f32,
+    pub t1: f32,
+    pub o: Vec3,
+    pub d: Vec3,
+}
+
+/// One primitive's contribution to one sample.
+#[derive(Clone, Copy, Debug)]
+pub struct PrimSample {
+    /// Primitive index (in `grid.primitives`).
+    pub k: u32,
+    /// Local voxel indices `(iz·S + iy)·S + ix` of the 8 trilinear corners, and their weights.
+    pub corners: [u32; 8],
+    pub weights: [f32; 8],
+    /// Faded density α_p (1/m).
+    pub alpha: f32,
+}
+
+/// The local ray of a primitive: `y(t) = o + t·d`.
+pub fn local_ray(p: &Primitive, ray: &Ray) -> (Vec3, Vec3) {
+    let rt = p.rotation.transpose();
+    ((rt * (ray.origin - p.center)) / p.half_size, (rt * ray.dir) / p.half_size)
+}
+
+/// The interval of `t ∈ [t_min, t_max]` where `o + t·d` lies in [−1, 1]³.
+pub fn box_interval(o: Vec3, d: Vec3, t_min: f32, t_max: f32) -> Option<(f32, f32)> {
+    let inv = d.recip();
+    let a = (Vec3::splat(-1.0) - o) * inv;
+    let b = (Vec3::splat(1.0) - o) * inv;
+    let t0 = a.min(b).max_element().max(t_min);
+    let t1 = a.max(b).min_element().min(t_max);
+    (t0 <= t1).then_some((t0, t1))
+}
+
+/// The alpha fade `exp(−8 Σ|y_i|⁸)`.
+pub fn fade(y: Vec3) -> f32 {
+    let y2 = y * y;
+    let y4 = y2 * y2;
+    let y8 = y4 * y4;
+    (-8.0 * (y8.x + y8.y + y8.z)).exp()
+}
+
+/// Trilinear corners (local voxel indices) and weights at local coordinates `y` ∈ (−1, 1)³.
+pub fn trilinear(y: Vec3, s: usize) -> ([u32; 8], [f32; 8]) {
+    let f = ((y + Vec3::ONE) * 0.5 * (s - 1) as f32).clamp(Vec3::ZERO, Vec3::splat((s - 1) as f32));
+    let i0 = f.floor().min(Vec3::splat((s - 2) as f32));
+    let fr = f - i0;
+    let (ix, iy, iz) = (i0.x as usize, i0.y as usize, i0.z as usize);
+    let mut corners = [0u32; 8];
+    let mut weights = [0f32; 8];
+    for c in 0..8 {
+        let (dx, dy, dz) = (c & 1, (c >> 1) & 1, c >> 2);
+        corners[c] = (((iz + dz) * s + iy + dy) * s + ix + dx) as u32;
+        let wx = if dx == 1 { fr.x } else { 1.0 - fr.x };
+        let wy = if dy == 1 { fr.y } else { 1.0 - fr.y };
+        let wz = if dz == 1 { fr.z } else { 1.0 - fr.z };
+        weights[c] = wx * wy * wz;
+    }
+    (corners, weights)
+}
+
+/// Primitive `k`'s sample at `t` on its local ray, or `None` outside its box.
+pub fn sample_primitive(grid: &PrimitiveGrid, k: u32, o: Vec3, d: Vec3, t: f32) -> Option<PrimSample> {
+    let y = o + d * t;
+    if y.abs().max_element() >= 1.0 {
+        return None;
+    }
+    let s = grid.s();
+    let (corners, weights) = trilinear(y, s);
+    let base = k as usize * s * s * s;
+    let occ: f32 = corners.iter().zip(weights).map(|(&c, w)| grid.opacity[base + c as usize] * w).sum();
+    Some(PrimSample { k, corners, weights, alpha: occ * fade(y) })
+}
+
+/// Reusable per-thread buffers.
+#[derive(Default)]
+pub struct Scratch {
+    segments: Vec<Segment>,
+    active: Vec<usize>,
+    samples: Vec<PrimSample>,
+}
+
+/// What a march reports at every lattice sample inside at least one box.
+pub struct Step<'a> {
+    /// The primitives containing the sample, by ascending `k`.
+    pub samples: &'a [PrimSample],
+    /// Total density α = Σ α_p.
+    pub alpha: f32,
+    /// Accumulated opacity before this sample.
+    pub a_before: f32,
+    /// `A' − A` (the compositing weight of this sample's colour).
+    pub contrib: f32,
+}
+
+/// A primitive grid with its box BVH, ready to march.
+pub struct Marcher<'g> {
+    pub grid: &'g PrimitiveGrid,
+    bvh: BoxBvh,
+}
+
+impl<'g> Marcher<'g> {
+    pub fn new(grid: &'g PrimitiveGrid) -> Marcher<'g> {
+        let boxes: Vec<_> = grid.primitives.iter().map(|p| p.aabb()).collect();
+        Marcher { grid, bvh: BoxBvh::build(&boxes) }
+    }
+
+    /// Marches `ray` over `[t_min, t_max]`, calling `visit` at every sample inside a box; returns
+    /// the final accumulated opacity A.
+    pub fn march(&self, ray: &Ray, t_min: f32, t_max: f32, scratch: &mut Scratch, mut visit: impl FnMut(&Step)) -> f32 {
+        let grid = self.grid;
+        let dt = grid.step;
+        let Scratch { segments, active, samples } = scratch;
+        segments.clear();
+        self.bvh.for_each_hit(ray.origin, ray.dir, t_min, t_max, |k| {
+            let (o, d) = local_ray(&grid.primitives[k as usize], ray);
+            if let Some((t0, t1)) = box_interval(o, d, t_min, t_max) {
+                let pad = 1e-3 * dt;
+                segments.push(Segment { k, t0: t0 - pad, t1: t1 + pad, o, d });
+            }
+        });
+        if segments.is_empty() {
+            return 0.0;
+        }
+        segments.sort_unstable_by(|a, b| a.t0.total_cmp(&b.t0));
+        active.clear();
+        let lattice = |t: f32| (t.max(t_min) / dt).ceil() as i64;
+        let mut next = 0usize;
+        let mut k = lattice(segments[0].t0);
+        let mut acc = 0.0f32;
+        loop {
+            let t = k as f32 * dt;
+            if t > t_max {
+                break;
+            }
+            while next < segments.len() && segments[next].t0 <= t {
+                active.push(next);
+                next += 1;
+            }
+            active.retain(|&i| segments[i].t1 >= t);
+            if active.is_empty() {
+                if next >= segments.len() {
+                    break;
+                }
+                k = lattice(segments[next].t0).max(k + 1);
+                continue;
+            }
+            samples.clear();
+            for &i in active.iter() {
+                let sg = &segments[i];
+                if let Some(s) = sample_primitive(grid, sg.k, sg.o, sg.d, t) {
+                    samples.push(s);
+                }
+            }
+            if !samples.is_empty() {
+                samples.sort_unstable_by_key(|s| s.k);
+                let alpha: f32 = samples.iter().map(|s| s.alpha).sum();
+                let next_acc = (acc + alpha * dt).min(1.0);
+                visit(&Step { samples, alpha, a_before: acc, contrib: next_acc - acc });
+                acc = next_acc;
+                if acc >= TERMINATE {
+                    break;
+                }
+            }
+            k += 1;
+        }
+        acc
+    }
+}

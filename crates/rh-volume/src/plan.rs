@@ -1,0 +1,212 @@
+//! The render plan: MVP ray marching with frozen opacity written out as a sparse linear map.
+//!
+//! For one (pose, camera), `image = W · slab + (1 − alpha) · bg`, `W` a (pixels × voxels) sparse
+//! matrix in CSR form: pixel `p` (row-major, `p = y·width + x`, one ray through the pixel centre)
+//! owns entries `row_ptr[p] .. row_ptr[p + 1]` of `voxel` and `weight`. `voxel` holds **spatial
+//! voxel indices** `v = (z·H + y)·W + x` of the slab ([`crate::slab`]), and the same weight applies
+//! to each colour channel: `I_c[p] = Σ_e weight[e] · slab[((z_e·3 + c)·H + yx_e)]` with
+//! `z_e = voxel[e] / (H·W)`, `yx_e = voxel[e] % (H·W)` (slab `[S][3][H][W]`). In tch: view the slab
+//! as `[S, 3, H·W]`, permute to `[3, S·H·W]`, `index_select(1, voxel)`, multiply by `weight`, and
+//! `index_add` into pixels by the row of each entry (gradients then need no custom autograd).
+//!
+//! A weight is the sample's compositing weight `A' − A`, times the primitive's share `α_p / α`, times
+//! the trilinear weight; repeated voxels of a pixel are merged and weights below `min_weight`
+//! dropped. `alpha[p]` is the pixel's accumulated opacity.
+
+use glam::Vec3;
+use rayon::prelude::*;
+use rh_core::{Camera, GrayImage, RgbImage};
+
+use crate::march::{Marcher, Scratch};
+use crate::{Result, SlabLayout, VolumeError};
+
+/// One image row of a plan: entry counts per pixel, voxels, weights, alphas.
+type PlanRow = (Vec<u32>, Vec<u32>, Vec<f32>, Vec<f32>);
+
+/// Weights below this are dropped by default.
+pub const DEFAULT_MIN_WEIGHT: f32 = 1e-7;
+
+/// The sparse linear map from an RGB slab to an image, plus the alpha image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderPlan {
+    pub width: u32,
+    pub height: u32,
+    pub layout: SlabLayout,
+    /// `width·height + 1` offsets into `voxel` / `weight`.
+    pub row_ptr: Vec<u32>,
+    /// Spatial voxel index per entry.
+    pub voxel: Vec<u32>,
+    /// Weight per entry.
+    pub weight: Vec<f32>,
+    /// Accumulated opacity per pixel.
+    pub alpha: Vec<f32>,
+}
+
+impl RenderPlan {
+    /// Marches one ray per pixel centre of `camera` and records the weights.
+    pub fn build(marcher: &Marcher, camera: &Camera, min_weight: f32) -> RenderPlan {
+        let grid = marcher.grid;
+        let layout = grid.layout;
+        let s = layout.s;
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let (hw, ww) = (layout.height() * layout.width(), layout.width());
+        // Slab voxel index of local voxel 0 of each primitive; local (ix, iy, iz) adds iz·H·W + iy·W + ix.
+        let base: Vec<usize> = (0..grid.len()).map(|k| grid.slab_voxel(k, 0)).collect();
+        let local_offset: Vec<u32> =
+            (0..s * s * s).map(|l| ((l / (s * s)) * hw + ((l / s) % s) * ww + l % s) as u32).collect();
+        let rows: Vec<PlanRow> = (0..h)
+            .into_par_iter()
+            .map_init(
+                || (Scratch::default(), Vec::<(u32, f32)>::new()),
+                |(scratch, entries), y| {
+                    let (mut counts, mut vox, mut wts, mut alpha) =
+                        (Vec::with_capacity(w), Vec::new(), Vec::new(), Vec::with_capacity(w));
+                    for x in 0..w {
+                        let ray = camera.ray(x as f32 + 0.5, y as f32 + 0.5);
+                        entries.clear();
+                        let a = marcher.march(&ray, 0.0, f32::INFINITY, scratch, |st| {
+                            if st.contrib <= 0.0 || st.alpha <= 0.0 {
+                                return;
+                            }
+                            for ps in st.samples {
+                                if ps.alpha <= 0.0 {
+                                    continue;
+                                }
+                                let share = st.contrib * ps.alpha / st.alpha;
+                                let b = base[ps.k as usize];
+                                for (c, wt) in ps.corners.iter().zip(ps.weights) {
+                                    if wt > 0.0 {
+                                        entries.push(((b + local_offset[*c as usize] as usize) as u32, share * wt));
+                                    }
+                                }
+                            }
+                        });
+                        entries.sort_unstable_by_key(|e| e.0);
+                        let before = vox.len();
+                        let mut i = 0;
+                        while i < entries.len() {
+                            let v = entries[i].0;
+                            let mut sum = 0.0;
+                            while i < entries.len() && entries[i].0 == v {
+                                sum += entries[i].1;
+                                i += 1;
+                            }
+                            if sum >= min_weight {
+                                vox.push(v);
+                                wts.push(sum);
+                            }
+                        }
+                        counts.push((vox.len() - before) as u32);
+                        alpha.push(a);
+                    }
+                    (counts, vox, wts, alpha)
+                },
+            )
+            .collect();
+        let nnz: usize = rows.iter().map(|r| r.1.len()).sum();
+        let mut plan = RenderPlan {
+            width: camera.width,
+            height: camera.height,
+            layout,
+            row_ptr: Vec::with_capacity(w * h + 1),
+            voxel: Vec::with_capacity(nnz),
+            weight: Vec::with_capacity(nnz),
+            alpha: Vec::with_capacity(w * h),
+        };
+        plan.row_ptr.push(0);
+        let mut total = 0u32;
+        for (counts, vox, wts, alpha) in rows {
+            for c in counts {
+                total += c;
+                plan.row_ptr.push(total);
+            }
+            plan.voxel.extend(vox);
+            plan.weight.extend(wts);
+            plan.alpha.extend(alpha);
+        }
+        plan
+    }
+
+    /// Number of stored weights.
+    pub fn nnz(&self) -> usize {
+        self.weight.len()
+    }
+
+    fn check_slab(&self, slab_rgb: &[f32]) -> Result<()> {
+        if slab_rgb.len() != self.layout.rgb_len() {
+            return Err(VolumeError::mismatch(format!(
+                "RGB slab has {} values, the plan's layout needs 3·S·H·W = {}",
+                slab_rgb.len(),
+                self.layout.rgb_len()
+            )));
+        }
+        Ok(())
+    }
+
+    /// `W · slab` over a black background.
+    pub fn apply(&self, slab_rgb: &[f32]) -> Result<RgbImage> {
+        self.apply_over(slab_rgb, Vec3::ZERO)
+    }
+
+    /// `W · slab + (1 − alpha) · background`.
+    pub fn apply_over(&self, slab_rgb: &[f32], background: Vec3) -> Result<RgbImage> {
+        self.check_slab(slab_rgb)?;
+        let hw = self.layout.height() * self.layout.width();
+        let data: Vec<Vec3> = (0..self.alpha.len())
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|p| {
+                let mut c = Vec3::ZERO;
+                for e in self.row_ptr[p] as usize..self.row_ptr[p + 1] as usize {
+                    let v = self.voxel[e] as usize;
+                    let b = (v / hw) * 3 * hw + v % hw;
+                    c += self.weight[e] * Vec3::new(slab_rgb[b], slab_rgb[b + hw], slab_rgb[b + 2 * hw]);
+                }
+                c + (1.0 - self.alpha[p]) * background
+            })
+            .collect();
+        Ok(RgbImage { width: self.width, height: self.height, data })
+    }
+
+    /// `Wᵀ · g`: the gradient of a loss with respect to the RGB slab, given its gradient `g` with
+    /// respect to the image (same size as the plan).
+    pub fn apply_transpose(&self, grad_image: &RgbImage) -> Result<Vec<f32>> {
+        grad_image
+            .check_same_size(self.width, self.height, "image gradient versus render plan")
+            .map_err(|e| VolumeError::mismatch(e.to_string()))?;
+        let hw = self.layout.height() * self.layout.width();
+        let n = self.layout.rgb_len();
+        let chunk = self.alpha.len().div_ceil(rayon::current_num_threads().max(1) * 2).max(1);
+        let parts: Vec<Vec<f32>> = (0..self.alpha.len())
+            .collect::<Vec<_>>()
+            .par_chunks(chunk)
+            .map(|pixels| {
+                let mut g = vec![0.0f32; n];
+                for &p in pixels {
+                    let gp = grad_image.data[p];
+                    for e in self.row_ptr[p] as usize..self.row_ptr[p + 1] as usize {
+                        let v = self.voxel[e] as usize;
+                        let b = (v / hw) * 3 * hw + v % hw;
+                        let w = self.weight[e];
+                        g[b] += w * gp.x;
+                        g[b + hw] += w * gp.y;
+                        g[b + 2 * hw] += w * gp.z;
+                    }
+                }
+                g
+            })
+            .collect();
+        let mut out = vec![0.0f32; n];
+        for part in parts {
+            for (o, v) in out.iter_mut().zip(part) {
+                *o += v;
+            }
+        }
+        Ok(out)
+    }
+
+    /// The alpha image.
+    pub fn alpha_image(&self) -> GrayImage {
+        GrayImage { width: self.width, height: self.height, data: self.alpha.clone() }
+    }
+}

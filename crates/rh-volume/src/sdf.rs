@@ -1,0 +1,211 @@
+//! Signed distance to a set of triangle meshes within a cut-off radius, for the frozen opacity.
+//!
+//! A triangle BVH (median split) is searched branch-and-bound, nearer child first, with the
+//! radius as the initial bound. The sign comes from the interpolated vertex normal at the closest point (positive
+//! outside), which is robust for the smooth closed meshes of a hand. Points farther than the
+//! radius from every surface get `None`: their opacity is zero whatever the exact distance.
+
+use glam::{Vec2, Vec3};
+use rh_core::{Aabb, TriMesh};
+
+/// The closest surface point to a query.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Closest {
+    /// Signed distance in metres (positive outside).
+    pub distance: f32,
+    /// Which mesh (hand) and triangle.
+    pub mesh: u16,
+    pub triangle: u32,
+    /// Closest point, its interpolated unit normal and UV (zero when the mesh has no UVs).
+    pub point: Vec3,
+    pub normal: Vec3,
+    pub uv: Vec2,
+}
+
+/// Closest-point queries against several meshes: a triangle BVH searched branch-and-bound (a
+/// node farther than the best distance so far, or than the radius, is skipped).
+pub struct SurfaceDistance<'a> {
+    meshes: Vec<&'a TriMesh>,
+    /// (mesh, triangle) per stored triangle, in leaf order.
+    owner: Vec<(u16, u32)>,
+    corners: Vec<[Vec3; 3]>,
+    nodes: Vec<Node>,
+    radius: f32,
+}
+
+#[derive(Clone, Copy)]
+struct Node {
+    bounds: Aabb,
+    /// Leaf: first triangle; inner: left child (right = left + 1).
+    first: u32,
+    /// Leaf: triangle count (> 0); inner: 0.
+    count: u32,
+}
+
+const LEAF: usize = 4;
+
+/// Squared distance from `p` to the box (0 inside).
+fn box_dist2(b: &Aabb, p: Vec3) -> f32 {
+    let d = (b.min - p).max(p - b.max).max(Vec3::ZERO);
+    d.length_squared()
+}
+
+/// Closest point of triangle `(a, b, c)` to `p` as barycentrics (Ericson, Real-Time Collision
+/// Detection §5.1.5).
+pub fn closest_on_triangle(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> [f32; 3] {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return [1.0, 0.0, 0.0];
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return [0.0, 1.0, 0.0];
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return [1.0 - v, v, 0.0];
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return [0.0, 0.0, 1.0];
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return [1.0 - w, 0.0, w];
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return [0.0, 1.0 - w, w];
+    }
+    let denom = 1.0 / (va + vb + vc);
+    let (v, w) = (vb * denom, vc * denom);
+    [1.0 - v - w, v, w]
+}
+
+impl<'a> SurfaceDistance<'a> {
+    /// Indexes the meshes for queries up to `radius` metres.
+    pub fn new(meshes: &[&'a TriMesh], radius: f32) -> SurfaceDistance<'a> {
+        let mut owner = Vec::new();
+        let mut corners = Vec::new();
+        for (k, m) in meshes.iter().enumerate() {
+            for t in 0..m.triangles.len() {
+                owner.push((k as u16, t as u32));
+                corners.push(m.corners(t));
+            }
+        }
+        let centroid = |c: &[Vec3; 3]| (c[0] + c[1] + c[2]) / 3.0;
+        let mut order: Vec<u32> = (0..corners.len() as u32).collect();
+        let mut nodes = vec![Node { bounds: Aabb::EMPTY, first: 0, count: 0 }];
+        let mut stack = vec![(0usize, 0usize, corners.len())];
+        while let Some((ni, lo, hi)) = stack.pop() {
+            let bounds =
+                order[lo..hi].iter().fold(Aabb::EMPTY, |b, &i| b.union(Aabb::from_points(&corners[i as usize])));
+            nodes[ni].bounds = bounds;
+            if hi - lo <= LEAF {
+                nodes[ni].first = lo as u32;
+                nodes[ni].count = (hi - lo) as u32;
+                continue;
+            }
+            let cb = order[lo..hi].iter().fold(Aabb::EMPTY, |b, &i| b.grow(centroid(&corners[i as usize])));
+            let axis = cb.extent().max_position();
+            let mid = (lo + hi) / 2;
+            order[lo..hi].select_nth_unstable_by(mid - lo, |a, b| {
+                centroid(&corners[*a as usize])[axis].total_cmp(&centroid(&corners[*b as usize])[axis])
+            });
+            let left = nodes.len();
+            nodes.push(Node { bounds: Aabb::EMPTY, first: 0, count: 0 });
+            nodes.push(Node { bounds: Aabb::EMPTY, first: 0, count: 0 });
+            nodes[ni].first = left as u32;
+            stack.push((left, lo, mid));
+            stack.push((left + 1, mid, hi));
+        }
+        let owner = order.iter().map(|&i| owner[i as usize]).collect();
+        let corners = order.iter().map(|&i| corners[i as usize]).collect();
+        SurfaceDistance { meshes: meshes.to_vec(), owner, corners, nodes, radius: radius.max(1e-6) }
+    }
+
+    /// The query radius in metres.
+    pub fn radius(&self) -> f32 {
+        self.radius
+    }
+
+    /// The closest surface point within the radius, or `None`.
+    pub fn query(&self, p: Vec3) -> Option<Closest> {
+        if self.corners.is_empty() {
+            return None;
+        }
+        let mut best2 = self.radius * self.radius;
+        let mut best: Option<(usize, [f32; 3])> = None;
+        let mut stack = [0u32; 64];
+        let mut sp = 1usize;
+        while sp > 0 {
+            sp -= 1;
+            let node = self.nodes[stack[sp] as usize];
+            if box_dist2(&node.bounds, p) > best2 {
+                continue;
+            }
+            if node.count > 0 {
+                for t in node.first as usize..(node.first + node.count) as usize {
+                    let [a, b, c] = self.corners[t];
+                    let w = closest_on_triangle(p, a, b, c);
+                    let d2 = (a * w[0] + b * w[1] + c * w[2] - p).length_squared();
+                    if d2 < best2 || (best.is_none() && d2 <= best2) {
+                        best2 = d2;
+                        best = Some((t, w));
+                    }
+                }
+            } else if sp + 2 <= stack.len() {
+                let (l, r) = (node.first, node.first + 1);
+                let (dl, dr) =
+                    (box_dist2(&self.nodes[l as usize].bounds, p), box_dist2(&self.nodes[r as usize].bounds, p));
+                // The nearer child is pushed last, so it is visited first.
+                let (near, far) = if dl <= dr { (l, r) } else { (r, l) };
+                stack[sp] = far;
+                stack[sp + 1] = near;
+                sp += 2;
+            }
+        }
+        let (t, w) = best?;
+        let (m, tri) = self.owner[t];
+        let mesh = self.meshes[m as usize];
+        let [a, b, cc] = self.corners[t];
+        let point = a * w[0] + b * w[1] + cc * w[2];
+        let vi = mesh.triangles[tri as usize];
+        let n: Vec3 = (0..3).map(|k| mesh.normals[vi[k] as usize] * w[k]).sum();
+        let normal = n.try_normalize().unwrap_or_else(|| (b - a).cross(cc - a).normalize_or(Vec3::Z));
+        let uv = if mesh.uv_triangles.len() == mesh.triangles.len() {
+            let [u0, u1, u2] = mesh.uv_corners(tri as usize);
+            u0 * w[0] + u1 * w[1] + u2 * w[2]
+        } else {
+            Vec2::ZERO
+        };
+        let sign = if (p - point).dot(normal) >= 0.0 { 1.0 } else { -1.0 };
+        Some(Closest { distance: sign * best2.sqrt(), mesh: m, triangle: tri, point, normal, uv })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sphere_signed_distance_matches_the_analytic_one() {
+        let m = TriMesh::uv_sphere(Vec3::new(0.1, 0.0, 0.0), 0.05, 48, 96);
+        let sd = SurfaceDistance::new(&[&m], 0.01);
+        for (k, off) in [-0.008f32, -0.002, 0.0005, 0.004, 0.0095].into_iter().enumerate() {
+            let dir = Vec3::new(0.3 + k as f32, -0.5, 0.8).normalize();
+            let p = Vec3::new(0.1, 0.0, 0.0) + dir * (0.05 + off);
+            let c = sd.query(p).unwrap();
+            assert!((c.distance - off).abs() < 4e-4, "{off}: {}", c.distance);
+            assert!(c.normal.dot(dir) > 0.99);
+        }
+        assert!(sd.query(Vec3::new(0.1, 0.0, 0.0)).is_none(), "the centre is farther than the radius");
+        assert!(sd.query(Vec3::new(0.3, 0.0, 0.0)).is_none());
+    }
+}

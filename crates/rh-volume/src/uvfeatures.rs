@@ -1,0 +1,154 @@
+//! The student's UV-space lighting features (DESIGN §3): for a set of directional lights (an
+//! environment map's), per UV texel of each hand at the student resolution,
+//! - diffuse (3): `Σ_l V_l · max(0, n·ω_l) · E_l / Σ_l E_l`;
+//! - three Phong lobes p = 1, 16, 32 (3 × 3): `Σ_l V_l · max(0, r·ω_l)^p · E_l / Σ_l E_l`, `r` the
+//!   view direction (toward the camera) reflected about `n`;
+//!
+//! per RGB channel, `E_l` the light's irradiance, `ω_l` its direction (toward the light). `V_l` is
+//! 1 when a ray from the texel's surface point, offset along the normal, toward the light misses
+//! the meshes (rh-core's triangle BVH), and 0 for lights below the surface's horizon
+//! (`n·ω ≤ 0`, no ray traced).
+//!
+//! Output `[12][res][hands·res]`, channels `[diffuse RGB | p1 RGB | p16 RGB | p32 RGB]`, hand h
+//! in columns `h·res ..`; texel `(x, y)` has UV centre `((x + ½)/res, (y + ½)/res)` (v down).
+//! Texels no chart covers (within half a texel) are zero. Visibility depends only on the pose and
+//! the light directions, so it is computed separately ([`StudentUv::visibility`]) and can be
+//! reused across cameras.
+
+use glam::{Vec2, Vec3};
+use rayon::prelude::*;
+use rh_core::bvh::TriangleBvh;
+use rh_core::{Ray, TriMesh};
+use rh_light::DirectionalLight;
+
+use crate::uvmap::UvLocator;
+use crate::{Result, VolumeError};
+
+/// Feature channels: diffuse 3 + 3 Phong lobes × 3.
+pub const STUDENT_CHANNELS: usize = 12;
+/// The Phong exponents.
+pub const PHONG_EXPONENTS: [i32; 3] = [1, 16, 32];
+/// Default offset of visibility ray origins along the normal (metres).
+pub const DEFAULT_OFFSET: f32 = 5e-4;
+
+/// Texel surface points of a posed scene and a BVH of its meshes.
+pub struct StudentUv {
+    pub res: usize,
+    pub hands: usize,
+    /// Per texel (`(h·res + y)·res + x`): surface point and unit normal, if covered.
+    pub points: Vec<Option<(Vec3, Vec3)>>,
+    offset: f32,
+    bvh: TriangleBvh,
+}
+
+/// Per (texel, light) visibility bits, texel-major.
+pub struct Visibility {
+    pub lights: usize,
+    words: usize,
+    bits: Vec<u64>,
+}
+
+impl Visibility {
+    pub fn get(&self, texel: usize, light: usize) -> bool {
+        self.bits[texel * self.words + light / 64] >> (light % 64) & 1 == 1
+    }
+}
+
+impl StudentUv {
+    /// Locates every texel centre of every hand's atlas at `res × res` and builds the BVH.
+    pub fn new(meshes: &[&TriMesh], res: usize, offset: f32) -> Result<StudentUv> {
+        if res == 0 || meshes.is_empty() {
+            return Err(VolumeError::invalid("student UV", "needs res ≥ 1 and at least one mesh"));
+        }
+        let mut points = Vec::with_capacity(meshes.len() * res * res);
+        let mut all = TriMesh::default();
+        for (h, m) in meshes.iter().enumerate() {
+            let loc = UvLocator::new(m).map_err(|e| VolumeError::invalid(format!("meshes[{h}]"), e.to_string()))?;
+            points.par_extend((0..res * res).into_par_iter().map(|t| {
+                let uv = Vec2::new(((t % res) as f32 + 0.5) / res as f32, ((t / res) as f32 + 0.5) / res as f32);
+                loc.locate(m, uv, 0.5 / res as f32).map(|sp| (sp.position, sp.normal))
+            }));
+            all.append(m);
+        }
+        Ok(StudentUv { res, hands: meshes.len(), points, offset, bvh: TriangleBvh::new(&all) })
+    }
+
+    /// Visibility of every light direction (unit, toward the light) from every texel.
+    pub fn visibility(&self, directions: &[Vec3]) -> Visibility {
+        let words = directions.len().div_ceil(64).max(1);
+        let per_texel: Vec<Vec<u64>> = self
+            .points
+            .par_iter()
+            .with_min_len(8)
+            .map(|pt| {
+                let mut w = vec![0u64; words];
+                if let Some((p, n)) = pt {
+                    let origin = *p + *n * self.offset;
+                    for (l, d) in directions.iter().enumerate() {
+                        if n.dot(*d) > 0.0 && !self.bvh.occluded(&Ray::new(origin, *d), 0.0, f32::INFINITY) {
+                            w[l / 64] |= 1 << (l % 64);
+                        }
+                    }
+                }
+                w
+            })
+            .collect();
+        Visibility { lights: directions.len(), words, bits: per_texel.concat() }
+    }
+
+    /// Features `[12][res][hands·res]` for a camera centred at `camera_origin`.
+    pub fn features(&self, camera_origin: Vec3, lights: &[DirectionalLight], vis: &Visibility) -> Result<Vec<f32>> {
+        if vis.lights != lights.len() || vis.bits.len() != self.points.len() * vis.words {
+            return Err(VolumeError::mismatch("visibility was computed for another light set or scene"));
+        }
+        let total: Vec3 = lights.iter().map(|l| l.irradiance).sum();
+        let inv = Vec3::select(total.cmpgt(Vec3::ZERO), total.recip(), Vec3::ZERO);
+        let per_texel: Vec<[Vec3; 4]> = self
+            .points
+            .par_iter()
+            .enumerate()
+            .with_min_len(8)
+            .map(|(t, pt)| {
+                let mut acc = [Vec3::ZERO; 4];
+                let Some((p, n)) = pt else { return acc };
+                let v = (camera_origin - *p).normalize_or(*n);
+                let r = 2.0 * n.dot(v) * *n - v;
+                for (l, light) in lights.iter().enumerate() {
+                    if !vis.get(t, l) {
+                        continue;
+                    }
+                    let w = light.direction;
+                    acc[0] += n.dot(w).max(0.0) * light.irradiance;
+                    let rw = r.dot(w).max(0.0);
+                    if rw > 0.0 {
+                        let r16 = rw.powi(16);
+                        acc[1] += rw * light.irradiance;
+                        acc[2] += r16 * light.irradiance;
+                        acc[3] += r16 * r16 * light.irradiance;
+                    }
+                }
+                acc.map(|a| a * inv)
+            })
+            .collect();
+        let (res, width) = (self.res, self.hands * self.res);
+        let plane = res * width;
+        let mut out = vec![0.0f32; STUDENT_CHANNELS * plane];
+        for (t, acc) in per_texel.iter().enumerate() {
+            let (h, y, x) = (t / (res * res), (t / res) % res, t % res);
+            let pix = y * width + h * res + x;
+            for (g, a) in acc.iter().enumerate() {
+                for c in 0..3 {
+                    out[(g * 3 + c) * plane + pix] = a[c];
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Visibility and features in one call.
+    pub fn features_traced(&self, camera_origin: Vec3, lights: &[DirectionalLight]) -> Result<Vec<f32>> {
+        let dirs: Vec<Vec3> = lights.iter().map(|l| l.direction).collect();
+        let vis = self.visibility(&dirs);
+        self.features(camera_origin, lights, &vis)
+    }
+}

@@ -1,0 +1,68 @@
+//! Deep shadow maps against ray-traced shadows of the mesh (rh_core::bvh) at surface voxels.
+
+mod common;
+
+use glam::Vec3;
+use rh_core::bvh::TriangleBvh;
+use rh_core::{Ray, TriMesh};
+use rh_light::{DirectionalLight, Light, PointLight};
+use rh_volume::march::Marcher;
+use rh_volume::sdf::SurfaceDistance;
+use rh_volume::{DeepShadow, GridConfig, Preset, PrimitiveGrid};
+
+/// Transmittance above which a voxel counts as lit.
+const THRESHOLD: f32 = 0.5;
+
+/// Share of surface voxels (|d| ≤ ramp/2) whose deep-shadow class (T > THRESHOLD) matches a shadow ray
+/// from the closest surface point (offset 1 mm along its normal). Surface voxels: signed distance
+/// in [−ramp/4, ramp/2], i.e. in front of where the volume turns opaque (A ≈ ½ at normal
+/// incidence), since voxels deeper in the shell are partly shadowed by the shell itself.
+fn agreement(grid: &PrimitiveGrid, meshes: &[&TriMesh], light: &Light, resolution: usize) -> (f64, usize) {
+    let shadow = DeepShadow::compute(&Marcher::new(grid), light, resolution).unwrap();
+    let mut all = TriMesh::default();
+    for m in meshes {
+        all.append(m);
+    }
+    let bvh = TriangleBvh::new(&all);
+    let sdf = SurfaceDistance::new(meshes, 0.01);
+    let s3 = grid.s().pow(3);
+    let (mut agree, mut total) = (0usize, 0usize);
+    for k in 0..grid.len() {
+        for l in 0..s3 {
+            let d = grid.voxel_sdf[k * s3 + l];
+            if !(d >= -0.25 * grid.ramp && d <= 0.5 * grid.ramp) {
+                continue;
+            }
+            let c = sdf.query(grid.voxel_position(k, l)).unwrap();
+            let inc = light.incident(c.point);
+            let origin = c.point + c.normal * 1e-3;
+            let traced = c.normal.dot(inc.dir) > 0.0 && !bvh.occluded(&Ray::new(origin, inc.dir), 1e-5, inc.distance);
+            let deep = shadow.at(grid, k, l) > THRESHOLD;
+            total += 1;
+            agree += (traced == deep) as usize;
+        }
+    }
+    (agree as f64 / total as f64, total)
+}
+
+#[test]
+fn deep_shadows_agree_with_ray_traced_shadows() {
+    // A small sphere above a larger one: self-shadowing plus a cast shadow on the big sphere.
+    let meshes =
+        [TriMesh::uv_sphere(Vec3::ZERO, 0.04, 32, 64), TriMesh::uv_sphere(Vec3::new(0.01, 0.07, 0.0), 0.022, 32, 64)];
+    let refs: Vec<_> = meshes.iter().collect();
+    let cpu = Preset::cpu();
+    let grid = PrimitiveGrid::build(&refs, cpu.w, cpu.s, &GridConfig::default()).unwrap();
+    let lights = [
+        Light::Point(PointLight::new(Vec3::new(0.02, 0.4, 0.05), Vec3::ONE).unwrap()),
+        Light::Directional(DirectionalLight::new(Vec3::new(0.4, 1.0, -0.3), Vec3::ONE).unwrap()),
+    ];
+    for light in &lights {
+        // Twice the preset's image resolution: the spheres' pole boxes are a few mm wide, and a
+        // voxel that no ray reaches counts as shadowed.
+        let (share, n) = agreement(&grid, &refs, light, 2 * cpu.image);
+        eprintln!("{light:?}: {:.2}% of {n} surface voxels agree", 100.0 * share);
+        assert!(n > 1000);
+        assert!(share >= 0.95, "{light:?}: only {:.1}% agree", 100.0 * share);
+    }
+}

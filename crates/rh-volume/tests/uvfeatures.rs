@@ -1,0 +1,73 @@
+//! Student UV features against their definition: an unoccluded sphere's lobes in closed form and
+//! visibility against brute-force ray casting.
+
+mod common;
+
+use common::{Lcg, two_spheres};
+use glam::Vec3;
+use rh_core::bvh::intersect_brute_force;
+use rh_core::{Ray, TriMesh};
+use rh_light::DirectionalLight;
+use rh_volume::uvfeatures::{DEFAULT_OFFSET, STUDENT_CHANNELS, StudentUv};
+
+#[test]
+fn single_light_on_a_sphere_gives_the_closed_form_lobes() {
+    let m = TriMesh::uv_sphere(Vec3::ZERO, 0.05, 48, 96);
+    let res = 8;
+    let uv = StudentUv::new(&[&m], res, DEFAULT_OFFSET).unwrap();
+    let cam = Vec3::new(0.1, 0.3, 0.5);
+    let light = DirectionalLight::new(Vec3::new(0.2, 1.0, 0.4), Vec3::new(2.0, 1.0, 0.5)).unwrap();
+    let f = uv.features_traced(cam, &[light]).unwrap();
+    assert_eq!(f.len(), STUDENT_CHANNELS * res * res);
+    let plane = res * res;
+    let mut lit = 0;
+    for t in 0..plane {
+        let (p, n) = uv.points[t].unwrap();
+        let v = (cam - p).normalize();
+        let r = 2.0 * n.dot(v) * n - v;
+        let nl = n.dot(light.direction).max(0.0);
+        let rl = if nl > 0.0 { r.dot(light.direction).max(0.0) } else { 0.0 };
+        let want = [nl, rl, rl.powi(16), rl.powi(32)];
+        for (g, w) in want.iter().enumerate() {
+            for c in 0..3 {
+                // Normalised by Σ E per channel: a single light gives the lobe itself.
+                let got = f[(g * 3 + c) * plane + t];
+                assert!((got - w).abs() < 1e-4, "texel {t} lobe {g}: {got} vs {w}");
+            }
+        }
+        lit += (nl > 0.0) as usize;
+    }
+    assert!(lit > 10 && lit < plane - 10);
+}
+
+#[test]
+fn visibility_matches_brute_force_ray_casting() {
+    let meshes = two_spheres();
+    let refs: Vec<_> = meshes.iter().collect();
+    let uv = StudentUv::new(&refs, 8, DEFAULT_OFFSET).unwrap();
+    let mut rng = Lcg(5);
+    let dirs: Vec<Vec3> =
+        (0..70).map(|_| Vec3::new(rng.next() - 0.5, rng.next() - 0.5, rng.next() - 0.5).normalize()).collect();
+    let vis = uv.visibility(&dirs);
+    let mut all = TriMesh::default();
+    for m in &meshes {
+        all.append(m);
+    }
+    let (mut occluded_by_other, mut checked) = (0, 0);
+    for (t, pt) in uv.points.iter().enumerate() {
+        let Some((p, n)) = pt else { continue };
+        for (l, d) in dirs.iter().enumerate() {
+            let want = n.dot(*d) > 0.0
+                && intersect_brute_force(&all, &Ray::new(*p + *n * DEFAULT_OFFSET, *d), 0.0, f32::INFINITY).is_none();
+            assert_eq!(vis.get(t, l), want, "texel {t}, light {l}");
+            occluded_by_other += (n.dot(*d) > 0.0 && !want) as usize;
+            checked += 1;
+        }
+    }
+    assert!(checked > 5000 && occluded_by_other > 20, "{occluded_by_other} inter-object shadows in {checked}");
+    // Features: a light no texel sees contributes nothing; visibility-weighted sums stay in [0, 1].
+    let lights: Vec<DirectionalLight> = dirs.iter().map(|d| DirectionalLight::new(*d, Vec3::ONE).unwrap()).collect();
+    let f = uv.features(Vec3::new(0.0, 0.2, 0.6), &lights, &vis).unwrap();
+    assert!(f.iter().all(|v| (0.0..=1.0 + 1e-5).contains(v)));
+    assert!(uv.features(Vec3::ZERO, &lights[1..], &vis).is_err());
+}
