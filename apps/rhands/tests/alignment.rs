@@ -2,8 +2,8 @@
 //! (each voxel takes the albedo at its closest-surface UV) and rendered through the render plan
 //! must match the light stage's unlit albedo render of the same posed meshes and camera: PSNR ≥
 //! 30 dB inside the stage's mask (linear albedo, data range 1) and IoU ≥ 0.97 between the plan's
-//! alpha and the stage's mask (both thresholded at ½), for right, left and two-hand scenes in
-//! several poses (paper preset; the cpu preset is checked with a looser IoU, see below). Both
+//! alpha and the stage's mask (both thresholded at ½, pixels counted), for right, left and
+//! two-hand scenes in several poses, at the paper and the cpu presets. Both
 //! renderers point-sample pixel centres (stage at 1 sample per pixel), so the comparison is of
 //! geometry, not of anti-aliasing. The pairs are written as PNGs under
 //! `target/tmp/alignment/` (stage | volume side by side) for a look.
@@ -106,10 +106,10 @@ fn volume_render_aligns_with_the_light_stage() {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("alignment");
     std::fs::create_dir_all(&dir).unwrap();
     let mut failures = Vec::new();
-    // The paper preset (w = 64) must meet the bounds; the cpu preset (w = 16, boxes about
-    // 2 cm wide, voxels 1.5–3 mm) cannot place silhouettes to the ~0.3 mm an IoU of 0.97 on
-    // fingers needs, so it is held to the PSNR bound and a looser IoU (measured 0.95–0.96).
-    for (preset, min_iou) in [(Preset::paper(), 0.97), (Preset::cpu(), 0.94)] {
+    // Both presets are held to the bounds. Measured with the sampled signed-distance field
+    // (GridConfig::interpolate_sdf): cpu IoU 0.978–0.998, PSNR 33.2–40.7 dB; paper IoU ≥ 0.998,
+    // PSNR ≥ 50 dB.
+    for (preset, min_iou) in [(Preset::paper(), 0.97), (Preset::cpu(), 0.97)] {
         for (name, sc) in &cases {
             let meshes: Vec<&TriMesh> = sc.objects.iter().map(|o| &o.mesh).collect();
             let grid = PrimitiveGrid::build(&meshes, preset.w, preset.s, &GridConfig::default()).unwrap();
@@ -138,9 +138,12 @@ fn volume_render_aligns_with_the_light_stage() {
 }
 
 /// Deep shadows at the cpu preset (deep-shadow rays at the preset's image resolution) against
-/// the light stage's own shadow rays (its BVH and ray offset) from the closest surface point of
-/// each surface voxel (signed distance in [−ramp/4, ramp/2]): share of agreeing lit/shadowed
-/// classes (T > ½), for a point and a directional light, one hand and two hands (bound below).
+/// the light stage's own shadow rays (its BVH, started `ray_eps` off the closest surface point of
+/// each surface voxel along that point's interpolated normal, and lit only where that normal faces
+/// the light): share of agreeing lit/shadowed classes (deep shadow lit when T > ½), for a point and
+/// a directional light, one hand and two hands (bound below). Surface voxels: shifted signed
+/// distance `d + offset` (`offset` the field's surface offset, so 0 is where the opacity field
+/// starts) in [−¼, ½] median normal voxel spacings.
 #[test]
 fn deep_shadows_agree_with_the_stage_shadow_rays_on_hands() {
     use rh_core::Ray;
@@ -149,11 +152,13 @@ fn deep_shadows_agree_with_the_stage_shadow_rays_on_hands() {
     use rh_volume::sdf::SurfaceDistance;
 
     let p = Preset::cpu();
-    // Measured at the cpu preset: one hand 88.9 % (point) / 86.9 % (directional), two hands
-    // 81.7 % / 82.8 %; at the paper preset 95.5 % / 93.8 % and 90.7 % / 91.3 %. The 95 %
-    // is met on the sphere scene of rh-volume's own test; on hands this guards against
-    // regressions until the voxel resolution (cpu boxes ≈ 2 cm, voxels 2–3 mm) is improved.
-    const MIN_AGREE: f64 = 0.78;
+    // Measured at the cpu preset: one hand 91.9 % (point) / 90.3 % (directional), two hands
+    // 84.7 % / 86.1 %; at the paper preset (512² shadow rays) 95.9 % / 94.4 % and 89.6 % / 90.1 %.
+    // The 95 % is met on the sphere scene of rh-volume's own test; on hands the misses are
+    // voxels near the terminator (|n·l| ≲ 0.5, where the light's rays graze the finger through
+    // less than a voxel of the field) and the trilinear footprint of the splat reaching past the
+    // terminator; this guards against regressions.
+    const MIN_AGREE: f64 = 0.83;
     let scenes = [
         (
             "right_fist",
@@ -182,6 +187,10 @@ fn deep_shadows_agree_with_the_stage_shadow_rays_on_hands() {
         let geom = sc.geometry().unwrap();
         let sdf = SurfaceDistance::new(&meshes, 0.01);
         let marcher = Marcher::new(&grid);
+        // The median normal voxel spacing (the grid's step is half of it by default).
+        let spacing = grid.step / GridConfig::default().step_voxels;
+        // Where the opacity field starts: the shifted distance d + offset is 0 there.
+        let offset = GridConfig::default().surface_offset_voxels * spacing;
         for light in &lights {
             let shadow = DeepShadow::compute(&marcher, light, p.image).unwrap();
             let s3 = p.s.pow(3);
@@ -189,7 +198,7 @@ fn deep_shadows_agree_with_the_stage_shadow_rays_on_hands() {
             for k in 0..grid.len() {
                 for l in 0..s3 {
                     let d = grid.voxel_sdf[k * s3 + l];
-                    if !(d >= -0.25 * grid.ramp && d <= 0.5 * grid.ramp) {
+                    if !(d + offset >= -0.25 * spacing && d + offset <= 0.5 * spacing) {
                         continue;
                     }
                     let c = sdf.query(grid.voxel_position(k, l)).unwrap();

@@ -20,12 +20,22 @@
 //!   the trilinear index `(y + 1)/2·(S − 1)`); from the signed distance `d` of its centre to the
 //!   meshes (all hands, positive outside), `α = density · occ(d + offset)`, `occ` = 1 on
 //!   `[−shell, −ramp]`, smoothstep ramps of width `ramp` on either side, 0 outside
-//!   `(−shell − ramp, 0)`: the field starts at the surface (offset 0 by default), so rays grazing a
-//!   silhouette do not fatten it. `shell`, `ramp`, the offset, the marching step and
+//!   `(−shell − ramp, 0)`. `shell`, `ramp`, the offset, the marching step and
 //!   `density = saturation / shell` (per metre) are global, from the median normal voxel spacing,
 //!   so overlapping boxes describe one consistent field. Where boxes overlap, a voxel's α is
 //!   divided by the summed alpha fade of the boxes containing it (when above 1), so the summed
 //!   density of MVP's marcher stays `density · occ` instead of growing with the overlap count.
+//! - **sampling** ([`GridConfig::interpolate_sdf`], default on): a sample's density is
+//!   `density · ñ · occ(d̃)` with `d̃`, `ñ` the trilinear interpolations of the voxels' shifted
+//!   signed distance and overlap normalisation, instead of the trilinear interpolation of the
+//!   voxels' α. A signed distance interpolates almost exactly across a voxel (it is nearly linear),
+//!   a thin opacity profile does not: at the cpu preset (voxels 2.5 mm along the normal, 3–4 mm
+//!   along the surface) interpolated α spread opacity about a voxel outward and fattened every
+//!   silhouette by about a pixel at 128² (IoU with the stage's mask 0.946–0.970), while sampling
+//!   `occ(d̃)` keeps the profile as sharp as `ramp` asks (0.5 voxel by default, with
+//!   `saturation` 30 so a grazing ray saturates within it): IoU ≥ 0.977. The frozen field is
+//!   still a fixed function of the voxels, so the render plan stays linear in the colours.
+//!   `opacity` holds `density · occ(d + offset)` at the voxel centres either way.
 //!
 //! Each voxel also keeps the closest surface point's hand and UV (used to bake textures) and its
 //! signed distance (NaN where no surface lies within the query radius).
@@ -58,12 +68,13 @@ pub struct GridConfig {
     pub max_aspect: f32,
     /// Depth of the opaque shell inside the surface, in median normal voxel spacings (2).
     pub shell_voxels: f32,
-    /// Width of the smooth ramps, in median normal voxel spacings (1).
+    /// Width of the smooth ramps, in median normal voxel spacings (0.5).
     pub ramp_voxels: f32,
-    /// The field starts this far inside the surface, in median normal voxel spacings (0):
-    /// trilinear interpolation spreads opacity outward by up to one voxel, which this offsets.
+    /// The field starts this far inside the surface, in median normal voxel spacings (−0.15,
+    /// i.e. slightly outside: with a sharp field a ray grazing the silhouette must cross a little
+    /// opacity to reach A = ½ where the mesh's silhouette is).
     pub surface_offset_voxels: f32,
-    /// Opacity reaches 1 after `shell / saturation` at normal incidence (3).
+    /// Opacity reaches 1 after `shell / saturation` at normal incidence (30).
     pub saturation: f32,
     /// Marching step in median normal voxel spacings (0.5).
     pub step_voxels: f32,
@@ -71,6 +82,9 @@ pub struct GridConfig {
     pub snap_texels: f32,
     /// Grow boxes until every mesh vertex and triangle centroid is covered ([`crate::coverage`]).
     pub cover_surface: bool,
+    /// Sample opacity as `occ` of the trilinearly interpolated signed distance (true) instead of
+    /// trilinearly interpolating the per-voxel opacity (false). See the module docs.
+    pub interpolate_sdf: bool,
 }
 
 impl Default for GridConfig {
@@ -83,12 +97,13 @@ impl Default for GridConfig {
             max_half_size: 0.05,
             max_aspect: 2.0,
             shell_voxels: 2.0,
-            ramp_voxels: 1.0,
-            surface_offset_voxels: 0.0,
-            saturation: 3.0,
+            ramp_voxels: 0.5,
+            surface_offset_voxels: -0.15,
+            saturation: 30.0,
             step_voxels: 0.5,
             snap_texels: 0.5,
             cover_surface: true,
+            interpolate_sdf: true,
         }
     }
 }
@@ -130,8 +145,14 @@ impl Primitive {
     }
 }
 
-/// Per primitive: opacity, signed distance, hand and UV of its voxels.
-type VoxelColumns = (Vec<f32>, Vec<f32>, Vec<u16>, Vec<Vec2>);
+/// Per primitive: opacity, signed distance, hand and UV of its voxels, and the sampled field.
+type VoxelColumns = (Vec<f32>, Vec<f32>, Vec<u16>, Vec<Vec2>, Vec<f32>);
+
+/// The opacity profile `occ(d)` (before × density) at shifted signed distance `d`: 1 on
+/// `[−shell, −ramp]`, smoothstep ramps of width `ramp` on either side, 0 outside `(−shell − ramp, 0)`.
+pub fn occupancy(d: f32, shell: f32, ramp: f32) -> f32 {
+    smooth01(-d / ramp) * smooth01((d + shell + ramp) / ramp)
+}
 
 /// Smoothstep of `x` clamped to [0, 1].
 fn smooth01(x: f32) -> f32 {
@@ -161,6 +182,12 @@ pub struct PrimitiveGrid {
     pub shell: f32,
     pub ramp: f32,
     pub density: f32,
+    /// With [`GridConfig::interpolate_sdf`], per voxel (same order as `opacity`): the signed
+    /// distance shifted by the surface offset and clamped to ± the query radius (its sign from a
+    /// wider query where `voxel_sdf` is NaN), and the overlap normalisation `1 / max(Σ fade, 1)`;
+    /// both empty otherwise.
+    pub(crate) field: Vec<f32>,
+    pub(crate) norm: Vec<f32>,
 }
 
 impl PrimitiveGrid {
@@ -228,12 +255,19 @@ impl PrimitiveGrid {
         let density = config.saturation / shell;
         let radius = shell + ramp + offset + 2.0 * sp;
         let sdf = SurfaceDistance::new(meshes, radius);
+        // Voxels farther than `radius` from every surface only need the sign of their distance.
+        let wide = config.interpolate_sdf.then(|| SurfaceDistance::new(meshes, 8.0 * radius));
         let s3 = s * s * s;
         let per_prim: Vec<VoxelColumns> = primitives
             .par_iter()
             .map(|p| {
-                let (mut a, mut d, mut hs, mut uvs) =
-                    (Vec::with_capacity(s3), Vec::with_capacity(s3), Vec::with_capacity(s3), Vec::with_capacity(s3));
+                let (mut a, mut d, mut hs, mut uvs, mut f) = (
+                    Vec::with_capacity(s3),
+                    Vec::with_capacity(s3),
+                    Vec::with_capacity(s3),
+                    Vec::with_capacity(s3),
+                    Vec::new(),
+                );
                 for l in 0..s3 {
                     let y = voxel_local(l, s);
                     let x = p.world(y);
@@ -241,21 +275,27 @@ impl PrimitiveGrid {
                         Some(c) => {
                             let dist = c.distance;
                             let dd = dist + offset;
-                            let occ = smooth01(-dd / ramp) * smooth01((dd + shell + ramp) / ramp);
-                            a.push(density * occ);
+                            a.push(density * occupancy(dd, shell, ramp));
+                            if wide.is_some() {
+                                f.push(dd.clamp(-radius, radius));
+                            }
                             d.push(dist);
                             hs.push(c.mesh);
                             uvs.push(c.uv);
                         }
                         None => {
                             a.push(0.0);
+                            if let Some(wide) = &wide {
+                                let inside = wide.query(x).is_some_and(|c| c.distance < 0.0);
+                                f.push(if inside { -radius } else { radius });
+                            }
                             d.push(f32::NAN);
                             hs.push(p.hand);
                             uvs.push(p.uv + p.uv_per_metre * Vec2::new(y.x * p.half_size.x, y.y * p.half_size.y));
                         }
                     }
                 }
-                (a, d, hs, uvs)
+                (a, d, hs, uvs, f)
             })
             .collect();
         let mut grid = PrimitiveGrid {
@@ -270,12 +310,15 @@ impl PrimitiveGrid {
             shell,
             ramp,
             density,
+            field: Vec::new(),
+            norm: Vec::new(),
         };
-        for (a, d, h, u) in per_prim {
+        for (a, d, h, u, f) in per_prim {
             grid.opacity.extend(a);
             grid.voxel_sdf.extend(d);
             grid.voxel_hand.extend(h);
             grid.voxel_uv.extend(u);
+            grid.field.extend(f);
         }
         grid.normalise_overlap();
         Ok(grid)
@@ -291,7 +334,10 @@ impl PrimitiveGrid {
         let scale: Vec<f32> = (0..self.opacity.len())
             .into_par_iter()
             .map(|i| {
-                if self.opacity[i] == 0.0 {
+                // With the interpolated field, a voxel whose own α is 0 can still weigh in a
+                // sample next to the shell: normalise every voxel within the query radius.
+                let far = self.field.is_empty() || self.voxel_sdf[i].is_nan();
+                if self.opacity[i] == 0.0 && far {
                     return 1.0;
                 }
                 let x = self.voxel_position(i / s3, i % s3);
@@ -305,9 +351,27 @@ impl PrimitiveGrid {
                 1.0 / coverage.max(1.0)
             })
             .collect();
-        for (a, s) in self.opacity.iter_mut().zip(scale) {
+        for (a, s) in self.opacity.iter_mut().zip(&scale) {
             *a *= s;
         }
+        if !self.field.is_empty() {
+            self.norm = scale;
+        }
+    }
+
+    /// Density (1/m, before the alpha fade) of primitive `k` at trilinear `corners` / `weights`.
+    #[inline]
+    pub fn sample_density(&self, k: usize, corners: &[u32; 8], weights: &[f32; 8]) -> f32 {
+        let base = k * self.s().pow(3);
+        if self.field.is_empty() {
+            return corners.iter().zip(weights).map(|(&c, w)| self.opacity[base + c as usize] * w).sum();
+        }
+        let (mut d, mut n) = (0.0, 0.0);
+        for (&c, w) in corners.iter().zip(weights) {
+            d += w * self.field[base + c as usize];
+            n += w * self.norm[base + c as usize];
+        }
+        self.density * n * occupancy(d, self.shell, self.ramp)
     }
 
     /// Voxels per side.
@@ -371,7 +435,10 @@ mod tests {
         for k in 0..g.len() {
             for l in 0..s3 {
                 let x = g.voxel_position(k, l);
-                let d = x.length() - 0.05;
+                // The field's shifted distance d + offset (offset in metres, negative by default).
+                let cfg = GridConfig::default();
+                let offset = cfg.surface_offset_voxels * g.step / cfg.step_voxels;
+                let d = x.length() - 0.05 + offset;
                 if d > 2e-4 {
                     assert_eq!(g.opacity[k * s3 + l], 0.0, "voxel at d = {d}");
                 }
@@ -382,7 +449,7 @@ mod tests {
                     opaque += 1;
                 }
                 if !g.voxel_sdf[k * s3 + l].is_nan() {
-                    assert!((g.voxel_sdf[k * s3 + l] - d).abs() < 5e-4);
+                    assert!((g.voxel_sdf[k * s3 + l] + offset - d).abs() < 5e-4);
                 }
             }
         }

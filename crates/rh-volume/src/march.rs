@@ -95,8 +95,7 @@ pub fn sample_primitive(grid: &PrimitiveGrid, k: u32, o: Vec3, d: Vec3, t: f32) 
     }
     let s = grid.s();
     let (corners, weights) = trilinear(y, s);
-    let base = k as usize * s * s * s;
-    let occ: f32 = corners.iter().zip(weights).map(|(&c, w)| grid.opacity[base + c as usize] * w).sum();
+    let occ = grid.sample_density(k as usize, &corners, &weights);
     Some(PrimSample { k, corners, weights, alpha: occ * fade(y) })
 }
 
@@ -134,7 +133,21 @@ impl<'g> Marcher<'g> {
 
     /// Marches `ray` over `[t_min, t_max]`, calling `visit` at every sample inside a box; returns
     /// the final accumulated opacity A.
-    pub fn march(&self, ray: &Ray, t_min: f32, t_max: f32, scratch: &mut Scratch, mut visit: impl FnMut(&Step)) -> f32 {
+    pub fn march(&self, ray: &Ray, t_min: f32, t_max: f32, scratch: &mut Scratch, visit: impl FnMut(&Step)) -> f32 {
+        self.march_to(ray, t_min, t_max, TERMINATE, scratch, visit)
+    }
+
+    /// [`Marcher::march`] stopping once A reaches `terminate` (never when above 1: every sample
+    /// inside a box is visited, the saturated ones with `a_before = 1`).
+    pub fn march_to(
+        &self,
+        ray: &Ray,
+        t_min: f32,
+        t_max: f32,
+        terminate: f32,
+        scratch: &mut Scratch,
+        mut visit: impl FnMut(&Step),
+    ) -> f32 {
         let grid = self.grid;
         let dt = grid.step;
         let Scratch { segments, active, samples } = scratch;
@@ -185,7 +198,7 @@ impl<'g> Marcher<'g> {
                 let next_acc = (acc + alpha * dt).min(1.0);
                 visit(&Step { samples, alpha, a_before: acc, contrib: next_acc - acc });
                 acc = next_acc;
-                if acc >= TERMINATE {
+                if acc >= terminate {
                     break;
                 }
             }

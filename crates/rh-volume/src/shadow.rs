@@ -9,8 +9,13 @@
 //! scene rotates the rays with it and the features are exactly equivariant. Every lattice sample of a ray splats,
 //! into the 8 trilinear corner voxels of each primitive containing it, the transmittance reaching
 //! the sample `1 − A` (A accumulated before it) times the trilinear weight, and the weight alone;
-//! `T = Σ w (1 − A) / (Σ w + ε)`, ε = 10⁻⁴. Voxels no ray reaches (behind saturated samples, or
-//! never sampled) get T = 0: unreached counts as shadowed. No gradients.
+//! `T = Σ w (1 − A) / (Σ w + ε)`, ε = 10⁻⁴. Rays are **not** terminated early: samples behind
+//! the saturation point splat `1 − A = 0` with their full weight. (With early termination, as the
+//! camera rays use, a voxel on the far side of a finger only received splats from the rays that
+//! missed the finger, i.e. an average over the lit rays alone: light leaked onto back faces and
+//! into creases. On the hand scenes of `apps/rhands/tests/alignment.rs` this alone raised the
+//! lit/shadowed agreement from 82–89 % to 87–92 % at the cpu preset.) Voxels no ray sample
+//! reaches (outside every ray) get T = 0: unreached counts as shadowed. No gradients.
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -91,7 +96,9 @@ impl DeepShadow {
                 let mut scratch = Scratch::default();
                 for i in start..(start + chunk).min(count) {
                     let ray = rays(i);
-                    marcher.march(&ray, 0.0, f32::INFINITY, &mut scratch, |st| {
+                    // No early termination: samples behind saturation splat (1 − A) = 0 with their
+                    // weights, so a voxel partly behind the hand is not averaged over lit rays only.
+                    marcher.march_to(&ray, 0.0, f32::INFINITY, f32::INFINITY, &mut scratch, |st| {
                         let lit = 1.0 - st.a_before;
                         for ps in st.samples {
                             let base = ps.k as usize * s3;

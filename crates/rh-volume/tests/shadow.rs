@@ -13,10 +13,11 @@ use rh_volume::{DeepShadow, GridConfig, Preset, PrimitiveGrid};
 /// Transmittance above which a voxel counts as lit.
 const THRESHOLD: f32 = 0.5;
 
-/// Share of surface voxels (|d| ≤ ramp/2) whose deep-shadow class (T > THRESHOLD) matches a shadow ray
-/// from the closest surface point (offset 1 mm along its normal). Surface voxels: signed distance
-/// in [−ramp/4, ramp/2], i.e. in front of where the volume turns opaque (A ≈ ½ at normal
-/// incidence), since voxels deeper in the shell are partly shadowed by the shell itself.
+/// Share of surface voxels whose deep-shadow class (T > THRESHOLD) matches a shadow ray from the
+/// closest surface point (offset 1 mm along its normal; lit only where that normal faces the
+/// light). Surface voxels: shifted signed distance `d + offset` (0 where the opacity field starts)
+/// in [−¼, ½] median normal voxel spacings, i.e. around where the volume turns opaque, since voxels
+/// deeper in the shell are partly shadowed by the shell itself.
 fn agreement(grid: &PrimitiveGrid, meshes: &[&TriMesh], light: &Light, resolution: usize) -> (f64, usize) {
     let shadow = DeepShadow::compute(&Marcher::new(grid), light, resolution).unwrap();
     let mut all = TriMesh::default();
@@ -26,11 +27,15 @@ fn agreement(grid: &PrimitiveGrid, meshes: &[&TriMesh], light: &Light, resolutio
     let bvh = TriangleBvh::new(&all);
     let sdf = SurfaceDistance::new(meshes, 0.01);
     let s3 = grid.s().pow(3);
+    // The median normal voxel spacing (the grid's step is half of it by default).
+    let spacing = grid.step / GridConfig::default().step_voxels;
+    // Where the opacity field starts: the shifted distance d + offset is 0 there.
+    let offset = GridConfig::default().surface_offset_voxels * spacing;
     let (mut agree, mut total) = (0usize, 0usize);
     for k in 0..grid.len() {
         for l in 0..s3 {
             let d = grid.voxel_sdf[k * s3 + l];
-            if !(d >= -0.25 * grid.ramp && d <= 0.5 * grid.ramp) {
+            if !(d + offset >= -0.25 * spacing && d + offset <= 0.5 * spacing) {
                 continue;
             }
             let c = sdf.query(grid.voxel_position(k, l)).unwrap();
