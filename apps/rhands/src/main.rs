@@ -36,6 +36,10 @@ enum Command {
     Stage(cmd::stage::Args),
     /// Benchmarks: timing tables with the machine, preset and medians.
     Bench(cmd::bench::Args),
+    /// Train the OLAT teacher or the GGX baseline on a light-stage capture.
+    Train(cmd::train::Args),
+    /// Evaluate trained runs on held-out poses and lights (metrics.json, table.md, PNGs).
+    Eval(cmd::eval::Args),
 }
 
 fn main() -> ExitCode {
@@ -49,6 +53,8 @@ fn main() -> ExitCode {
         Command::Volume(a) => cmd::volume::run(a),
         Command::Stage(a) => cmd::stage::run(a),
         Command::Bench(a) => cmd::bench::run(a),
+        Command::Train(a) => cmd::train::run(a),
+        Command::Eval(a) => cmd::eval::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

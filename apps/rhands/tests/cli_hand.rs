@@ -40,8 +40,7 @@ fn pose_writes_meshes_with_one_topology_and_rejects_bad_theta() {
     assert!(counts.windows(2).all(|w| w[0] == w[1]) && counts[0].0 >= 5000, "{counts:?}");
     let glb = d.join("a.glb");
     let png = d.join("a.png");
-    let out =
-        rhands(&["pose", "--pose", "ok", "--out", glb.to_str().unwrap(), "--preview", png.to_str().unwrap()]);
+    let out = rhands(&["pose", "--pose", "ok", "--out", glb.to_str().unwrap(), "--preview", png.to_str().unwrap()]);
     assert!(out.status.success());
     assert_eq!(&std::fs::read(&glb).unwrap()[..4], b"glTF");
     assert!(rh_core::io::read_rgb(&png).is_ok());

@@ -16,8 +16,8 @@ pub mod geometry;
 pub mod image;
 pub mod io;
 pub mod mesh;
-pub mod rng;
 pub mod metrics;
+pub mod rng;
 pub mod tonemap;
 
 pub use bvh::{Hit, TriangleBvh};

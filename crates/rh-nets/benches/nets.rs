@@ -24,7 +24,11 @@ fn main() {
     let threads = tch::get_num_threads();
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
         .unwrap_or_default();
     println!("machine: {cpu}, torch threads {threads}; preset cpu (S = 8, slab 128², student UV 32²)");
     println!("| network | fp32 NCHW ms | bf16 channels-last ms | max rel. diff |");
@@ -37,7 +41,10 @@ fn main() {
     let xs = Tensor::randn([1, 12, 32, 32], (Kind::Float, Device::Cpu));
     tch::no_grad(|| {
         for (name, run) in [
-            ("teacher U-Net forward", Box::new(|x: &Tensor| teacher.forward_raw(x, &theta)) as Box<dyn Fn(&Tensor) -> Tensor>),
+            (
+                "teacher U-Net forward",
+                Box::new(|x: &Tensor| teacher.forward_raw(x, &theta)) as Box<dyn Fn(&Tensor) -> Tensor>,
+            ),
             ("student CNN forward", Box::new(|x: &Tensor| student.forward_raw(x, &theta))),
         ] {
             let x = if name.starts_with("teacher") { &xt } else { &xs };

@@ -34,8 +34,11 @@ impl TensorPlan {
         height: u32,
         device: Device,
     ) -> TensorPlan {
-        let pixel: Vec<i64> =
-            row_ptr.windows(2).enumerate().flat_map(|(p, w)| std::iter::repeat_n(p as i64, (w[1] - w[0]) as usize)).collect();
+        let pixel: Vec<i64> = row_ptr
+            .windows(2)
+            .enumerate()
+            .flat_map(|(p, w)| std::iter::repeat_n(p as i64, (w[1] - w[0]) as usize))
+            .collect();
         let voxel: Vec<i64> = voxel.iter().map(|&v| v as i64).collect();
         TensorPlan {
             pixel: Tensor::from_slice(&pixel).to_device(device),

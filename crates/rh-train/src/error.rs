@@ -16,6 +16,32 @@ pub enum TrainError {
     Checkpoint { path: PathBuf, what: String },
     #[error("{0}")]
     Torch(#[from] tch::TchError),
-    #[error("training diverged at step {step}: loss {loss}")]
-    Diverged { step: u64, loss: f64 },
+    /// A non-finite or exploding loss; nothing was saved for this step, so `last_good` (the newest
+    /// checkpoint, or "none") is intact.
+    #[error("training diverged at step {step}: loss {loss} ({why}); last good checkpoint: {last_good}")]
+    Diverged { step: u64, loss: f64, why: String, last_good: String },
+    /// A run's `config.toml` (or a config value) is malformed; `what` names the field.
+    #[error("{path}: {what}")]
+    Config { path: PathBuf, what: String },
+    /// An invalid argument or a capture the trainer cannot use (`field` names it).
+    #[error("invalid {field}: {what}")]
+    Invalid { field: String, what: String },
+    /// Reading the capture failed (the stage error names the file).
+    #[error(transparent)]
+    Stage(#[from] rh_stage::StageError),
+    /// Building primitives, plans, shadows or features failed.
+    #[error(transparent)]
+    Volume(#[from] rh_volume::VolumeError),
+    /// Image I/O or metrics failed (the core error names the file or field).
+    #[error(transparent)]
+    Core(#[from] rh_core::CoreError),
+}
+
+impl TrainError {
+    pub fn invalid(field: impl Into<String>, what: impl Into<String>) -> Self {
+        TrainError::Invalid { field: field.into(), what: what.into() }
+    }
+    pub fn config(path: impl Into<PathBuf>, what: impl Into<String>) -> Self {
+        TrainError::Config { path: path.into(), what: what.into() }
+    }
 }

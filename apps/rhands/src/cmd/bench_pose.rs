@@ -43,7 +43,10 @@ pub fn run(args: &PoseArgs) -> Result<()> {
     println!("machine: {cpu} ({cores} logical cores), {} threads, median of {} calls", args.threads, args.repeats);
     println!("| hand | vertices | triangles | pose (LBS + normals) ms |");
     println!("| --- | ---: | ---: | ---: |");
-    let mut models = vec![("procedural subject0".to_string(), HandModel::procedural(&SubjectParams::default_subject(), Side::Right))];
+    let mut models = vec![(
+        "procedural subject0".to_string(),
+        HandModel::procedural(&SubjectParams::default_subject(), Side::Right),
+    )];
     if let Some(p) = &args.gltf {
         models.push((p.display().to_string(), HandModel::from_gltf(p, Side::Right)?));
     }

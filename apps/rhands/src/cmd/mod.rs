@@ -3,10 +3,12 @@
 pub mod bench;
 pub mod bench_pose;
 pub mod demo;
+pub mod eval;
 pub mod info;
 pub mod metrics;
 pub mod pose;
 pub mod stage;
+pub mod train;
 pub mod volume;
 
 use indicatif::{ProgressBar, ProgressStyle};
@@ -17,8 +19,9 @@ pub fn init_logging(quiet: bool) {
     let default = if quiet { "warn" } else { "info" };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    let _ =
-        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr)
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_target(false)
         .try_init();

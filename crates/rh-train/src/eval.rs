@@ -1,0 +1,186 @@
+//! Evaluation on held-out poses and held-out lights (DESIGN §6, the paper's Table 1).
+//!
+//! For every trained run (its latest checkpoint) and every test sample (held-out frames × all
+//! cameras × held-out lights of the one-hand sequences): render with the learned shadow (no
+//! warm-up), convert to linear radiance (value / 255), tone-map prediction and ground truth with
+//! `rh_core::tonemap` at exposure 1 (`srgb(clamp(radiance, 0, 1))`), and compute with
+//! `rh_core::metrics` the MSE and SSIM (11×11 Gaussian, σ = 1.5, data range 1) within the mask
+//! (coverage > 0.5: MSE over masked pixels, SSIM over window centres in the mask). Per method
+//! and sequence the report is the mean over images; MSE is given × 10⁻³ like the paper.
+//!
+//! Outputs: `EVAL/metrics.json`, `EVAL/table.md`, and the tone-mapped PNGs
+//! `EVAL/images/<seq>/<frame>_<cam>_<light>_{pred_<method>,gt,mask}.png` (8-bit; the mask is
+//! the binary mask the metrics used), so anyone can recompute the numbers.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use rh_core::{GrayImage, RgbImage, io, metrics, tonemap};
+use rh_nets::Runtime;
+use rh_stage::Capture;
+use tch::{Device, Kind, Tensor, nn};
+
+use crate::adamw::AdamW;
+use crate::checkpoint::Checkpoint;
+use crate::config::TrainConfig;
+use crate::error::{Result, TrainError};
+use crate::model::{Model, render};
+use crate::run::RunDir;
+use crate::sample::{SampleSource, Split};
+
+/// Exposure of the evaluation tone map.
+pub const EXPOSURE: f32 = 1.0;
+
+/// A trained model loaded from its run folder.
+pub struct LoadedRun {
+    pub dir: PathBuf,
+    pub cfg: TrainConfig,
+    pub rt: Runtime,
+    pub vs: nn::VarStore,
+    pub model: Model,
+    /// Step of the loaded checkpoint.
+    pub step: u64,
+}
+
+/// Loads the latest checkpoint of the run in `dir` (fp32 on the CPU unless the config says bf16
+/// and the machine has it; see `Runtime::resolve`).
+pub fn load_run(dir: &Path) -> Result<LoadedRun> {
+    let run = RunDir::new(dir);
+    let cfg = run.load_config()?;
+    let rt = Runtime::resolve(cfg.precision);
+    let vs = nn::VarStore::new(rt.device);
+    let model = Model::new(&vs, cfg.method, cfg.s as i64, cfg.slab() as i64);
+    let mut opt = AdamW::new(vs.variables().into_iter().collect(), cfg.adamw());
+    let ck = Checkpoint::latest(&run.checkpoints())?
+        .ok_or_else(|| TrainError::config(run.checkpoints(), "no checkpoint: train the run first"))?;
+    let state = Checkpoint::load(&ck, &mut opt)?;
+    Ok(LoadedRun { dir: dir.to_path_buf(), cfg, rt, vs, model, step: state.step })
+}
+
+/// Mean metrics of one method on one sequence.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SeqMetrics {
+    /// Mean MSE × 10³ of the tone-mapped images within the mask.
+    pub mse_e3: f64,
+    /// Mean SSIM within the mask.
+    pub ssim: f64,
+    /// Number of images.
+    pub images: usize,
+}
+
+/// `EVAL/metrics.json`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EvalReport {
+    /// How the numbers were computed.
+    pub protocol: String,
+    /// Per method name ("teacher", "ggx"), per sequence name.
+    pub methods: BTreeMap<String, BTreeMap<String, SeqMetrics>>,
+    /// Run folder and checkpoint step per method.
+    pub runs: BTreeMap<String, (String, u64)>,
+    /// Sequences not evaluated (two-hand sequences need two-hand networks).
+    pub skipped_sequences: Vec<String>,
+}
+
+fn tensor_image(t: &Tensor) -> Result<RgbImage> {
+    // [1, 3, H, W] on the 0–255 scale → linear radiance.
+    let sz = t.size();
+    let hwc =
+        (t.detach().to_kind(Kind::Float).to_device(Device::Cpu).squeeze_dim(0).permute([1, 2, 0]) / 255.0).contiguous();
+    let v: Vec<f32> = Vec::try_from(hwc.flatten(0, -1)).map_err(TrainError::from)?;
+    let data = v.chunks_exact(3).map(|c| glam::Vec3::new(c[0], c[1], c[2])).collect();
+    Ok(RgbImage::from_data(sz[3] as u32, sz[2] as u32, data)?)
+}
+
+/// Evaluates `runs` on the capture in `capture_dir`, writing into `out`; `progress(n)` counts
+/// rendered images.
+pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn Fn(u64)) -> Result<EvalReport> {
+    let capture = Capture::open(capture_dir)?;
+    let (keys, skipped) = SampleSource::keys(&capture, Split::Test);
+    if keys.is_empty() {
+        return Err(TrainError::config(capture.layout.splits(), "no test samples (held-out frames × held-out lights)"));
+    }
+    let loaded: Vec<LoadedRun> = runs.iter().map(|r| load_run(r)).collect::<Result<_>>()?;
+    let mut seen = std::collections::HashSet::new();
+    for l in &loaded {
+        if !seen.insert(l.cfg.method) {
+            return Err(TrainError::invalid("--run", format!("two runs train {}", l.cfg.method.name())));
+        }
+    }
+    let images = out.join("images");
+    let mut report = EvalReport {
+        protocol: "held-out frames × all cameras × held-out lights; prediction with the learned shadow; \
+                   linear radiance = value/255, tone map rh_core::tonemap (srgb(clamp(x, 0, 1))), exposure 1; \
+                   MSE and SSIM (rh_core::metrics: 11×11 Gaussian σ 1.5, K1 0.01, K2 0.03, data range 1) \
+                   within the mask coverage > 0.5; mean over images; MSE × 10³"
+            .into(),
+        methods: BTreeMap::new(),
+        runs: BTreeMap::new(),
+        skipped_sequences: skipped,
+    };
+    let mut sums: BTreeMap<(String, String), (f64, f64, usize)> = BTreeMap::new();
+    for run in &loaded {
+        let name = run.cfg.method.name().to_string();
+        report.runs.insert(name.clone(), (run.dir.display().to_string(), run.step));
+        let mut source = SampleSource::new(
+            capture.clone(),
+            run.cfg.w,
+            run.cfg.s,
+            run.cfg.shadow_resolution,
+            run.cfg.min_weight,
+            run.cfg.cache_mib << 20,
+            run.rt.device,
+        )?;
+        for &k in &keys {
+            let sample = source.get(k)?;
+            let pred =
+                tch::no_grad(|| render(&run.model.colour(&run.rt, &sample.features, &sample.theta, None), &sample));
+            let pred = tonemap::tonemap(&tensor_image(&pred)?, EXPOSURE);
+            let gt = tonemap::tonemap(&tensor_image(&sample.target)?, EXPOSURE);
+            let mv: Vec<f32> =
+                Vec::try_from(sample.mask.to_device(Device::Cpu).flatten(0, -1)).map_err(TrainError::from)?;
+            let mask = GrayImage::from_data(gt.width, gt.height, mv)?;
+            let seq = &capture.frames.sequences[k.seq];
+            let stem = format!(
+                "{}_{}_{}",
+                seq.frames[k.frame].name, capture.calibration.cameras[k.cam].name, capture.lights.lights[k.light].name
+            );
+            let dir = images.join(&seq.name);
+            std::fs::create_dir_all(&dir).map_err(|source| TrainError::Io { path: dir.clone(), source })?;
+            io::write_png_display(&dir.join(format!("{stem}_pred_{name}.png")), &pred, 8)?;
+            io::write_png_display(&dir.join(format!("{stem}_gt.png")), &gt, 8)?;
+            io::write_gray_png(&dir.join(format!("{stem}_mask.png")), &mask)?;
+            let mse = metrics::mse(&pred, &gt, Some(&mask))?;
+            let ssim = metrics::ssim(&pred, &gt, Some(&mask))?;
+            let e = sums.entry((name.clone(), seq.name.clone())).or_insert((0.0, 0.0, 0));
+            *e = (e.0 + mse, e.1 + ssim, e.2 + 1);
+            progress(1);
+        }
+    }
+    for ((method, seq), (mse, ssim, n)) in sums {
+        let m = SeqMetrics { mse_e3: mse / n as f64 * 1e3, ssim: ssim / n as f64, images: n };
+        report.methods.entry(method).or_default().insert(seq, m);
+    }
+    let json = serde_json::to_string_pretty(&report).map_err(|e| TrainError::invalid("metrics.json", e.to_string()))?;
+    io::write_atomic(&out.join("metrics.json"), json.as_bytes())?;
+    io::write_atomic(&out.join("table.md"), table(&report).as_bytes())?;
+    Ok(report)
+}
+
+/// The report laid out like the paper's Table 1.
+pub fn table(r: &EvalReport) -> String {
+    let seqs = ["right", "left", "both"];
+    let mut s = String::from(
+        "| method | MSE ×10⁻³ right | left | both | SSIM right | left | both |\n| --- | --- | --- | --- | --- | --- | --- |\n",
+    );
+    for (method, per) in &r.methods {
+        let cell = |f: &dyn Fn(&SeqMetrics) -> String, q: &str| per.get(q).map_or_else(|| "n/a".to_string(), f);
+        let mse: Vec<String> = seqs.iter().map(|q| cell(&|m| format!("{:.2}", m.mse_e3), q)).collect();
+        let ssim: Vec<String> = seqs.iter().map(|q| cell(&|m| format!("{:.3}", m.ssim), q)).collect();
+        s.push_str(&format!("| {method} | {} | {} |\n", mse.join(" | "), ssim.join(" | ")));
+    }
+    s.push_str(&format!("\n{}\n", r.protocol));
+    if !r.skipped_sequences.is_empty() {
+        s.push_str(&format!("\nNot evaluated (two-hand networks missing): {:?}\n", r.skipped_sequences));
+    }
+    s
+}

@@ -1,0 +1,502 @@
+//! Training samples: one (sequence, frame, camera, light) of a light-stage capture turned into
+//! what a training step needs, with a memory-bounded cache of what does not change between steps.
+//!
+//! Pipeline (DESIGN §2): the frame's posed mesh → [`PrimitiveGrid`] → [`Marcher`]; per (frame,
+//! camera) the [`RenderPlan`] and the view-direction features; per (frame, light) the
+//! [`DeepShadow`], the light-direction and `1 − T` features and the per-voxel inverse-square
+//! falloff; per (frame, camera, light) the target image. Features are assembled per sample as
+//! `[light 3S | view 3S | 1 − T S]`, exactly what `rh_volume::features::teacher_features` gives.
+//!
+//! Scales:
+//! - **target**: the capture's linear radiance × 255 (the 0–255 linear scale of the networks'
+//!   λs = 25, λb = 100), `[1, 3, H, W]`; **mask**: the capture's coverage > 0.5, `[1, 1, H, W]`;
+//! - **light factor** `[1, 3S, H, W]` (slice-major `3z + c`, like the colour slab): the networks
+//!   predict voxel colour for a light delivering the **reference irradiance** π W/m² at the voxel
+//!   (the one under which a white Lambert surface facing the light has radiance 1, i.e. 255: so
+//!   the prediction reads as 255 × reflectance, and the teachers' ReLU(25·T + 100) starts at the
+//!   scale of the targets). The factor is the irradiance the light actually delivers there, in
+//!   that unit: `I_c / (π r²)` for a point light of intensity `I` (W/sr) at distance `r` (the
+//!   capture's stage lights, π W/sr at about 1 m, give ≈ 1), `E_c / π` for a directional light of
+//!   irradiance `E`. It is known geometry, so near-field lights work the same as stage lights.
+//!
+//! Cache (bounded by `budget_bytes`, counted as tensor bytes; when full, new entries are computed
+//! on every use instead of stored, nothing is evicted): primitive grids and θ per (seq, frame)
+//! (always kept); render plan + view directions + mask per (seq, frame, cam); light directions,
+//! `1 − T`, `T` and falloff per (seq, frame, light); target per (seq, frame, cam, light).
+//! Deep shadows are computed in a one-thread rayon pool: `DeepShadow::compute` sums per-chunk
+//! partial maps with a rayon `reduce`, whose grouping (and so the last bits of T) depends on work
+//! stealing; one thread makes it bit-reproducible, which exact resume relies on.
+
+use std::collections::HashMap;
+use std::rc::Rc;
+use std::time::{Duration, Instant};
+
+use glam::Vec3;
+use rh_core::{GrayImage, RgbImage, TriMesh};
+use rh_hand::{HandModel, Side};
+use rh_light::Light;
+use rh_nets::plan::TensorPlan;
+use rh_stage::Capture;
+use rh_volume::features::{POSE_DIM, teacher_features};
+use rh_volume::march::Marcher;
+use rh_volume::{DeepShadow, GridConfig, PrimitiveGrid, RenderPlan};
+use tch::{Device, Kind, Tensor};
+
+use crate::error::{Result, TrainError};
+
+/// The irradiance (W/m²) the networks' colours are predicted for (see the module doc).
+pub const REFERENCE_IRRADIANCE: f32 = std::f32::consts::PI;
+
+/// Indices of one training or test sample into the capture.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct SampleKey {
+    pub seq: usize,
+    pub frame: usize,
+    pub cam: usize,
+    pub light: usize,
+}
+
+/// Which split of the capture.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Split {
+    /// Training frames × all cameras × training lights.
+    Train,
+    /// Held-out frames × all cameras × held-out lights.
+    Test,
+}
+
+/// Everything one step needs, on the compute device (fp32).
+pub struct Sample {
+    pub key: SampleKey,
+    /// Teacher features `[1, 7S, H, W]` (`[light 3S | view 3S | 1 − T S]`).
+    pub features: Tensor,
+    /// Physical transmittance T `[1, S, H, W]` (the warm-up's replacement for σ(shadow)).
+    pub transmittance: Tensor,
+    /// Irradiance at each voxel over [`REFERENCE_IRRADIANCE`], `[1, 3S, H, W]`.
+    pub light_factor: Tensor,
+    /// θ `[1, 25]`.
+    pub theta: Tensor,
+    pub plan: Rc<TensorPlan>,
+    /// Linear radiance × 255, `[1, 3, H, W]`.
+    pub target: Tensor,
+    /// Coverage > 0.5, `[1, 1, H, W]`.
+    pub mask: Tensor,
+}
+
+/// Time spent building samples, by stage.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SourceTimes {
+    pub grid: Duration,
+    pub plan: Duration,
+    pub shadow: Duration,
+    pub features: Duration,
+    pub images: Duration,
+    /// Samples served, and how many found everything cached.
+    pub served: u64,
+    pub hits: u64,
+}
+
+struct FrameEntry {
+    grid: PrimitiveGrid,
+    theta: Tensor,
+}
+
+struct ViewEntry {
+    plan: Rc<TensorPlan>,
+    view_dirs: Tensor,
+    mask: Tensor,
+}
+
+struct LightEntry {
+    light_dirs: Tensor,
+    occlusion: Tensor,
+    transmittance: Tensor,
+    falloff: Tensor,
+    intensity: Tensor,
+}
+
+/// Samples of one capture, at one scale, with the cache.
+pub struct SampleSource {
+    pub capture: Capture,
+    w: usize,
+    s: usize,
+    shadow_resolution: usize,
+    min_weight: f32,
+    device: Device,
+    models: HashMap<Side, HandModel>,
+    frames: HashMap<(usize, usize), Rc<FrameEntry>>,
+    views: HashMap<(usize, usize, usize), Rc<ViewEntry>>,
+    lights: HashMap<(usize, usize, usize), Rc<LightEntry>>,
+    targets: HashMap<SampleKey, Tensor>,
+    budget: usize,
+    used: usize,
+    shadow_pool: rayon::ThreadPool,
+    pub times: SourceTimes,
+}
+
+fn bytes(t: &Tensor) -> usize {
+    t.numel() * t.kind().elt_size_in_bytes()
+}
+
+fn to_tensor(data: &[f32], shape: &[i64], device: Device) -> Tensor {
+    Tensor::from_slice(data).view(shape).to_device(device)
+}
+
+/// `[1, 3, H, W]` from an image, each value multiplied by `scale`.
+pub fn image_tensor(img: &RgbImage, scale: f32, device: Device) -> Tensor {
+    let v: Vec<f32> = img.data.iter().flat_map(|p| [p.x * scale, p.y * scale, p.z * scale]).collect();
+    Tensor::from_slice(&v)
+        .view([1, img.height as i64, img.width as i64, 3])
+        .permute([0, 3, 1, 2])
+        .contiguous()
+        .to_device(device)
+}
+
+/// `[1, 1, H, W]` in {0, 1}: coverage > 0.5.
+pub fn mask_tensor(mask: &GrayImage, device: Device) -> Tensor {
+    let v: Vec<f32> = mask.data.iter().map(|&m| if m > 0.5 { 1.0 } else { 0.0 }).collect();
+    to_tensor(&v, &[1, 1, mask.height as i64, mask.width as i64], device)
+}
+
+impl SampleSource {
+    /// A source over `capture` at `w` primitives per side and `s` voxels per side.
+    pub fn new(
+        capture: Capture,
+        w: usize,
+        s: usize,
+        shadow_resolution: usize,
+        min_weight: f32,
+        budget_bytes: usize,
+        device: Device,
+    ) -> Result<SampleSource> {
+        let mut models = HashMap::new();
+        for seq in &capture.frames.sequences {
+            for f in &seq.frames {
+                for h in &f.hands {
+                    if let std::collections::hash_map::Entry::Vacant(e) = models.entry(h.side) {
+                        e.insert(HandModel::load(&capture.info.subject, h.side).map_err(rh_stage::StageError::from)?);
+                    }
+                }
+            }
+        }
+        let shadow_pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .map_err(|e| TrainError::invalid("deep-shadow thread pool", e.to_string()))?;
+        Ok(SampleSource {
+            capture,
+            w,
+            s,
+            shadow_resolution,
+            min_weight,
+            device,
+            models,
+            frames: HashMap::new(),
+            views: HashMap::new(),
+            lights: HashMap::new(),
+            targets: HashMap::new(),
+            budget: budget_bytes,
+            used: 0,
+            shadow_pool,
+            times: SourceTimes::default(),
+        })
+    }
+
+    /// The samples of a split: (frames of the split) × cameras × (lights of the split), for the
+    /// sequences whose frames have exactly one hand. Also returns the names of the sequences
+    /// left out (two-hand sequences need two-hand networks, which rh-nets does not have yet).
+    pub fn keys(capture: &Capture, split: Split) -> (Vec<SampleKey>, Vec<String>) {
+        let (frames, lights) = match split {
+            Split::Train => (&capture.splits.train_frames, &capture.splits.train_lights),
+            Split::Test => (&capture.splits.test_frames, &capture.splits.test_lights),
+        };
+        let (mut keys, mut skipped) = (Vec::new(), Vec::new());
+        for (si, seq) in capture.frames.sequences.iter().enumerate() {
+            if seq.frames.iter().any(|f| f.hands.len() != 1) {
+                skipped.push(seq.name.clone());
+                continue;
+            }
+            for &frame in frames.get(&seq.name).map(|v| v.as_slice()).unwrap_or(&[]) {
+                for cam in 0..capture.cameras.len() {
+                    for &light in lights {
+                        keys.push(SampleKey { seq: si, frame, cam, light });
+                    }
+                }
+            }
+        }
+        (keys, skipped)
+    }
+
+    /// Bytes held by the cache (grids not counted).
+    pub fn cached_bytes(&self) -> usize {
+        self.used
+    }
+
+    fn fits(&mut self, n: usize) -> bool {
+        if self.used + n <= self.budget {
+            self.used += n;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Posed meshes of a frame (one per hand).
+    pub fn meshes(&self, seq: usize, frame: usize) -> Result<Vec<TriMesh>> {
+        let (s, f) = self.frame_entry(seq, frame)?;
+        f.hands
+            .iter()
+            .enumerate()
+            .map(|(hi, h)| {
+                let pose = h.pose().map_err(|e| {
+                    TrainError::config(self.capture.layout.frames(), format!("{s}.frames[{frame}].hands[{hi}]: {e}"))
+                })?;
+                let model =
+                    self.models.get(&h.side).ok_or_else(|| TrainError::invalid("hand", "no model for this side"))?;
+                Ok(model.pose(&pose, &h.root()))
+            })
+            .collect()
+    }
+
+    fn frame_entry(&self, seq: usize, frame: usize) -> Result<(&str, &rh_stage::dataset::FrameEntry)> {
+        let s = self
+            .capture
+            .frames
+            .sequences
+            .get(seq)
+            .ok_or_else(|| TrainError::invalid("sequence", format!("{seq} out of range")))?;
+        let f = s
+            .frames
+            .get(frame)
+            .ok_or_else(|| TrainError::invalid("frame", format!("{}: frame {frame} out of range", s.name)))?;
+        Ok((&s.name, f))
+    }
+
+    fn frame(&mut self, seq: usize, frame: usize) -> Result<Rc<FrameEntry>> {
+        if let Some(f) = self.frames.get(&(seq, frame)) {
+            return Ok(f.clone());
+        }
+        let t0 = Instant::now();
+        let (name, entry) = self.frame_entry(seq, frame)?;
+        if entry.hands.len() != 1 {
+            return Err(TrainError::invalid(
+                format!("sequence {name}"),
+                "frames with two hands need two-hand networks (rh-nets supports one hand per slab)",
+            ));
+        }
+        let theta = entry.hands[0].theta.clone();
+        if theta.len() != POSE_DIM {
+            return Err(TrainError::config(
+                self.capture.layout.frames(),
+                format!("{name}.frames[{frame}].hands[0].theta: {} values, expected {POSE_DIM}", theta.len()),
+            ));
+        }
+        let meshes = self.meshes(seq, frame)?;
+        let refs: Vec<&TriMesh> = meshes.iter().collect();
+        let grid = PrimitiveGrid::build(&refs, self.w, self.s, &GridConfig::default())?;
+        let f = Rc::new(FrameEntry { grid, theta: to_tensor(&theta, &[1, POSE_DIM as i64], self.device) });
+        self.frames.insert((seq, frame), f.clone());
+        self.times.grid += t0.elapsed();
+        Ok(f)
+    }
+
+    fn slab_shape(&self, grid: &PrimitiveGrid, channels: usize) -> [i64; 4] {
+        [1, channels as i64, grid.layout.height() as i64, grid.layout.width() as i64]
+    }
+
+    fn view(&mut self, seq: usize, frame: usize, cam: usize) -> Result<(Rc<ViewEntry>, bool)> {
+        if let Some(v) = self.views.get(&(seq, frame, cam)) {
+            return Ok((v.clone(), true));
+        }
+        let f = self.frame(seq, frame)?;
+        let camera = *self
+            .capture
+            .cameras
+            .get(cam)
+            .ok_or_else(|| TrainError::invalid("camera", format!("{cam} out of range")))?;
+        let marcher = Marcher::new(&f.grid);
+        let t0 = Instant::now();
+        let plan = RenderPlan::build(&marcher, &camera, self.min_weight);
+        let tplan = TensorPlan::from_csr(
+            &plan.row_ptr,
+            &plan.voxel,
+            &plan.weight,
+            &plan.alpha,
+            plan.width,
+            plan.height,
+            self.device,
+        );
+        self.times.plan += t0.elapsed();
+        let t0 = Instant::now();
+        // View directions do not depend on the light or the shadow: any light and an all-lit
+        // shadow give the same channels 3S..6S.
+        let lit = DeepShadow { layout: f.grid.layout, transmittance: vec![1.0; f.grid.layout.voxels()] };
+        // Capture::open guarantees at least one light.
+        let any_light = Light::Point(self.capture.rig.lights[0]);
+        let all = teacher_features(&f.grid, camera.origin(), &any_light, &lit)?;
+        let hw = f.grid.layout.height() * f.grid.layout.width();
+        let s = self.s;
+        let view_dirs = to_tensor(&all[3 * s * hw..6 * s * hw], &self.slab_shape(&f.grid, 3 * s), self.device);
+        self.times.features += t0.elapsed();
+        let t0 = Instant::now();
+        let mask = mask_tensor(&self.capture.read_mask(seq, frame, cam)?, self.device);
+        self.times.images += t0.elapsed();
+        let entry = Rc::new(ViewEntry { plan: Rc::new(tplan), view_dirs, mask });
+        let p = &entry.plan;
+        let n = bytes(&p.pixel)
+            + bytes(&p.voxel)
+            + bytes(&p.weight)
+            + bytes(&p.alpha)
+            + bytes(&entry.view_dirs)
+            + bytes(&entry.mask);
+        if self.fits(n) {
+            self.views.insert((seq, frame, cam), entry.clone());
+        }
+        Ok((entry, false))
+    }
+
+    fn light(&mut self, seq: usize, frame: usize, light: usize) -> Result<(Rc<LightEntry>, bool)> {
+        if let Some(l) = self.lights.get(&(seq, frame, light)) {
+            return Ok((l.clone(), true));
+        }
+        let f = self.frame(seq, frame)?;
+        let pl = *self
+            .capture
+            .rig
+            .lights
+            .get(light)
+            .ok_or_else(|| TrainError::invalid("light", format!("{light} out of range")))?;
+        let light_v = Light::Point(pl);
+        let t0 = Instant::now();
+        let res = self.shadow_resolution;
+        let grid = &f.grid;
+        let shadow = self.shadow_pool.install(|| DeepShadow::compute(&Marcher::new(grid), &light_v, res))?;
+        self.times.shadow += t0.elapsed();
+        let t0 = Instant::now();
+        let entry = Rc::new(light_entry(&f.grid, &light_v, &shadow, self.device)?);
+        self.times.features += t0.elapsed();
+        let n =
+            bytes(&entry.light_dirs) + bytes(&entry.occlusion) + bytes(&entry.transmittance) + bytes(&entry.falloff);
+        if self.fits(n) {
+            self.lights.insert((seq, frame, light), entry.clone());
+        }
+        Ok((entry, false))
+    }
+
+    fn target(&mut self, key: SampleKey) -> Result<(Tensor, bool)> {
+        if let Some(t) = self.targets.get(&key) {
+            return Ok((t.shallow_clone(), true));
+        }
+        let t0 = Instant::now();
+        let img = self.capture.read_olat(key.seq, key.frame, key.cam, key.light)?;
+        if img.first_non_finite().is_some() {
+            let s = &self.capture.frames.sequences[key.seq];
+            let path = self.capture.layout.olat(
+                &s.name,
+                &s.frames[key.frame].name,
+                &self.capture.calibration.cameras[key.cam].name,
+                &self.capture.lights.lights[key.light].name,
+            );
+            return Err(TrainError::config(path, "contains NaN or infinite values"));
+        }
+        let t = image_tensor(&img, 255.0, self.device);
+        self.times.images += t0.elapsed();
+        if self.fits(bytes(&t)) {
+            self.targets.insert(key, t.shallow_clone());
+        }
+        Ok((t, false))
+    }
+
+    /// The sample of `key` (computed, or assembled from the cache).
+    pub fn get(&mut self, key: SampleKey) -> Result<Sample> {
+        let f = self.frame(key.seq, key.frame)?;
+        let (view, hit_v) = self.view(key.seq, key.frame, key.cam)?;
+        let (light, hit_l) = self.light(key.seq, key.frame, key.light)?;
+        let (target, hit_t) = self.target(key)?;
+        let (mask, plan) = (view.mask.shallow_clone(), view.plan.clone());
+        if mask.size()[2..] != target.size()[2..] || plan.height != target.size()[2] || plan.width != target.size()[3] {
+            return Err(TrainError::invalid(
+                "capture",
+                format!(
+                    "camera {} image size differs from its calibration (plan {}×{})",
+                    key.cam, plan.width, plan.height
+                ),
+            ));
+        }
+        self.times.served += 1;
+        if hit_v && hit_l && hit_t {
+            self.times.hits += 1;
+        }
+        let features = Tensor::cat(&[&light.light_dirs, &view.view_dirs, &light.occlusion], 1);
+        let sz = light.falloff.size();
+        let light_factor =
+            (light.falloff.unsqueeze(2) * light.intensity.view([1, 1, 3, 1, 1])).view([1, 3 * sz[1], sz[2], sz[3]]);
+        Ok(Sample {
+            key,
+            features,
+            transmittance: light.transmittance.shallow_clone(),
+            light_factor,
+            theta: f.theta.shallow_clone(),
+            plan,
+            target,
+            mask,
+        })
+    }
+
+    /// Builds (and caches, within the budget) every sample of `keys`, calling `progress` per key.
+    pub fn prefetch(&mut self, keys: &[SampleKey], progress: &dyn Fn(u64)) -> Result<()> {
+        for &k in keys {
+            self.get(k)?;
+            progress(1);
+        }
+        Ok(())
+    }
+
+    /// The primitive grid of a frame (built on first use).
+    pub fn grid(&mut self, seq: usize, frame: usize) -> Result<PrimitiveGridRef> {
+        Ok(PrimitiveGridRef(self.frame(seq, frame)?))
+    }
+}
+
+/// A shared handle on a cached primitive grid.
+pub struct PrimitiveGridRef(Rc<FrameEntry>);
+
+impl std::ops::Deref for PrimitiveGridRef {
+    type Target = PrimitiveGrid;
+    fn deref(&self) -> &PrimitiveGrid {
+        &self.0.grid
+    }
+}
+
+/// Light directions, `1 − T`, T and falloff of one light, as tensors.
+fn light_entry(grid: &PrimitiveGrid, light: &Light, shadow: &DeepShadow, device: Device) -> Result<LightEntry> {
+    let l = grid.layout;
+    let (s, hw) = (l.s, l.height() * l.width());
+    // The light channels (0..3S) and 1 − T (6S..7S) do not depend on the camera.
+    let all = teacher_features(grid, Vec3::ZERO, light, shadow)?;
+    let shape = |c: usize| [1, c as i64, l.height() as i64, l.width() as i64];
+    let mut falloff = vec![0.0f32; l.voxels()];
+    let s3 = s * s * s;
+    let (intensity, point) = match light {
+        Light::Point(p) => (p.intensity, Some(p.position)),
+        Light::Directional(d) => (d.irradiance, None),
+    };
+    for k in 0..grid.len() {
+        for v in 0..s3 {
+            let idx = grid.slab_voxel(k, v);
+            falloff[idx] = match point {
+                Some(pos) => 1.0 / (pos - grid.voxel_position(k, v)).length_squared().max(1e-8),
+                None => 1.0,
+            };
+        }
+    }
+    Ok(LightEntry {
+        light_dirs: to_tensor(&all[..3 * s * hw], &shape(3 * s), device),
+        occlusion: to_tensor(&all[6 * s * hw..], &shape(s), device),
+        transmittance: to_tensor(&shadow.transmittance, &shape(s), device),
+        falloff: to_tensor(&falloff, &shape(s), device),
+        intensity: Tensor::from_slice(&(intensity / REFERENCE_IRRADIANCE).to_array())
+            .to_kind(Kind::Float)
+            .to_device(device),
+    })
+}

@@ -1,0 +1,384 @@
+//! The training loop of the OLAT teacher and the GGX baseline (issue 5, DESIGN §3).
+//!
+//! One step: draw a (frame, camera, light) of the training split with a seeded SplitMix64 (its
+//! state is saved in every checkpoint, so a resumed run draws the same samples), build or fetch
+//! the sample ([`crate::sample`]), predict the voxel colours, multiply by the light factor,
+//! render through the plan and take
+//!
+//! `loss = L2 + λ_ssim·(1 − SSIM) + λ_neg·mean(ReLU(−c))`,
+//!
+//! with `L2` the masked L2 on the 0–255 linear scale × 1/625 (Goliath), SSIM (rh_core's, 11×11
+//! Gaussian) between the renders tone-mapped with rh_core's tone map (`srgb(clamp(exposure ·
+//! radiance, 0, 1))`, radiance = value / 255) within the mask, in place of the VGG term; λ_ssim =
+//! 1 (at a typical mid-training L2 of 0.2–0.5 it makes the structural term about a third of the
+//! loss) and λ_neg = 0.01 (per unit of 0–255 colour below zero). AdamW (lr 5e-4). For the first
+//! `warmup_steps` the physical transmittance T replaces σ(shadow logit).
+//!
+//! A non-finite loss, or one above `explode_factor` × its running mean for `explode_patience`
+//! consecutive steps (armed after 20 steps), stops training before the update with
+//! [`TrainError::Diverged`]; nothing is written for that step, so the last checkpoint stays the
+//! last good one. Single spikes are trained on as usual (the guard never changes a trajectory, it
+//! only stops one), so a resumed run still reproduces the uninterrupted one exactly.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use rh_nets::Runtime;
+use rh_stage::Capture;
+use tch::{Tensor, nn};
+
+use crate::adamw::AdamW;
+use crate::checkpoint::{Checkpoint, TrainState};
+use crate::config::TrainConfig;
+use crate::error::{Result, TrainError};
+use crate::loss;
+use crate::model::{Model, render};
+use crate::run::{MetricsLine, RunDir};
+use crate::sample::{Sample, SampleKey, SampleSource, Split};
+
+/// Steps after which the exploding-loss guard is armed.
+const GUARD_AFTER: u64 = 20;
+
+/// Serialises seeding + network construction: libtorch's generator is global, and two runs in one
+/// process (tests) must each see their own seed's initial weights.
+static INIT: Mutex<()> = Mutex::new(());
+
+/// SplitMix64 with a public state (saved in checkpoints).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SampleRng {
+    pub state: u64,
+}
+
+impl SampleRng {
+    pub fn new(seed: u64) -> SampleRng {
+        SampleRng { state: seed ^ 0x5DEE_CE66_D1CE_5EED }
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in `0..n` (n ≥ 1), by rejection.
+    pub fn below(&mut self, n: usize) -> usize {
+        let n = n as u64;
+        let zone = u64::MAX - u64::MAX % n;
+        loop {
+            let x = self.next_u64();
+            if x < zone {
+                return (x % n) as usize;
+            }
+        }
+    }
+}
+
+/// The loss terms of one render.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepStats {
+    /// Step number, from 1.
+    pub step: u64,
+    pub key: SampleKey,
+    pub loss: f64,
+    pub l2: f64,
+    pub ssim: f64,
+    pub negative: f64,
+    /// Whether the physical transmittance replaced σ(shadow).
+    pub warmup: bool,
+}
+
+/// Where a step's time went (summed over steps).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StepTimes {
+    /// Fetching or building the sample (features, plans, shadows, images when not cached).
+    pub sample: Duration,
+    /// Network forward, render and loss.
+    pub forward: Duration,
+    pub backward: Duration,
+    pub optimizer: Duration,
+    pub checkpoint: Duration,
+}
+
+/// What a finished `train` reports.
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    pub steps: u64,
+    /// Steps run by this call.
+    pub ran: u64,
+    pub last_loss: f64,
+    /// Mean loss over the last 10% of this call's steps (at least one).
+    pub recent_loss: f64,
+    pub seconds: f64,
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// A training run: model, optimiser, samples, RNG and run folder.
+pub struct Trainer {
+    pub cfg: TrainConfig,
+    pub run: RunDir,
+    pub rt: Runtime,
+    pub vs: nn::VarStore,
+    pub model: Model,
+    pub opt: AdamW,
+    pub source: SampleSource,
+    /// The training samples the RNG draws from.
+    pub keys: Vec<SampleKey>,
+    /// Sequences left out (two-hand).
+    pub skipped: Vec<String>,
+    pub rng: SampleRng,
+    /// Completed steps.
+    pub step: u64,
+    pub times: StepTimes,
+    pub last_checkpoint: Option<PathBuf>,
+    ema: Option<f64>,
+    /// Consecutive steps above the explosion threshold.
+    spikes: u64,
+    last_loss: f64,
+}
+
+/// Tone-maps 0–255 linear values like `rh_core::tonemap` (clamp, then the sRGB curve),
+/// differentiably: the power branch is evaluated at ≥ the linear segment's end so its gradient
+/// stays finite where it is not selected.
+pub fn tone_map(x255: &Tensor, exposure: f64) -> Tensor {
+    let x = (x255 * (exposure / 255.0)).clamp(0.0, 1.0);
+    let pow = x.clamp_min(0.003_130_8).pow_tensor_scalar(1.0 / 2.4) * 1.055 - 0.055;
+    (&x * 12.92).where_self(&x.le(0.003_130_8), &pow)
+}
+
+/// `(total, l2, ssim, negative)` of a render against its target.
+pub fn losses(cfg: &TrainConfig, pred: &Tensor, colour: &Tensor, sample: &Sample) -> (Tensor, Tensor, Tensor, Tensor) {
+    let l2 = loss::masked_l2(pred, &sample.target, &sample.mask);
+    let ssim = loss::ssim(&tone_map(pred, cfg.exposure), &tone_map(&sample.target, cfg.exposure), Some(&sample.mask));
+    let neg = loss::negative_penalty(colour);
+    let total = &l2 + (-&ssim + 1.0) * cfg.lambda_ssim + &neg * cfg.lambda_neg;
+    (total, l2, ssim, neg)
+}
+
+impl Trainer {
+    /// Starts a new run in `run_dir` (which must not hold checkpoints).
+    pub fn new(cfg: TrainConfig, capture_dir: &Path, run_dir: &Path) -> Result<Trainer> {
+        cfg.validate(Path::new("config"))?;
+        let run = RunDir::new(run_dir);
+        let capture = Capture::open(capture_dir)?;
+        let t = Trainer::build(cfg, capture, run)?;
+        t.run.create(&t.cfg)?;
+        Ok(t)
+    }
+
+    /// Resumes the run in `run_dir` from its latest checkpoint (or from scratch when it has none),
+    /// optionally with a new total step count.
+    pub fn resume(run_dir: &Path, capture_dir: &Path, steps: Option<u64>) -> Result<Trainer> {
+        let run = RunDir::new(run_dir);
+        let mut cfg = run.load_config()?;
+        if let Some(n) = steps {
+            cfg.steps = n;
+        }
+        let capture = Capture::open(capture_dir)?;
+        let mut t = Trainer::build(cfg, capture, run)?;
+        std::fs::create_dir_all(t.run.checkpoints())
+            .map_err(|source| TrainError::Io { path: t.run.checkpoints(), source })?;
+        if let Some(ck) = Checkpoint::latest(&t.run.checkpoints())? {
+            let state = Checkpoint::load(&ck, &mut t.opt)?;
+            t.step = state.step;
+            t.rng = SampleRng { state: state.rng };
+            t.last_loss = state.loss;
+            t.ema = Some(state.loss);
+            t.last_checkpoint = Some(ck);
+        }
+        t.run.truncate_metrics(t.step)?;
+        t.run.write_config(&t.cfg)?;
+        Ok(t)
+    }
+
+    fn build(cfg: TrainConfig, capture: Capture, run: RunDir) -> Result<Trainer> {
+        if cfg.threads > 0 {
+            tch::set_num_threads(cfg.threads as i32);
+        }
+        let rt = Runtime::resolve(cfg.precision);
+        let (keys, skipped) = SampleSource::keys(&capture, Split::Train);
+        if keys.is_empty() {
+            return Err(TrainError::config(
+                capture.layout.splits(),
+                format!(
+                    "no training samples (one-hand sequences × train frames × cameras × train lights){}",
+                    if skipped.is_empty() {
+                        String::new()
+                    } else {
+                        format!("; two-hand sequences left out: {skipped:?}")
+                    }
+                ),
+            ));
+        }
+        let (w, h) = (capture.info.width, capture.info.height);
+        if w < 11 || h < 11 {
+            return Err(TrainError::config(
+                capture.layout.info(),
+                format!("images are {w}×{h}; SSIM needs at least 11×11"),
+            ));
+        }
+        let source = SampleSource::new(
+            capture,
+            cfg.w,
+            cfg.s,
+            cfg.shadow_resolution,
+            cfg.min_weight,
+            cfg.cache_mib << 20,
+            rt.device,
+        )?;
+        let (vs, model) = {
+            // The guard only serialises initialisation; a poisoned lock still serialises.
+            let _g = INIT.lock().unwrap_or_else(|p| p.into_inner());
+            tch::manual_seed(cfg.seed as i64);
+            let vs = nn::VarStore::new(rt.device);
+            let model = Model::new(&vs, cfg.method, cfg.s as i64, cfg.slab() as i64);
+            (vs, model)
+        };
+        let opt = AdamW::new(vs.variables().into_iter().collect(), cfg.adamw());
+        let rng = SampleRng::new(cfg.seed);
+        Ok(Trainer {
+            cfg,
+            run,
+            rt,
+            vs,
+            model,
+            opt,
+            source,
+            keys,
+            skipped,
+            rng,
+            step: 0,
+            times: StepTimes::default(),
+            last_checkpoint: None,
+            ema: None,
+            spikes: 0,
+            last_loss: f64::NAN,
+        })
+    }
+
+    /// Predicted voxel colour `[1, 3S, H, W]` (unit irradiance) and the render `[1, 3, H, W]`.
+    pub fn predict(&self, sample: &Sample, physical_shadow: bool) -> (Tensor, Tensor) {
+        let t = physical_shadow.then_some(&sample.transmittance);
+        let colour = self.model.colour(&self.rt, &sample.features, &sample.theta, t);
+        let pred = render(&colour, sample);
+        (colour, pred)
+    }
+
+    fn last_good(&self) -> String {
+        self.last_checkpoint.as_ref().map_or_else(|| "none".to_string(), |p| p.display().to_string())
+    }
+
+    /// One optimiser step; writes its metrics line and, when due, a checkpoint.
+    pub fn step(&mut self) -> Result<StepStats> {
+        let t0 = Instant::now();
+        let key = self.keys[self.rng.below(self.keys.len())];
+        let sample = self.source.get(key)?;
+        let t1 = Instant::now();
+        let warmup = self.step < self.cfg.warmup_steps;
+        let (colour, pred) = self.predict(&sample, warmup);
+        let (total, l2, ssim, neg) = losses(&self.cfg, &pred, &colour, &sample);
+        let loss = total.double_value(&[]);
+        let t2 = Instant::now();
+        let step = self.step + 1;
+        let spike = self.ema.is_some_and(|m| self.step >= GUARD_AFTER && loss > self.cfg.explode_factor * m);
+        let spikes = if spike { self.spikes + 1 } else { 0 };
+        let why = if !loss.is_finite() {
+            Some("not finite".to_string())
+        } else if spikes >= self.cfg.explode_patience {
+            Some(format!(
+                "{spikes} consecutive steps above {}× the running mean {:.4}",
+                self.cfg.explode_factor,
+                self.ema.unwrap_or(f64::NAN)
+            ))
+        } else {
+            None
+        };
+        if let Some(why) = why {
+            return Err(TrainError::Diverged { step, loss, why, last_good: self.last_good() });
+        }
+        self.opt.zero_grad();
+        total.backward();
+        let t3 = Instant::now();
+        self.opt.step();
+        let t4 = Instant::now();
+        self.step = step;
+        self.spikes = spikes;
+        self.last_loss = loss;
+        self.ema = Some(self.ema.map_or(loss, |m| 0.98 * m + 0.02 * loss));
+        let stats = StepStats {
+            step,
+            key,
+            loss,
+            l2: l2.double_value(&[]),
+            ssim: ssim.double_value(&[]),
+            negative: neg.double_value(&[]),
+            warmup,
+        };
+        self.times.sample += t1 - t0;
+        self.times.forward += t2 - t1;
+        self.times.backward += t3 - t2;
+        self.times.optimizer += t4 - t3;
+        Ok(stats)
+    }
+
+    /// Writes a checkpoint of the current state and prunes old ones.
+    pub fn save(&mut self) -> Result<PathBuf> {
+        let t0 = Instant::now();
+        let state = TrainState { step: self.step, rng: self.rng.state, loss: self.last_loss };
+        let p = Checkpoint::save(&self.run.checkpoints(), &self.opt, &state)?;
+        self.run.prune_checkpoints(self.cfg.keep_checkpoints)?;
+        self.last_checkpoint = Some(p.clone());
+        self.times.checkpoint += t0.elapsed();
+        Ok(p)
+    }
+
+    /// Trains up to `cfg.steps`, logging every step to `metrics.jsonl`, checkpointing every
+    /// `checkpoint_every` steps and at the end; `on_step` sees every step (progress bars).
+    pub fn train(&mut self, mut on_step: impl FnMut(&StepStats, f64)) -> Result<TrainSummary> {
+        let start = Instant::now();
+        let first = self.step;
+        let mut recent = Vec::new();
+        while self.step < self.cfg.steps {
+            let s = self.step()?;
+            let rate = (self.step - first) as f64 / start.elapsed().as_secs_f64().max(1e-9);
+            self.run.append_metrics(&[MetricsLine { step: s.step, loss: s.loss, l2: s.l2, ssim: s.ssim, rate }])?;
+            recent.push(s.loss);
+            on_step(&s, rate);
+            if self.step.is_multiple_of(self.cfg.checkpoint_every) || self.step == self.cfg.steps {
+                self.save()?;
+            }
+        }
+        let ran = self.step - first;
+        let tail = recent.len().div_ceil(10).max(1).min(recent.len().max(1));
+        let recent_loss = if recent.is_empty() {
+            self.last_loss
+        } else {
+            recent[recent.len() - tail..].iter().sum::<f64>() / tail as f64
+        };
+        Ok(TrainSummary {
+            steps: self.step,
+            ran,
+            last_loss: self.last_loss,
+            recent_loss,
+            seconds: start.elapsed().as_secs_f64(),
+            checkpoint: self.last_checkpoint.clone(),
+        })
+    }
+
+    /// Mean loss terms `(loss, l2, ssim)` over `keys` without gradients (σ(shadow) unless
+    /// `physical_shadow`).
+    pub fn mean_loss(&mut self, keys: &[SampleKey], physical_shadow: bool) -> Result<(f64, f64, f64)> {
+        let mut sum = (0.0, 0.0, 0.0);
+        for &k in keys {
+            let sample = self.source.get(k)?;
+            let (l, l2, ssim) = tch::no_grad(|| {
+                let (colour, pred) = self.predict(&sample, physical_shadow);
+                let (l, l2, ssim, _) = losses(&self.cfg, &pred, &colour, &sample);
+                (l.double_value(&[]), l2.double_value(&[]), ssim.double_value(&[]))
+            });
+            sum = (sum.0 + l, sum.1 + l2, sum.2 + ssim);
+        }
+        let n = keys.len().max(1) as f64;
+        Ok((sum.0 / n, sum.1 / n, sum.2 / n))
+    }
+}

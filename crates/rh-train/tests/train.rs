@@ -1,0 +1,323 @@
+//! Training on a tiny light-stage capture (built once under target/tmp by
+//! `rh_train::fixture::tiny_capture`): the teacher's and the GGX baseline's losses fall, a resumed
+//! run continues exactly, corrupt inputs give errors naming the file, the divergence guard keeps
+//! the last good checkpoint, and the render path (features, plan, gradient) matches its plain
+//! references. fp32 with one libtorch thread everywhere, so results are bit-reproducible.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use rh_light::Light;
+use rh_nets::Precision;
+use rh_train::trainer::losses;
+use rh_train::{Checkpoint, Method, SampleSource, Split, TrainConfig, Trainer};
+use rh_volume::march::Marcher;
+use rh_volume::{DeepShadow, RenderPlan};
+use tch::Kind;
+
+fn capture() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        // Under target/tmp and reused between test runs (a rerun finds it complete); rebuilt when
+        // it holds another configuration or cannot be completed.
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("rh-train-tiny-capture");
+        if rh_train::fixture::tiny_capture(&dir).and_then(|_| Ok(rh_stage::Capture::open(&dir)?)).is_err() {
+            std::fs::remove_dir_all(&dir).ok();
+            rh_train::fixture::tiny_capture(&dir).unwrap();
+        }
+        dir
+    })
+}
+
+fn run_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rh-train-{name}-{}", std::process::id()));
+    std::fs::remove_dir_all(&d).ok();
+    d
+}
+
+fn config(method: Method, steps: u64) -> TrainConfig {
+    let mut c = TrainConfig::preset(method, "tiny").unwrap();
+    c.steps = steps;
+    c.precision = Precision::Fp32;
+    c.threads = 1;
+    c.seed = 3;
+    // At the tiny preset's w = 4 (16 boxes per hand) the volume covers 1 of the 108 mask pixels
+    // of the tiny capture; w = 8 (slab 32²) covers 83, so the loss can follow the targets.
+    c.w = 8;
+    c
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let t = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &t);
+        } else {
+            std::fs::copy(e.path(), t).unwrap();
+        }
+    }
+}
+
+/// Trains `method` for `steps` on three training samples (one camera, three lights) and checks
+/// their mean loss (with the learned shadow, before and after) falls by at least `factor`.
+fn loss_falls(method: Method, steps: u64, factor: f64) {
+    let dir = run_dir(&format!("falls-{}", method.name()));
+    let mut t = Trainer::new(config(method, steps), capture(), &dir).unwrap();
+    assert_eq!(t.keys.len(), 14, "1 training frame × 2 cameras × 7 training lights");
+    t.keys.truncate(3);
+    let keys = t.keys.clone();
+    let before = t.mean_loss(&keys, false).unwrap().0;
+    let summary = t.train(|_, _| {}).unwrap();
+    let after = t.mean_loss(&keys, false).unwrap().0;
+    eprintln!("{}: mean loss {before:.4} → {after:.4}", method.name());
+    assert!(after < factor * before, "{}: mean loss {before:.4} → {after:.4}", method.name());
+    assert_eq!(summary.steps, steps);
+    let lines = t.run.read_metrics().unwrap();
+    assert_eq!(lines.iter().map(|l| l.step).collect::<Vec<_>>(), (1..=steps).collect::<Vec<_>>());
+    assert!(lines.iter().all(|l| l.loss.is_finite() && l.rate > 0.0 && (-1.0..=1.0).contains(&l.ssim)));
+    let text = std::fs::read_to_string(t.run.config()).unwrap();
+    let body: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(body[0], format!("method = \"{}\"", method.name()));
+    assert_eq!(TrainConfig::load(&t.run.config()).unwrap(), t.cfg);
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn teacher_loss_falls() {
+    loss_falls(Method::Teacher, 60, 0.75);
+}
+
+#[test]
+fn ggx_loss_falls() {
+    loss_falls(Method::Ggx, 60, 0.9);
+}
+
+#[test]
+fn resume_continues_exactly() {
+    let mut cfg = config(Method::Teacher, 12);
+    cfg.warmup_steps = 6; // the resume point (8) lies after the warm-up switch
+    cfg.checkpoint_every = 4;
+    let full_dir = run_dir("resume-full");
+    let mut full = Trainer::new(cfg.clone(), capture(), &full_dir).unwrap();
+    let mut want = Vec::new();
+    full.train(|s, _| want.push((s.step, s.key, s.loss))).unwrap();
+
+    let dir = run_dir("resume-part");
+    let mut part_cfg = cfg.clone();
+    part_cfg.steps = 8;
+    let mut part = Trainer::new(part_cfg, capture(), &dir).unwrap();
+    part.train(|_, _| {}).unwrap();
+    drop(part);
+    let mut resumed = Trainer::resume(&dir, capture(), Some(12)).unwrap();
+    assert_eq!(resumed.step, 8);
+    let mut got = Vec::new();
+    resumed.train(|s, _| got.push((s.step, s.key, s.loss))).unwrap();
+    assert_eq!(got, want[8..].to_vec(), "steps 9..12 after a resume at 8");
+    // The log is continuous and the resolved config records the new length.
+    let steps: Vec<u64> = resumed.run.read_metrics().unwrap().iter().map(|l| l.step).collect();
+    assert_eq!(steps, (1..=12).collect::<Vec<_>>());
+    assert_eq!(TrainConfig::load(&resumed.run.config()).unwrap().steps, 12);
+    // A new run refuses a folder with checkpoints.
+    let e = Trainer::new(cfg, capture(), &dir).err().unwrap().to_string();
+    assert!(e.contains("checkpoints") && e.contains("--resume"), "{e}");
+
+    // A corrupt checkpoint is named; an unknown config key is named.
+    let latest = Checkpoint::latest(&resumed.run.checkpoints()).unwrap().unwrap();
+    std::fs::write(latest.join("weights.safetensors"), b"not a safetensors file").unwrap();
+    let e = Trainer::resume(&dir, capture(), None).err().unwrap().to_string();
+    assert!(e.contains("weights.safetensors"), "{e}");
+    std::fs::write(latest.join("state.json"), b"{\"state\": {\"step\": 3}}").unwrap();
+    let e = Trainer::resume(&dir, capture(), None).err().unwrap().to_string();
+    assert!(e.contains("state.json") && e.contains("missing field"), "{e}");
+    let text = std::fs::read_to_string(resumed.run.config()).unwrap();
+    std::fs::write(resumed.run.config(), format!("{text}\nlearning_rate = 0.1\n")).unwrap();
+    let e = Trainer::resume(&dir, capture(), None).err().unwrap().to_string();
+    assert!(e.contains("config.toml") && e.contains("learning_rate"), "{e}");
+    std::fs::remove_dir_all(dir).ok();
+    std::fs::remove_dir_all(full_dir).ok();
+}
+
+#[test]
+fn divergence_stops_and_keeps_the_last_good_checkpoint() {
+    let mut cfg = config(Method::Ggx, 10);
+    cfg.checkpoint_every = 3;
+    let dir = run_dir("diverge");
+    let mut t = Trainer::new(cfg, capture(), &dir).unwrap();
+    for _ in 0..3 {
+        t.step().unwrap();
+    }
+    let good = t.save().unwrap();
+    let before = std::fs::read(good.join("weights.safetensors")).unwrap();
+    // A NaN in one weight makes the next loss NaN.
+    let (_, w) = t.opt.params.iter().find(|(n, _)| n.ends_with(".v")).unwrap();
+    tch::no_grad(|| {
+        let _ = w.shallow_clone().fill_(f64::NAN);
+    });
+    let e = t.train(|_, _| {}).err().unwrap();
+    let msg = e.to_string();
+    assert!(msg.contains("diverged at step 4") && msg.contains("not finite"), "{msg}");
+    assert!(msg.contains(&good.display().to_string()), "{msg}");
+    assert_eq!(Checkpoint::latest(&t.run.checkpoints()).unwrap().unwrap(), good);
+    assert_eq!(std::fs::read(good.join("weights.safetensors")).unwrap(), before);
+    assert_eq!(t.run.read_metrics().unwrap().len(), 0, "steps run by step() alone are not logged");
+    std::fs::remove_dir_all(&dir).ok();
+    // A loss above the running mean × factor for `patience` steps in a row also stops the run
+    // (factor 1.2, patience 2: the per-sample losses of the tiny capture vary far more than that).
+    let mut cfg = config(Method::Ggx, 60);
+    (cfg.explode_factor, cfg.explode_patience) = (1.2, 2);
+    let mut t = Trainer::new(cfg, capture(), &dir).unwrap();
+    let msg = t.train(|_, _| {}).err().unwrap().to_string();
+    assert!(msg.contains("2 consecutive steps above 1.2× the running mean"), "{msg}");
+    let step: u64 = msg.split("diverged at step ").nth(1).unwrap().split(':').next().unwrap().parse().unwrap();
+    assert!(step > 20, "the guard is armed after 20 steps: {msg}");
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn missing_and_corrupt_capture_files_are_named() {
+    let dir = run_dir("corrupt-capture");
+    copy_dir(capture(), &dir);
+    let cap = rh_stage::Capture::open(&dir).unwrap();
+    // A truncated OLAT image of a training sample: building that sample names the file.
+    let victim = cap.layout.olat("right", "frame000", "cam01", "light002");
+    let bytes = std::fs::read(&victim).unwrap();
+    std::fs::write(&victim, &bytes[..bytes.len() / 3]).unwrap();
+    let run = run_dir("corrupt-run");
+    let mut t = Trainer::new(config(Method::Teacher, 5), &dir, &run).unwrap();
+    let keys = t.keys.clone();
+    let e = t.source.prefetch(&keys, &|_| {}).err().unwrap().to_string();
+    assert!(e.contains("light002.exr"), "{e}");
+    // A missing mask is named when the capture is opened.
+    std::fs::remove_file(cap.layout.mask("right", "frame000", "cam00")).unwrap();
+    let e = Trainer::new(config(Method::Teacher, 5), &dir, &run_dir("corrupt-run2")).err().unwrap().to_string();
+    assert!(e.contains("cam00.png") && e.contains("missing"), "{e}");
+    std::fs::remove_dir_all(dir).ok();
+    std::fs::remove_dir_all(run).ok();
+}
+
+#[test]
+fn render_matches_the_plain_plan_and_gradients_reach_the_teacher() {
+    let dir = run_dir("render");
+    let mut t = Trainer::new(config(Method::Teacher, 1), capture(), &dir).unwrap();
+    let (keys, _) = SampleSource::keys(&t.source.capture, Split::Test);
+    assert_eq!(keys.len(), 2, "1 held-out frame × 2 cameras × 1 held-out light");
+    let key = t.keys[5];
+    let sample = t.source.get(key).unwrap();
+    let (s, slab) = (4i64, 32i64);
+    assert_eq!(sample.features.size(), vec![1, 7 * s, slab, slab]);
+    assert_eq!(sample.light_factor.size(), vec![1, 3 * s, slab, slab]);
+
+    // The assembled features equal rh-volume's teacher features.
+    let grid = t.source.grid(key.seq, key.frame).unwrap();
+    let camera = t.source.capture.cameras[key.cam];
+    let light = Light::Point(t.source.capture.rig.lights[key.light]);
+    let shadow = DeepShadow::compute(&Marcher::new(&grid), &light, t.cfg.shadow_resolution).unwrap();
+    let want = rh_volume::features::teacher_features(&grid, camera.origin(), &light, &shadow).unwrap();
+    let got: Vec<f32> = Vec::try_from(sample.features.flatten(0, -1)).unwrap();
+    let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 1e-5, "features differ by {worst}");
+    // The light factor is I / (π r²) at a voxel (stage light: π W/sr at about 1 m).
+    let lf: Vec<f32> = Vec::try_from(sample.light_factor.flatten(0, -1)).unwrap();
+    let (k, l) = (grid.len() / 2, 21);
+    let v = grid.slab_voxel(k, l);
+    let pl = t.source.capture.rig.lights[key.light];
+    let e = pl.intensity.x / (std::f32::consts::PI * (pl.position - grid.voxel_position(k, l)).length_squared());
+    assert!((grid.layout.rgb_index(v, 0) < lf.len()) && (lf[grid.layout.rgb_index(v, 0)] - e).abs() < 1e-4 * e);
+
+    // The tch render equals the plain-Rust plan applied to the same lit slab.
+    let (colour, pred) = t.predict(&sample, false);
+    assert_eq!(pred.size(), sample.target.size());
+    assert_eq!(pred.size(), vec![1, 3, 32, 32]);
+    let lit: Vec<f32> = Vec::try_from((&colour * &sample.light_factor).detach().flatten(0, -1)).unwrap();
+    let plan = RenderPlan::build(&Marcher::new(&grid), &camera, t.cfg.min_weight);
+    let reference = plan.apply(&lit).unwrap();
+    let peak = reference.data.iter().map(|p| p.max_element()).fold(0.0f32, f32::max);
+    assert!(peak > 1.0, "the hand is in view");
+    for (i, p) in reference.data.iter().enumerate() {
+        let (y, x) = ((i / 32) as i64, (i % 32) as i64);
+        for c in 0..3 {
+            let g = pred.double_value(&[0, c as i64, y, x]) as f32;
+            assert!((g - p[c]).abs() <= 1e-4 * peak, "pixel {i} channel {c}: {g} vs {}", p[c]);
+        }
+    }
+    // bf16 (channels-last on the CPU, fp32 master weights) agrees with fp32 within bf16's precision.
+    let bf16 = rh_nets::Runtime { device: tch::Device::Cpu, kind: Kind::BFloat16 };
+    let c16 = tch::no_grad(|| t.model.colour(&bf16, &sample.features, &sample.theta, None));
+    let rel = ((&c16 - colour.detach()).abs().max() / colour.abs().max()).double_value(&[]);
+    assert!(c16.kind() == Kind::Float && rel < 3e-2, "bf16 vs fp32 colour: relative error {rel}");
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let ggx = rh_train::model::Model::new(&vs, Method::Ggx, s, slab);
+    let fp32 = rh_nets::Runtime::cpu_fp32();
+    let (g32, g16) = tch::no_grad(|| {
+        let c = |rt| ggx.colour(rt, &sample.features, &sample.theta, Some(&sample.transmittance));
+        (c(&fp32), c(&bf16))
+    });
+    // GGX highlights are sharp, so a bf16 normal moves their peaks; the mean error stays small.
+    let mean_rel = ((&g16 - &g32).abs().mean(Kind::Float) / g32.abs().mean(Kind::Float)).double_value(&[]);
+    assert!(mean_rel < 3e-2, "GGX bf16 vs fp32 colour: mean relative error {mean_rel}");
+    // A gradient of the loss reaches the teacher's weights, at the input level and through the
+    // joint encoder at the bottleneck.
+    let (total, _, _, _) = losses(&t.cfg, &pred, &colour, &sample);
+    t.opt.zero_grad();
+    total.backward();
+    let grad = |name: &str| {
+        let (_, p) = t.opt.params.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("no parameter {name}"));
+        p.grad().abs().sum(Kind::Double).double_value(&[])
+    };
+    for name in ["enc0.v", "enc0.bias", "dec0.v", "joint.block1.conv_a.v"] {
+        let g = grad(name);
+        assert!(g.is_finite() && g > 0.0, "{name}: |grad| = {g}");
+    }
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn evaluation_writes_metrics_that_the_pngs_reproduce() {
+    let mut runs = Vec::new();
+    for method in [Method::Teacher, Method::Ggx] {
+        let dir = run_dir(&format!("eval-{}", method.name()));
+        Trainer::new(config(method, 4), capture(), &dir).unwrap().train(|_, _| {}).unwrap();
+        runs.push(dir);
+    }
+    let out = run_dir("eval-out");
+    let report = rh_train::eval::evaluate(&runs, capture(), &out, &|_| {}).unwrap();
+    let json: rh_train::eval::EvalReport =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!((&json.runs, &json.skipped_sequences), (&report.runs, &report.skipped_sequences));
+    for (method, per) in &report.methods {
+        let m = &per["right"];
+        let j = &json.methods[method]["right"];
+        assert!((m.mse_e3 - j.mse_e3).abs() < 1e-9 * m.mse_e3 && (m.ssim - j.ssim).abs() < 1e-12, "{method}");
+    }
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    for method in ["teacher", "ggx"] {
+        let m = &report.methods[method]["right"];
+        assert_eq!(m.images, 2, "1 held-out frame × 2 cameras × 1 held-out light");
+        assert!(
+            table.contains(&format!("| {method} | {:.2} | n/a | n/a | {:.3} | n/a | n/a |", m.mse_e3, m.ssim)),
+            "{table}"
+        );
+        // The PNGs reproduce the numbers (up to 8-bit quantisation).
+        let (mut mse, mut ssim) = (0.0, 0.0);
+        for cam in ["cam00", "cam01"] {
+            let p = |s: &str| out.join("images/right").join(format!("frame001_{cam}_light003_{s}.png"));
+            let pred = rh_core::io::read_display(&p(&format!("pred_{method}"))).unwrap();
+            let gt = rh_core::io::read_display(&p("gt")).unwrap();
+            let mask = rh_core::io::read_gray(&p("mask")).unwrap();
+            mse += rh_core::metrics::mse(&pred, &gt, Some(&mask)).unwrap() / 2.0;
+            ssim += rh_core::metrics::ssim(&pred, &gt, Some(&mask)).unwrap() / 2.0;
+        }
+        assert!((mse * 1e3 - m.mse_e3).abs() < 0.02 * m.mse_e3 + 0.05, "{method}: {} vs {}", mse * 1e3, m.mse_e3);
+        assert!((ssim - m.ssim).abs() < 0.01, "{method}: {ssim} vs {}", m.ssim);
+    }
+    // A run without checkpoints is named.
+    let empty = run_dir("eval-empty");
+    Trainer::new(config(Method::Ggx, 4), capture(), &empty).unwrap();
+    let e = rh_train::eval::evaluate(std::slice::from_ref(&empty), capture(), &out, &|_| {}).err().unwrap().to_string();
+    assert!(e.contains("checkpoints") && e.contains("no checkpoint"), "{e}");
+    for d in runs.iter().chain([&out, &empty]) {
+        std::fs::remove_dir_all(d).ok();
+    }
+}
