@@ -42,9 +42,16 @@ impl SplitMix64 {
         lo + (hi - lo) * self.next_f32()
     }
 
-    /// Uniform integer in [0, n) (n > 0; slight modulo bias is irrelevant at our sizes).
+    /// Uniform integer in [0, n) (n ≥ 1), unbiased by rejection.
     pub fn below(&mut self, n: u64) -> u64 {
-        self.next_u64() % n.max(1)
+        let n = n.max(1);
+        let zone = u64::MAX - u64::MAX % n;
+        loop {
+            let x = self.next_u64();
+            if x < zone {
+                return x % n;
+            }
+        }
     }
 
     /// Standard normal (Box–Muller).

@@ -20,6 +20,7 @@
 //! last good one. Single spikes are trained on as usual (the guard never changes a trajectory, it
 //! only stops one), so a resumed run still reproduces the uninterrupted one exactly.
 
+use rh_core::rng::SplitMix64;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -44,35 +45,8 @@ const GUARD_AFTER: u64 = 20;
 /// process (tests) must each see their own seed's initial weights.
 static INIT: Mutex<()> = Mutex::new(());
 
-/// SplitMix64 with a public state (saved in checkpoints).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct SampleRng {
-    pub state: u64,
-}
-
-impl SampleRng {
-    pub fn new(seed: u64) -> SampleRng {
-        SampleRng { state: seed ^ 0x5DEE_CE66_D1CE_5EED }
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in `0..n` (n ≥ 1), by rejection.
-    pub fn below(&mut self, n: usize) -> usize {
-        let n = n as u64;
-        let zone = u64::MAX - u64::MAX % n;
-        loop {
-            let x = self.next_u64();
-            if x < zone {
-                return (x % n) as usize;
-            }
-        }
-    }
-}
+/// Seed mixing of the sample stream (keeps it distinct from other streams of the same seed).
+const SAMPLE_STREAM: u64 = 0x5DEE_CE66_D1CE_5EED;
 
 /// The loss terms of one render.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -126,7 +100,7 @@ pub struct Trainer {
     pub keys: Vec<SampleKey>,
     /// Sequences left out (two-hand).
     pub skipped: Vec<String>,
-    pub rng: SampleRng,
+    pub rng: SplitMix64,
     /// Completed steps.
     pub step: u64,
     pub times: StepTimes,
@@ -181,7 +155,7 @@ impl Trainer {
         if let Some(ck) = Checkpoint::latest(&t.run.checkpoints())? {
             let state = Checkpoint::load(&ck, &mut t.opt)?;
             t.step = state.step;
-            t.rng = SampleRng { state: state.rng };
+            t.rng = SplitMix64::new(state.rng);
             t.last_loss = state.loss;
             t.ema = Some(state.loss);
             t.last_checkpoint = Some(ck);
@@ -235,7 +209,7 @@ impl Trainer {
             (vs, model)
         };
         let opt = AdamW::new(vs.variables().into_iter().collect(), cfg.adamw());
-        let rng = SampleRng::new(cfg.seed);
+        let rng = SplitMix64::new(cfg.seed ^ SAMPLE_STREAM);
         Ok(Trainer {
             cfg,
             run,
@@ -271,7 +245,7 @@ impl Trainer {
     /// One optimiser step; writes its metrics line and, when due, a checkpoint.
     pub fn step(&mut self) -> Result<StepStats> {
         let t0 = Instant::now();
-        let key = self.keys[self.rng.below(self.keys.len())];
+        let key = self.keys[self.rng.below(self.keys.len() as u64) as usize];
         let sample = self.source.get(key)?;
         let t1 = Instant::now();
         let warmup = self.step < self.cfg.warmup_steps;
@@ -324,7 +298,7 @@ impl Trainer {
     /// Writes a checkpoint of the current state and prunes old ones.
     pub fn save(&mut self) -> Result<PathBuf> {
         let t0 = Instant::now();
-        let state = TrainState { step: self.step, rng: self.rng.state, loss: self.last_loss };
+        let state = TrainState { step: self.step, rng: self.rng.state(), loss: self.last_loss };
         let p = Checkpoint::save(&self.run.checkpoints(), &self.opt, &state)?;
         self.run.prune_checkpoints(self.cfg.keep_checkpoints)?;
         self.last_checkpoint = Some(p.clone());
