@@ -1,25 +1,16 @@
 //! The CLI as a user meets it: `rhands pose`, `rhands metrics`, `rhands demo`; bad input gives a
 //! one-line error and exit code 1 or 2, never a panic (101), and nothing under the output name.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn rhands(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rhands")).args(args).output().expect("run rhands")
-}
+use std::path::{Path, PathBuf};
+
+use common::{assert_clean_failure, rhands};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rhands-cli-{}-{name}", std::process::id()));
+    let d = common::fresh_path("cli", name);
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn assert_clean_failure(out: &Output, needle: &str) {
-    let code = out.status.code().unwrap_or(-1);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(code == 1 || code == 2, "exit code {code}, stderr: {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    assert!(err.contains(needle), "expected {needle:?} in: {err}");
 }
 
 fn obj_counts(p: &Path) -> (usize, usize) {

@@ -3,25 +3,14 @@
 //! extends it; an evaluation with its table; and one-line errors (exit 1, no panic) for a
 //! missing capture, a run that already exists and an unknown method.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
 
-fn rhands(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rhands")).args(args).output().expect("run rhands")
-}
+use std::path::PathBuf;
+
+use common::{assert_clean_failure, rhands};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rhands-cli-train-{}-{name}", std::process::id()));
-    std::fs::remove_dir_all(&d).ok();
-    d
-}
-
-fn assert_clean_failure(out: &Output, needle: &str) {
-    let code = out.status.code().unwrap_or(-1);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(code == 1 || code == 2, "exit code {code}, stderr: {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    assert!(err.contains(needle), "expected {needle:?} in: {err}");
+    common::fresh_path("cli-train", name)
 }
 
 #[test]
