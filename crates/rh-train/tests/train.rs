@@ -41,9 +41,7 @@ fn config(method: Method, steps: u64) -> TrainConfig {
     c.precision = Precision::Fp32;
     c.threads = 1;
     c.seed = 3;
-    // At the tiny preset's w = 4 (16 boxes per hand) the volume covers 1 of the 108 mask pixels
-    // of the tiny capture; w = 8 (slab 32²) covers 83, so the loss can follow the targets.
-    c.w = 8;
+    assert_eq!(c.w, 8, "the tiny preset must cover the tiny capture's hands (w = 4 does not)");
     c
 }
 

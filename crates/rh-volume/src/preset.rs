@@ -2,7 +2,7 @@
 //!
 //! | preset | w | S | slab | student UV | image |
 //! | --- | --- | --- | --- | --- | --- |
-//! | `tiny` | 4 | 4 | 16² | 8² | 32² |
+//! | `tiny` | 8 | 4 | 32² | 8² | 32² |
 //! | `cpu` (default) | 16 | 8 | 128² | 32² | 128² |
 //! | `paper` | 64 | 8 | 512² | 128² | 512² |
 //!
@@ -37,7 +37,9 @@ impl Preset {
     pub const NAMES: [&'static str; 3] = ["tiny", "cpu", "paper"];
 
     pub fn tiny() -> Preset {
-        Preset { name: "tiny".into(), w: 4, s: 4, slab: 16, student_uv: 8, image: 32 }
+        // DESIGN §4 lists w = 4; with the SDF opacity field 4×4 boxes per hand cover almost
+        // none of a 32² image (1 of 108 mask pixels on the training fixture), so tiny uses 8.
+        Preset { name: "tiny".into(), w: 8, s: 4, slab: 32, student_uv: 8, image: 32 }
     }
     pub fn cpu() -> Preset {
         Preset { name: "cpu".into(), w: 16, s: 8, slab: 128, student_uv: 32, image: 128 }
