@@ -59,7 +59,7 @@ cat >"$tmp" <<CFG
 $env_lines
 RHANDS_TORCH_LIB = "$libdir"
 
-[target.x86_64-unknown-linux-gnu]
+[target.'cfg(unix)']
 rustflags = ["-C", "link-args=-Wl,-rpath,$libdir"]
 CFG
 mv "$tmp" "$root/.cargo/config.toml"
