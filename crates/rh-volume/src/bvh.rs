@@ -6,12 +6,40 @@ use glam::Vec3;
 use rh_core::Aabb;
 
 #[derive(Clone, Copy, Debug)]
-struct Node {
-    bounds: Aabb,
+pub(crate) struct Node {
+    pub(crate) bounds: Aabb,
     /// Leaf: first index into `order`; inner: index of the left child (right = left + 1).
-    first: u32,
-    /// Leaf: number of boxes (> 0); inner: 0.
-    count: u32,
+    pub(crate) first: u32,
+    /// Leaf: number of items (> 0); inner: 0.
+    pub(crate) count: u32,
+}
+
+/// Median-split build over items with AABBs `bounds` and split points `centers`, leaves of at
+/// most `leaf` items; returns the nodes (root first) and the item order the leaves index.
+pub(crate) fn build_median_split(bounds: &[Aabb], centers: &[Vec3], leaf: usize) -> (Vec<Node>, Vec<u32>) {
+    let mut order: Vec<u32> = (0..bounds.len() as u32).collect();
+    let mut nodes = vec![Node { bounds: Aabb::EMPTY, first: 0, count: 0 }];
+    let mut stack = vec![(0usize, 0usize, bounds.len())];
+    while let Some((ni, lo, hi)) = stack.pop() {
+        nodes[ni].bounds = order[lo..hi].iter().fold(Aabb::EMPTY, |b, &i| b.union(bounds[i as usize]));
+        if hi - lo <= leaf {
+            nodes[ni].first = lo as u32;
+            nodes[ni].count = (hi - lo) as u32;
+            continue;
+        }
+        let cb = order[lo..hi].iter().fold(Aabb::EMPTY, |b, &i| b.grow(centers[i as usize]));
+        let axis = cb.extent().max_position();
+        let mid = (lo + hi) / 2;
+        order[lo..hi]
+            .select_nth_unstable_by(mid - lo, |a, b| centers[*a as usize][axis].total_cmp(&centers[*b as usize][axis]));
+        let left = nodes.len();
+        nodes.push(Node { bounds: Aabb::EMPTY, first: 0, count: 0 });
+        nodes.push(Node { bounds: Aabb::EMPTY, first: 0, count: 0 });
+        nodes[ni].first = left as u32;
+        stack.push((left, lo, mid));
+        stack.push((left + 1, mid, hi));
+    }
+    (nodes, order)
 }
 
 /// BVH over a list of boxes; indices reported are positions in that list.
@@ -27,30 +55,8 @@ const LEAF: usize = 2;
 
 impl BoxBvh {
     pub fn build(boxes: &[Aabb]) -> BoxBvh {
-        let mut order: Vec<u32> = (0..boxes.len() as u32).collect();
-        let mut nodes = vec![Node { bounds: Aabb::EMPTY, first: 0, count: 0 }];
-        let mut stack = vec![(0usize, 0usize, boxes.len())];
-        while let Some((ni, lo, hi)) = stack.pop() {
-            let bounds = order[lo..hi].iter().fold(Aabb::EMPTY, |b, &i| b.union(boxes[i as usize]));
-            nodes[ni].bounds = bounds;
-            if hi - lo <= LEAF {
-                nodes[ni].first = lo as u32;
-                nodes[ni].count = (hi - lo) as u32;
-                continue;
-            }
-            let cb = order[lo..hi].iter().fold(Aabb::EMPTY, |b, &i| b.grow(boxes[i as usize].center()));
-            let axis = cb.extent().max_position();
-            let mid = (lo + hi) / 2;
-            order[lo..hi].select_nth_unstable_by(mid - lo, |a, b| {
-                boxes[*a as usize].center()[axis].total_cmp(&boxes[*b as usize].center()[axis])
-            });
-            let left = nodes.len();
-            nodes.push(Node { bounds: Aabb::EMPTY, first: 0, count: 0 });
-            nodes.push(Node { bounds: Aabb::EMPTY, first: 0, count: 0 });
-            nodes[ni].first = left as u32;
-            stack.push((left, lo, mid));
-            stack.push((left + 1, mid, hi));
-        }
+        let centers: Vec<Vec3> = boxes.iter().map(|b| b.center()).collect();
+        let (nodes, order) = build_median_split(boxes, &centers, LEAF);
         let boxes = order.iter().map(|&i| boxes[i as usize]).collect();
         BoxBvh { nodes, order, boxes }
     }

@@ -8,6 +8,8 @@
 use glam::{Vec2, Vec3};
 use rh_core::{Aabb, TriMesh};
 
+use crate::bvh::{Node, build_median_split};
+
 /// The closest surface point to a query.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Closest {
@@ -31,15 +33,6 @@ pub struct SurfaceDistance<'a> {
     corners: Vec<[Vec3; 3]>,
     nodes: Vec<Node>,
     radius: f32,
-}
-
-#[derive(Clone, Copy)]
-struct Node {
-    bounds: Aabb,
-    /// Leaf: first triangle; inner: left child (right = left + 1).
-    first: u32,
-    /// Leaf: triangle count (> 0); inner: 0.
-    count: u32,
 }
 
 const LEAF: usize = 4;
@@ -100,31 +93,9 @@ impl<'a> SurfaceDistance<'a> {
             }
         }
         let centroid = |c: &[Vec3; 3]| (c[0] + c[1] + c[2]) / 3.0;
-        let mut order: Vec<u32> = (0..corners.len() as u32).collect();
-        let mut nodes = vec![Node { bounds: Aabb::EMPTY, first: 0, count: 0 }];
-        let mut stack = vec![(0usize, 0usize, corners.len())];
-        while let Some((ni, lo, hi)) = stack.pop() {
-            let bounds =
-                order[lo..hi].iter().fold(Aabb::EMPTY, |b, &i| b.union(Aabb::from_points(&corners[i as usize])));
-            nodes[ni].bounds = bounds;
-            if hi - lo <= LEAF {
-                nodes[ni].first = lo as u32;
-                nodes[ni].count = (hi - lo) as u32;
-                continue;
-            }
-            let cb = order[lo..hi].iter().fold(Aabb::EMPTY, |b, &i| b.grow(centroid(&corners[i as usize])));
-            let axis = cb.extent().max_position();
-            let mid = (lo + hi) / 2;
-            order[lo..hi].select_nth_unstable_by(mid - lo, |a, b| {
-                centroid(&corners[*a as usize])[axis].total_cmp(&centroid(&corners[*b as usize])[axis])
-            });
-            let left = nodes.len();
-            nodes.push(Node { bounds: Aabb::EMPTY, first: 0, count: 0 });
-            nodes.push(Node { bounds: Aabb::EMPTY, first: 0, count: 0 });
-            nodes[ni].first = left as u32;
-            stack.push((left, lo, mid));
-            stack.push((left + 1, mid, hi));
-        }
+        let bounds: Vec<Aabb> = corners.iter().map(Aabb::from_points).collect();
+        let centers: Vec<Vec3> = corners.iter().map(centroid).collect();
+        let (nodes, order) = build_median_split(&bounds, &centers, LEAF);
         let owner = order.iter().map(|&i| owner[i as usize]).collect();
         let corners = order.iter().map(|&i| corners[i as usize]).collect();
         SurfaceDistance { meshes: meshes.to_vec(), owner, corners, nodes, radius: radius.max(1e-6) }
