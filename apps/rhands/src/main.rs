@@ -40,6 +40,8 @@ enum Command {
     Train(cmd::train::Args),
     /// Evaluate trained runs on held-out poses and lights (metrics.json, table.md, PNGs).
     Eval(cmd::eval::Args),
+    /// Relight a scene (or a hand under an environment map) with a trained run.
+    Relight(cmd::relight::Args),
 }
 
 fn main() -> ExitCode {
@@ -55,6 +57,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => cmd::bench::run(a),
         Command::Train(a) => cmd::train::run(a),
         Command::Eval(a) => cmd::eval::run(a),
+        Command::Relight(a) => cmd::relight::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -6,6 +6,7 @@
 //! with a 1×1 skip, and the joint encoder that turns θ ∈ R^25 into a 64-channel feature map.
 
 pub mod device;
+pub mod dram;
 pub mod ggx;
 pub mod ggx_baseline;
 pub mod joint_encoder;
@@ -15,6 +16,7 @@ pub mod student;
 pub mod teacher;
 
 pub use device::{Precision, Runtime};
+pub use dram::Dram;
 pub use joint_encoder::JointEncoder;
 pub use layers::{ResBlock, WnConv2d, leaky_relu};
 pub use student::Student;

@@ -4,7 +4,10 @@
 //! RGB = 9) features, plus the 64-channel joint feature at resolution U. An 8-layer CNN with
 //! channels (76, 256, 256, 128, 128, 64, 64, 32, 3S) decodes it to the RGB slab `[B, 3S, wS, wS]`;
 //! the slab is `wS = 4U` at the `cpu` and `paper` presets (2U at `tiny`), so the decoder
-//! upsamples bilinearly ×2 before its 3rd and 5th layers (only the 3rd at ratio 2). Output colour `C = ReLU(λs·T) + λb` (as DESIGN §3 states), 0–255 scale.
+//! upsamples bilinearly ×2 before its 3rd and 5th layers (only the 3rd at ratio 2). Output colour `C = ReLU(λs·T + λb)`, 0–255 scale, like the teacher's
+//! (DESIGN §3 writes `ReLU(λs·T) + λb`; with λb = 100 that floor would keep the student from
+//! rendering anything darker than 100/255 of the reference white, i.e. from rendering shadows,
+//! so the bias goes inside the ReLU as in the teacher: the output starts at 100 and can reach 0).
 
 use tch::Tensor;
 use tch::nn::{self, Module};
@@ -35,48 +38,64 @@ impl Student {
     /// `uv` = U, the student feature resolution; `slab` = wS must be U, 2U or 4U (every preset's
     /// is; configs are validated before networks are built).
     pub fn new(path: &nn::Path, s: i64, uv: i64, slab: i64) -> Student {
-        let ups = match slab / uv {
-            1 => 0,
-            2 => 1,
-            4 => 2,
-            _ => panic!("student slab {slab} must be 1, 2 or 4 times the UV resolution {uv}"),
-        };
-        assert_eq!(slab % uv, 0, "student slab must be a multiple of the UV resolution");
-        let upsample_before = UPSAMPLE_BEFORE[..ups].to_vec();
-        let mut chans = vec![LIGHT_FEATURES + crate::joint_encoder::JOINT_FEATURES];
-        chans.extend_from_slice(&WIDTHS);
-        chans.push(3 * s);
-        let mut res = uv;
-        let mut layers = Vec::new();
-        for i in 0..chans.len() - 1 {
-            if upsample_before.contains(&i) {
-                res *= 2;
-            }
-            layers.push(WnConv2d::new(&(path / format!("conv{i}")), chans[i], chans[i + 1], 3, (res, res)));
-        }
+        let (layers, upsample_before) =
+            decoder(path, LIGHT_FEATURES + crate::joint_encoder::JOINT_FEATURES, s, uv, slab);
         Student { joint: JointEncoder::new(&(path / "joint"), uv), layers, s, uv, upsample_before }
     }
 
     /// Raw output `T` `[B, 3S, 4U, 4U]` from lighting features `[B, 12, U, U]` and θ `[B, 25]`.
     pub fn forward_raw(&self, light_features: &Tensor, theta: &Tensor) -> Tensor {
         let j = self.joint.forward_theta(theta).to_kind(light_features.kind());
-        let mut x = Tensor::cat(&[light_features.shallow_clone(), j], 1);
-        for (i, conv) in self.layers.iter().enumerate() {
-            if self.upsample_before.contains(&i) {
-                x = resize(&x, 2.0);
-            }
-            x = conv.forward(&x);
-            if i + 1 < self.layers.len() {
-                x = leaky_relu(&x);
-            }
-        }
-        x
+        decode(&self.layers, &self.upsample_before, Tensor::cat(&[light_features.shallow_clone(), j], 1))
     }
 
     /// Voxel colour on the 0–255 scale.
     pub fn colour(raw: &Tensor) -> Tensor {
-        (raw * LAMBDA_S).relu() + LAMBDA_B
+        (raw * LAMBDA_S + LAMBDA_B).relu()
     }
+}
+
+/// The student's texture decoder, shared with the DRAM baseline ([`crate::dram`]): 3×3
+/// weight-normalised convolutions named `conv0..conv7` under `path`, with channels
+/// (`c_in`, [`WIDTHS`], 3S) and a bilinear ×2 before the layers of a prefix of
+/// [`UPSAMPLE_BEFORE`] (none, one or both for `slab / uv` = 1, 2 or 4). Returns the layers and
+/// the indices of the layers preceded by an upsampling.
+pub fn decoder(path: &nn::Path, c_in: i64, s: i64, uv: i64, slab: i64) -> (Vec<WnConv2d>, Vec<usize>) {
+    assert_eq!(slab % uv, 0, "student slab {slab} must be a multiple of the UV resolution {uv}");
+    let ups = match slab / uv {
+        1 => 0,
+        2 => 1,
+        4 => 2,
+        _ => panic!("student slab {slab} must be 1, 2 or 4 times the UV resolution {uv}"),
+    };
+    let upsample_before = UPSAMPLE_BEFORE[..ups].to_vec();
+    let mut chans = vec![c_in];
+    chans.extend_from_slice(&WIDTHS);
+    chans.push(3 * s);
+    let mut res = uv;
+    let mut layers = Vec::new();
+    for i in 0..chans.len() - 1 {
+        if upsample_before.contains(&i) {
+            res *= 2;
+        }
+        layers.push(WnConv2d::new(&(path / format!("conv{i}")), chans[i], chans[i + 1], 3, (res, res)));
+    }
+    (layers, upsample_before)
+}
+
+/// Runs the layers of [`decoder`] on `x` `[B, c_in, U, U]`: LeakyReLU 0.2 after every layer but
+/// the last, bilinear ×2 before the layers in `upsample_before`.
+pub fn decode(layers: &[WnConv2d], upsample_before: &[usize], mut x: Tensor) -> Tensor {
+    for (i, conv) in layers.iter().enumerate() {
+        if upsample_before.contains(&i) {
+            x = resize(&x, 2.0);
+        }
+        x = conv.forward(&x);
+        if i + 1 < layers.len() {
+            x = leaky_relu(&x);
+        }
+    }
+    x
 }
 
 #[cfg(test)]
@@ -104,6 +123,9 @@ mod tests {
             &Tensor::zeros([1, 25], (Kind::Float, Device::Cpu)),
         );
         assert_eq!(out.size(), vec![1, 12, 16, 16]);
-        assert!(Student::colour(&out).min().double_value(&[]) >= LAMBDA_B - 1e-6);
+        let c = Student::colour(&out);
+        assert!(c.min().double_value(&[]) >= 0.0);
+        assert_eq!(Student::colour(&(out.ones_like() * -5.0)).max().double_value(&[]), 0.0, "can render black");
+        assert_eq!(Student::colour(&out.zeros_like()).min().double_value(&[]), LAMBDA_B);
     }
 }

@@ -22,6 +22,10 @@ pub enum Method {
     Teacher,
     /// The physically based GGX baseline (`rh_nets::ggx_baseline::GgxBaseline`).
     Ggx,
+    /// The environment-map student (`rh_nets::Student`), distilled from a teacher run.
+    Student,
+    /// The DRAM-style baseline (`rh_nets::Dram`), trained on the same distillation set.
+    Dram,
 }
 
 impl Method {
@@ -29,7 +33,14 @@ impl Method {
         match self {
             Method::Teacher => "teacher",
             Method::Ggx => "ggx",
+            Method::Student => "student",
+            Method::Dram => "dram",
         }
+    }
+
+    /// Whether the method is trained on environment-map distillation samples (student, DRAM).
+    pub fn is_env(&self) -> bool {
+        matches!(self, Method::Student | Method::Dram)
     }
 }
 
@@ -39,7 +50,9 @@ impl std::str::FromStr for Method {
         match s {
             "teacher" => Ok(Method::Teacher),
             "ggx" => Ok(Method::Ggx),
-            _ => Err(format!("unknown method {s:?} (expected teacher or ggx)")),
+            "student" => Ok(Method::Student),
+            "dram" => Ok(Method::Dram),
+            _ => Err(format!("unknown method {s:?} (expected teacher, ggx, student or dram)")),
         }
     }
 }
@@ -101,6 +114,72 @@ pub struct TrainConfig {
     /// (default 3 when absent: runs written before this field existed still load).
     #[serde(default = "default_explode_patience")]
     pub explode_patience: u64,
+    /// The capture the run trains on (recorded by `rhands train`; a student or DRAM run defaults to
+    /// its teacher's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capture: Option<std::path::PathBuf>,
+    /// Environment-map training (student and DRAM only; absent for teacher and GGX runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub env: Option<EnvConfig>,
+}
+
+/// The environment-map part of a student or DRAM run (`[env]` in `config.toml`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    /// The teacher run whose renders are the distillation targets.
+    pub teacher: std::path::PathBuf,
+    /// Folder of lat-long environment maps (.hdr/.exr); split into training and held-out maps by
+    /// `crate::envset`.
+    pub envmaps: std::path::PathBuf,
+    /// Student UV feature resolution U (the slab is 1, 2 or 4 × U).
+    pub uv: usize,
+    /// Directional lights per environment map: a `rows × cols` lat-long grid (the paper's code:
+    /// 16×32). Also DRAM's environment input resolution.
+    pub rows: u32,
+    pub cols: u32,
+    /// (map, rotation) draws of the distillation set.
+    pub draws: usize,
+    /// Cameras per (frame, draw) in the distillation set.
+    pub cameras_per_draw: usize,
+    /// Deep-shadow rays per side for the environment's directional lights.
+    pub shadow_resolution: usize,
+    /// Lights per teacher batch when summing OLATs.
+    pub light_chunk: usize,
+}
+
+impl Default for EnvConfig {
+    fn default() -> EnvConfig {
+        EnvConfig::preset("cpu", std::path::PathBuf::new(), std::path::PathBuf::new())
+    }
+}
+
+impl EnvConfig {
+    /// The environment-map defaults of preset `name` (`tiny`, `cpu`, anything else = `paper`).
+    ///
+    /// Lights: 4×8 at `tiny`, 8×16 at `cpu` (128 lights: a quarter of the paper's 512, which keeps
+    /// the teacher's distillation renders at ≈ 1–2 s per image on 2 cores and the student's
+    /// visibility tracing under 10 ms; 22.5° cells still resolve the maps' suns and windows as
+    /// distinct lights), 16×32 at `paper`.
+    pub fn preset(name: &str, teacher: std::path::PathBuf, envmaps: std::path::PathBuf) -> EnvConfig {
+        let p = rh_volume::Preset::named(name).unwrap_or_else(|_| rh_volume::Preset::paper());
+        let (rows, draws, cams, shadow, chunk) = match name {
+            "tiny" => (4, 2, 1, 32, 8),
+            "cpu" => (8, 10, 2, 64, 8),
+            _ => (16, 64, 4, 256, 16),
+        };
+        EnvConfig {
+            teacher,
+            envmaps,
+            uv: p.student_uv,
+            rows,
+            cols: 2 * rows,
+            draws,
+            cameras_per_draw: cams,
+            shadow_resolution: shadow,
+            light_chunk: chunk,
+        }
+    }
 }
 
 fn default_explode_patience() -> u64 {
@@ -111,11 +190,21 @@ impl TrainConfig {
     /// The defaults of `method` at preset `name`.
     pub fn preset(method: Method, name: &str) -> Result<TrainConfig> {
         let p = rh_volume::Preset::named(name)?;
-        let (steps, warmup, every) = match name {
+        let (mut steps, mut warmup, every) = match name {
             "tiny" => (60, 10, 20),
             "cpu" => (3000, 200, 250),
             _ => (100_000, 1000, 1000),
         };
+        let env = method.is_env().then(|| EnvConfig::preset(name, Default::default(), Default::default()));
+        if method.is_env() {
+            // No shadow warm-up (no shadow branch); the student converges faster than the teacher.
+            warmup = 0;
+            steps = match name {
+                "tiny" => 40,
+                "cpu" => 2000,
+                _ => steps,
+            };
+        }
         let adam = AdamWConfig::default();
         Ok(TrainConfig {
             method,
@@ -142,6 +231,8 @@ impl TrainConfig {
             cache_mib: 4096,
             explode_factor: 100.0,
             explode_patience: default_explode_patience(),
+            capture: None,
+            env,
         })
     }
 
@@ -195,6 +286,22 @@ impl TrainConfig {
         }
         if self.explode_patience == 0 {
             return bad("explode_patience", "must be ≥ 1");
+        }
+        match (&self.env, self.method.is_env()) {
+            (None, true) => return bad("env", "a student or DRAM run needs an [env] section"),
+            (Some(_), false) => return bad("env", "only student and DRAM runs take an [env] section"),
+            (Some(e), true) => {
+                if e.uv == 0 || ![1, 2, 4].contains(&(self.slab() / e.uv)) || !self.slab().is_multiple_of(e.uv) {
+                    return bad("env.uv", "the slab w·S must be 1, 2 or 4 times the UV resolution");
+                }
+                if e.rows == 0 || e.cols == 0 {
+                    return bad("env.rows", "the light grid needs rows, cols ≥ 1");
+                }
+                if e.draws == 0 || e.cameras_per_draw == 0 || e.shadow_resolution == 0 || e.light_chunk == 0 {
+                    return bad("env", "draws, cameras_per_draw, shadow_resolution and light_chunk must be ≥ 1");
+                }
+            }
+            (None, false) => {}
         }
         Ok(())
     }

@@ -1,7 +1,7 @@
 //! Evaluation on held-out poses and held-out lights (DESIGN §6, the paper's Table 1).
 //!
 //! For every trained run (its latest checkpoint) and every test sample (held-out frames × all
-//! cameras × held-out lights of the one-hand sequences): render with the learned shadow (no
+//! cameras × held-out lights of every sequence): render with the learned shadow (no
 //! warm-up), convert to linear radiance (value / 255), tone-map prediction and ground truth with
 //! `rh_core::tonemap` at exposure 1 (`srgb(clamp(radiance, 0, 1))`), and compute with
 //! `rh_core::metrics` the MSE and SSIM (11×11 Gaussian, σ = 1.5, data range 1) within the mask
@@ -49,7 +49,7 @@ pub fn load_run(dir: &Path) -> Result<LoadedRun> {
     let cfg = run.load_config()?;
     let rt = Runtime::resolve(cfg.precision);
     let vs = nn::VarStore::new(rt.device);
-    let model = Model::new(&vs, cfg.method, cfg.s as i64, cfg.slab() as i64);
+    let model = Model::new(&vs, &cfg);
     let mut opt = AdamW::new(vs.variables().into_iter().collect(), cfg.adamw());
     let ck = Checkpoint::latest(&run.checkpoints())?
         .ok_or_else(|| TrainError::config(run.checkpoints(), "no checkpoint: train the run first"))?;
@@ -77,8 +77,6 @@ pub struct EvalReport {
     pub methods: BTreeMap<String, BTreeMap<String, SeqMetrics>>,
     /// Run folder and checkpoint step per method.
     pub runs: BTreeMap<String, (String, u64)>,
-    /// Sequences not evaluated (two-hand sequences need two-hand networks).
-    pub skipped_sequences: Vec<String>,
 }
 
 fn tensor_image(t: &Tensor) -> Result<RgbImage> {
@@ -95,7 +93,7 @@ fn tensor_image(t: &Tensor) -> Result<RgbImage> {
 /// rendered images.
 pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn Fn(u64)) -> Result<EvalReport> {
     let capture = Capture::open(capture_dir)?;
-    let (keys, skipped) = SampleSource::keys(&capture, Split::Test);
+    let keys = SampleSource::keys(&capture, Split::Test);
     if keys.is_empty() {
         return Err(TrainError::config(capture.layout.splits(), "no test samples (held-out frames × held-out lights)"));
     }
@@ -115,7 +113,6 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
             .into(),
         methods: BTreeMap::new(),
         runs: BTreeMap::new(),
-        skipped_sequences: skipped,
     };
     let mut sums: BTreeMap<(String, String), (f64, f64, usize)> = BTreeMap::new();
     for run in &loaded {
@@ -179,8 +176,5 @@ pub fn table(r: &EvalReport) -> String {
         s.push_str(&format!("| {method} | {} | {} |\n", mse.join(" | "), ssim.join(" | ")));
     }
     s.push_str(&format!("\n{}\n", r.protocol));
-    if !r.skipped_sequences.is_empty() {
-        s.push_str(&format!("\nNot evaluated (two-hand networks missing): {:?}\n", r.skipped_sequences));
-    }
     s
 }

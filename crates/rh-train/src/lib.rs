@@ -5,9 +5,12 @@
 pub mod adamw;
 pub mod checkpoint;
 pub mod config;
+pub mod distill;
+pub mod envset;
 pub mod error;
 pub mod eval;
 pub mod fixture;
+pub mod infer;
 pub mod loss;
 pub mod model;
 pub mod run;
@@ -16,7 +19,7 @@ pub mod trainer;
 
 pub use adamw::AdamW;
 pub use checkpoint::Checkpoint;
-pub use config::{Method, TrainConfig};
+pub use config::{EnvConfig, Method, TrainConfig};
 pub use error::{Result, TrainError};
 pub use run::RunDir;
 pub use sample::{Sample, SampleKey, SampleSource, Split};

@@ -1,56 +1,121 @@
 //! The trainable models behind one interface, and the differentiable render of a sample.
 //!
-//! `colour` gives the OLAT voxel colour `[B, 3S, H, W]` (slice-major `3z + c`, 0–255 scale) for
-//! unit irradiance; [`render`] multiplies it by the sample's light factor (the irradiance at each
-//! voxel), lays the slab out as the render plan expects (`[1, 3S, H, W]` viewed `[S, 3, H·W]`,
-//! permuted to `[3, S·H·W]`: the plan's spatial voxel index `(z·H + y)·W + x`) and applies the
-//! plan over a black background (the capture's background).
+//! [`Model::colour`] gives the voxel colour `[B, 3S, H, W']` (slice-major `3z + c`, 0–255 scale):
+//! for the teacher and GGX the OLAT colour for the reference irradiance (see [`crate::sample`]),
+//! for the student and DRAM the colour under the sample's environment map normalised to unit
+//! power (see [`crate::distill`]). [`render`] multiplies it by the sample's light factor, lays
+//! the slab out as the render plan expects (`[1, 3S, H, W']` viewed `[S, 3, H·W']`, permuted to
+//! `[3, S·H·W']`: the plan's spatial voxel index `(z·H + y)·W' + x`) and applies the plan over a
+//! black background (the capture's background).
+//!
+//! **Several hands.** A two-hand slab holds the hands side by side (`[B, C, H, hands·W]`, see
+//! `rh_volume::slab`; the student's UV features and DRAM's environment input likewise); the
+//! networks are per hand (one θ, a square slab), so [`Model::colour`] cuts the input into a batch
+//! of hands (`[B·hands, C, H, W]`, hand h = columns `h·W..`), runs the network once on the batch
+//! with each hand's own θ (`[hands, 25]`, repeated for each of the B inputs, e.g. lights), and
+//! puts the hands back side by side. One network serves right and left hands alike: the left hand
+//! is the right hand mirrored, its primitive frames are mirrored with it, so its local features
+//! read like a right hand's.
 
 use rh_nets::ggx_baseline::GgxBaseline;
 use rh_nets::layers::channels_last;
-use rh_nets::{OlatTeacher, Runtime};
+use rh_nets::plan::TensorPlan;
+use rh_nets::{Dram, OlatTeacher, Runtime, Student};
 use tch::{Device, Kind, Tensor, nn};
 
-use crate::config::Method;
+use crate::config::{Method, TrainConfig};
 use crate::sample::Sample;
 
-/// A teacher or a GGX baseline with its variables.
+/// One of the four models with its variables.
 pub enum Model {
     Teacher(Box<OlatTeacher>),
     Ggx(Box<GgxBaseline>),
+    Student(Box<Student>),
+    Dram(Box<Dram>),
 }
 
 impl Model {
-    /// Builds the network of `method` under the var store's root (stable parameter names).
-    pub fn new(vs: &nn::VarStore, method: Method, s: i64, slab: i64) -> Model {
-        match method {
+    /// Builds the network of `cfg.method` under the var store's root (stable parameter names).
+    pub fn new(vs: &nn::VarStore, cfg: &TrainConfig) -> Model {
+        let (s, slab) = (cfg.s as i64, cfg.slab() as i64);
+        let env = cfg.env.clone().unwrap_or_default();
+        match cfg.method {
             Method::Teacher => Model::Teacher(Box::new(OlatTeacher::new(&vs.root(), s, slab))),
             Method::Ggx => Model::Ggx(Box::new(GgxBaseline::new(&vs.root(), s, slab))),
+            Method::Student => Model::Student(Box::new(Student::new(&vs.root(), s, env.uv as i64, slab))),
+            Method::Dram => Model::Dram(Box::new(Dram::new(
+                &vs.root(),
+                s,
+                env.uv as i64,
+                slab,
+                env.rows as i64,
+                env.cols as i64,
+            ))),
         }
     }
 
-    /// Voxel colour for unit irradiance, in fp32. Inputs are cast to the runtime's kind
-    /// (channels-last for bf16 on the CPU, where it is what makes bf16 fast).
+    /// Voxel colour in fp32. Inputs are cast to the runtime's kind (channels-last for bf16 on the
+    /// CPU, where it is what makes bf16 fast). `features` `[B, C, h, hands·w]` with `theta`
+    /// `[hands, 25]`; the result is `[B, 3S, H, hands·W]`. `transmittance` (teacher and GGX only)
+    /// replaces σ(shadow) during the warm-up.
     pub fn colour(&self, rt: &Runtime, features: &Tensor, theta: &Tensor, transmittance: Option<&Tensor>) -> Tensor {
+        let hands = theta.size()[0];
+        let batch = features.size()[0];
+        let features = split_hands(features, hands);
+        let transmittance = transmittance.map(|t| split_hands(t, hands));
+        let transmittance = transmittance.as_ref();
         let mut x = features.to_kind(rt.kind);
         if rt.kind == Kind::BFloat16 && rt.device == Device::Cpu {
             x = channels_last(&x);
         }
-        let th = theta.to_kind(rt.kind);
+        let th = if batch == 1 { theta.shallow_clone() } else { theta.repeat([batch, 1]) }.to_kind(rt.kind);
         let c = match self {
             Model::Teacher(t) => t.colour(&t.forward_raw(&x, &th), transmittance),
             Model::Ggx(g) => g.colour(&x, &th, transmittance),
+            Model::Student(s) => Student::colour(&s.forward_raw(&x, &th)),
+            Model::Dram(d) => Student::colour(&d.forward_raw(&x, &th)),
         };
-        c.to_kind(Kind::Float)
+        join_hands(&c.to_kind(Kind::Float), hands)
+    }
+
+    /// Whether the model relights from one OLAT at a time (teacher, GGX) rather than from a whole
+    /// environment map (student, DRAM).
+    pub fn is_olat(&self) -> bool {
+        matches!(self, Model::Teacher(_) | Model::Ggx(_))
     }
 }
 
-/// Voxel colour `[1, 3S, H, W]` × light factor through the plan: `[1, 3, H, W]` on the 0–255
-/// scale.
-pub fn render(colour: &Tensor, sample: &Sample) -> Tensor {
-    let lit = colour * &sample.light_factor;
+/// `[B, C, H, hands·W]` → `[B·hands, C, H, W]` (input b, hand h at `b·hands + h`; hand h =
+/// columns `h·W..(h+1)·W`).
+pub fn split_hands(x: &Tensor, hands: i64) -> Tensor {
+    if hands == 1 {
+        return x.shallow_clone();
+    }
+    let sz = x.size();
+    let w = sz[3] / hands;
+    x.view([sz[0], sz[1], sz[2], hands, w]).permute([0, 3, 1, 2, 4]).reshape([sz[0] * hands, sz[1], sz[2], w])
+}
+
+/// `[B·hands, C, H, W]` → `[B, C, H, hands·W]`, the inverse of [`split_hands`].
+pub fn join_hands(x: &Tensor, hands: i64) -> Tensor {
+    if hands == 1 {
+        return x.shallow_clone();
+    }
+    let sz = x.size();
+    let b = sz[0] / hands;
+    x.view([b, hands, sz[1], sz[2], sz[3]]).permute([0, 2, 3, 1, 4]).reshape([b, sz[1], sz[2], hands * sz[3]])
+}
+
+/// A lit slab `[1, 3S, H, W']` (0–255 scale) through a plan over black: `[1, 3, H_img, W_img]`.
+pub fn render_slab(lit: &Tensor, plan: &TensorPlan) -> Tensor {
     let sz = lit.size();
     let s = sz[1] / 3;
     let slab = lit.view([s, 3, sz[2] * sz[3]]).permute([1, 0, 2]).reshape([3, s * sz[2] * sz[3]]);
-    sample.plan.apply(&slab, [0.0; 3]).unsqueeze(0)
+    plan.apply(&slab, [0.0; 3]).unsqueeze(0)
+}
+
+/// Voxel colour `[1, 3S, H, W']` × light factor through the plan: `[1, 3, H, W]` on the 0–255
+/// scale.
+pub fn render(colour: &Tensor, sample: &Sample) -> Tensor {
+    render_slab(&(colour * &sample.light_factor), &sample.plan)
 }

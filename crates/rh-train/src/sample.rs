@@ -74,7 +74,7 @@ pub struct Sample {
     pub transmittance: Tensor,
     /// Irradiance at each voxel over [`REFERENCE_IRRADIANCE`], `[1, 3S, H, W]`.
     pub light_factor: Tensor,
-    /// θ `[1, 25]`.
+    /// θ of each hand, `[hands, 25]`.
     pub theta: Tensor,
     pub plan: Rc<TensorPlan>,
     /// Linear radiance × 255, `[1, 3, H, W]`.
@@ -107,12 +107,22 @@ struct ViewEntry {
     mask: Tensor,
 }
 
-struct LightEntry {
-    light_dirs: Tensor,
-    occlusion: Tensor,
-    transmittance: Tensor,
-    falloff: Tensor,
-    intensity: Tensor,
+pub(crate) struct LightEntry {
+    pub light_dirs: Tensor,
+    pub occlusion: Tensor,
+    pub transmittance: Tensor,
+    /// `1 / r²` per voxel for a point light, 1 for a directional one, `[1, S, H, W']`.
+    pub falloff: Tensor,
+    /// Intensity (point) or irradiance (directional) over [`REFERENCE_IRRADIANCE`], `[3]`.
+    pub intensity: Tensor,
+}
+
+impl LightEntry {
+    /// The light factor `[1, 3S, H, W']` (slice-major like the colour slab).
+    pub fn light_factor(&self) -> Tensor {
+        let sz = self.falloff.size();
+        (self.falloff.unsqueeze(2) * self.intensity.view([1, 1, 3, 1, 1])).view([1, 3 * sz[1], sz[2], sz[3]])
+    }
 }
 
 /// Samples of one capture, at one scale, with the cache.
@@ -202,20 +212,15 @@ impl SampleSource {
         })
     }
 
-    /// The samples of a split: (frames of the split) × cameras × (lights of the split), for the
-    /// sequences whose frames have exactly one hand. Also returns the names of the sequences
-    /// left out (two-hand sequences need two-hand networks, which rh-nets does not have yet).
-    pub fn keys(capture: &Capture, split: Split) -> (Vec<SampleKey>, Vec<String>) {
+    /// The samples of a split: (frames of the split) × cameras × (lights of the split), for every
+    /// sequence (one-hand and two-hand alike), in sequence order.
+    pub fn keys(capture: &Capture, split: Split) -> Vec<SampleKey> {
         let (frames, lights) = match split {
             Split::Train => (&capture.splits.train_frames, &capture.splits.train_lights),
             Split::Test => (&capture.splits.test_frames, &capture.splits.test_lights),
         };
-        let (mut keys, mut skipped) = (Vec::new(), Vec::new());
+        let mut keys = Vec::new();
         for (si, seq) in capture.frames.sequences.iter().enumerate() {
-            if seq.frames.iter().any(|f| f.hands.len() != 1) {
-                skipped.push(seq.name.clone());
-                continue;
-            }
             for &frame in frames.get(&seq.name).map(|v| v.as_slice()).unwrap_or(&[]) {
                 for cam in 0..capture.cameras.len() {
                     for &light in lights {
@@ -224,7 +229,7 @@ impl SampleSource {
                 }
             }
         }
-        (keys, skipped)
+        keys
     }
 
     /// Bytes held by the cache (grids not counted).
@@ -278,30 +283,27 @@ impl SampleSource {
         }
         let t0 = Instant::now();
         let (name, entry) = self.frame_entry(seq, frame)?;
-        if entry.hands.len() != 1 {
-            return Err(TrainError::invalid(
-                format!("sequence {name}"),
-                "frames with two hands need two-hand networks (rh-nets supports one hand per slab)",
-            ));
+        if entry.hands.is_empty() {
+            return Err(TrainError::config(self.capture.layout.frames(), format!("{name}.frames[{frame}]: no hands")));
         }
-        let theta = entry.hands[0].theta.clone();
-        if theta.len() != POSE_DIM {
-            return Err(TrainError::config(
-                self.capture.layout.frames(),
-                format!("{name}.frames[{frame}].hands[0].theta: {} values, expected {POSE_DIM}", theta.len()),
-            ));
+        let mut theta = Vec::with_capacity(entry.hands.len() * POSE_DIM);
+        for (hi, h) in entry.hands.iter().enumerate() {
+            if h.theta.len() != POSE_DIM {
+                return Err(TrainError::config(
+                    self.capture.layout.frames(),
+                    format!("{name}.frames[{frame}].hands[{hi}].theta: {} values, expected {POSE_DIM}", h.theta.len()),
+                ));
+            }
+            theta.extend_from_slice(&h.theta);
         }
+        let hands = entry.hands.len() as i64;
         let meshes = self.meshes(seq, frame)?;
         let refs: Vec<&TriMesh> = meshes.iter().collect();
         let grid = PrimitiveGrid::build(&refs, self.w, self.s, &GridConfig::default())?;
-        let f = Rc::new(FrameEntry { grid, theta: to_tensor(&theta, &[1, POSE_DIM as i64], self.device) });
+        let f = Rc::new(FrameEntry { grid, theta: to_tensor(&theta, &[hands, POSE_DIM as i64], self.device) });
         self.frames.insert((seq, frame), f.clone());
         self.times.grid += t0.elapsed();
         Ok(f)
-    }
-
-    fn slab_shape(&self, grid: &PrimitiveGrid, channels: usize) -> [i64; 4] {
-        [1, channels as i64, grid.layout.height() as i64, grid.layout.width() as i64]
     }
 
     fn view(&mut self, seq: usize, frame: usize, cam: usize) -> Result<(Rc<ViewEntry>, bool)> {
@@ -328,15 +330,8 @@ impl SampleSource {
         );
         self.times.plan += t0.elapsed();
         let t0 = Instant::now();
-        // View directions do not depend on the light or the shadow: any light and an all-lit
-        // shadow give the same channels 3S..6S.
-        let lit = DeepShadow { layout: f.grid.layout, transmittance: vec![1.0; f.grid.layout.voxels()] };
         // Capture::open guarantees at least one light.
-        let any_light = Light::Point(self.capture.rig.lights[0]);
-        let all = teacher_features(&f.grid, camera.origin(), &any_light, &lit)?;
-        let hw = f.grid.layout.height() * f.grid.layout.width();
-        let s = self.s;
-        let view_dirs = to_tensor(&all[3 * s * hw..6 * s * hw], &self.slab_shape(&f.grid, 3 * s), self.device);
+        let view_dirs = view_dirs(&f.grid, camera.origin(), &Light::Point(self.capture.rig.lights[0]), self.device)?;
         self.times.features += t0.elapsed();
         let t0 = Instant::now();
         let mask = mask_tensor(&self.capture.read_mask(seq, frame, cam)?, self.device);
@@ -428,9 +423,7 @@ impl SampleSource {
             self.times.hits += 1;
         }
         let features = Tensor::cat(&[&light.light_dirs, &view.view_dirs, &light.occlusion], 1);
-        let sz = light.falloff.size();
-        let light_factor =
-            (light.falloff.unsqueeze(2) * light.intensity.view([1, 1, 3, 1, 1])).view([1, 3 * sz[1], sz[2], sz[3]]);
+        let light_factor = light.light_factor();
         Ok(Sample {
             key,
             features,
@@ -452,6 +445,22 @@ impl SampleSource {
         Ok(())
     }
 
+    /// The render plan, view directions and mask of (frame, camera), cached like a sample's.
+    pub(crate) fn view_parts(&mut self, seq: usize, frame: usize, cam: usize) -> Result<(Rc<TensorPlan>, Tensor, Tensor)> {
+        let (v, _) = self.view(seq, frame, cam)?;
+        Ok((v.plan.clone(), v.view_dirs.shallow_clone(), v.mask.shallow_clone()))
+    }
+
+    /// θ `[hands, 25]` of a frame.
+    pub fn theta(&mut self, seq: usize, frame: usize) -> Result<Tensor> {
+        Ok(self.frame(seq, frame)?.theta.shallow_clone())
+    }
+
+    /// The compute device of the tensors.
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
     /// The primitive grid of a frame (built on first use).
     pub fn grid(&mut self, seq: usize, frame: usize) -> Result<PrimitiveGridRef> {
         Ok(PrimitiveGridRef(self.frame(seq, frame)?))
@@ -468,8 +477,19 @@ impl std::ops::Deref for PrimitiveGridRef {
     }
 }
 
-/// Light directions, `1 − T`, T and falloff of one light, as tensors.
-fn light_entry(grid: &PrimitiveGrid, light: &Light, shadow: &DeepShadow, device: Device) -> Result<LightEntry> {
+/// The view-direction features `[1, 3S, H, W']` (channels 3S..6S of the teacher features) of a
+/// camera centred at `origin`. They do not depend on the light or the shadow: any light and an
+/// all-lit shadow give the same channels.
+pub fn view_dirs(grid: &PrimitiveGrid, origin: Vec3, any_light: &Light, device: Device) -> Result<Tensor> {
+    let l = grid.layout;
+    let lit = DeepShadow { layout: l, transmittance: vec![1.0; l.voxels()] };
+    let all = teacher_features(grid, origin, any_light, &lit)?;
+    let (s, hw) = (l.s, l.height() * l.width());
+    Ok(to_tensor(&all[3 * s * hw..6 * s * hw], &[1, 3 * s as i64, l.height() as i64, l.width() as i64], device))
+}
+
+/// Light directions, `1 − T`, T, falloff and intensity of one light, as tensors.
+pub(crate) fn light_entry(grid: &PrimitiveGrid, light: &Light, shadow: &DeepShadow, device: Device) -> Result<LightEntry> {
     let l = grid.layout;
     let (s, hw) = (l.s, l.height() * l.width());
     // The light channels (0..3S) and 1 − T (6S..7S) do not depend on the camera.

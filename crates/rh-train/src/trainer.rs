@@ -36,6 +36,7 @@ use crate::error::{Result, TrainError};
 use crate::loss;
 use crate::model::{Model, render};
 use crate::run::{MetricsLine, RunDir};
+use crate::distill::EnvSource;
 use crate::sample::{Sample, SampleKey, SampleSource, Split};
 
 /// Steps after which the exploding-loss guard is armed.
@@ -96,10 +97,10 @@ pub struct Trainer {
     pub model: Model,
     pub opt: AdamW,
     pub source: SampleSource,
+    /// The distillation samples of a student or DRAM run.
+    pub env: Option<EnvSource>,
     /// The training samples the RNG draws from.
     pub keys: Vec<SampleKey>,
-    /// Sequences left out (two-hand).
-    pub skipped: Vec<String>,
     pub rng: SplitMix64,
     /// Completed steps.
     pub step: u64,
@@ -170,18 +171,18 @@ impl Trainer {
             tch::set_num_threads(cfg.threads as i32);
         }
         let rt = Runtime::resolve(cfg.precision);
-        let (keys, skipped) = SampleSource::keys(&capture, Split::Train);
+        let env = match &cfg.env {
+            Some(e) => Some(EnvSource::new(e, cfg.method, cfg.seed, &run.root)?),
+            None => None,
+        };
+        let keys = match &env {
+            Some(e) => e.keys(&capture),
+            None => SampleSource::keys(&capture, Split::Train),
+        };
         if keys.is_empty() {
             return Err(TrainError::config(
                 capture.layout.splits(),
-                format!(
-                    "no training samples (one-hand sequences × train frames × cameras × train lights){}",
-                    if skipped.is_empty() {
-                        String::new()
-                    } else {
-                        format!("; two-hand sequences left out: {skipped:?}")
-                    }
-                ),
+                "no training samples (train frames × cameras × train lights)",
             ));
         }
         let (w, h) = (capture.info.width, capture.info.height);
@@ -205,7 +206,7 @@ impl Trainer {
             let _g = INIT.lock().unwrap_or_else(|p| p.into_inner());
             tch::manual_seed(cfg.seed as i64);
             let vs = nn::VarStore::new(rt.device);
-            let model = Model::new(&vs, cfg.method, cfg.s as i64, cfg.slab() as i64);
+            let model = Model::new(&vs, &cfg);
             (vs, model)
         };
         let opt = AdamW::new(vs.variables().into_iter().collect(), cfg.adamw());
@@ -218,8 +219,8 @@ impl Trainer {
             model,
             opt,
             source,
+            env,
             keys,
-            skipped,
             rng,
             step: 0,
             times: StepTimes::default(),
@@ -228,6 +229,32 @@ impl Trainer {
             spikes: 0,
             last_loss: f64::NAN,
         })
+    }
+
+    /// Renders the distillation targets of a student or DRAM run that are not on disk yet
+    /// (nothing for the teacher and GGX); `progress(n)` counts images. [`Trainer::train`] calls
+    /// it when it has not run.
+    pub fn prepare(&mut self, progress: &dyn Fn(u64)) -> Result<()> {
+        let Some(env) = self.env.as_mut() else { return Ok(()) };
+        let teacher = crate::run::RunDir::new(&env.cfg.teacher).load_config()?;
+        if (teacher.w, teacher.s) != (self.cfg.w, self.cfg.s) {
+            return Err(TrainError::config(
+                self.run.config(),
+                format!(
+                    "w = {}, s = {} differ from the teacher's w = {}, s = {} (the student decodes the teacher's slab)",
+                    self.cfg.w, self.cfg.s, teacher.w, teacher.s
+                ),
+            ));
+        }
+        env.prepare(&mut self.source, &self.keys, progress)
+    }
+
+    /// The sample of `key` (OLAT, or distillation for a student or DRAM run).
+    pub fn sample(&mut self, key: SampleKey) -> Result<Sample> {
+        match self.env.as_mut() {
+            Some(env) => env.get(&mut self.source, key, &self.cfg),
+            None => self.source.get(key),
+        }
     }
 
     /// Predicted voxel colour `[1, 3S, H, W]` (unit irradiance) and the render `[1, 3, H, W]`.
@@ -246,7 +273,7 @@ impl Trainer {
     pub fn step(&mut self) -> Result<StepStats> {
         let t0 = Instant::now();
         let key = self.keys[self.rng.below(self.keys.len() as u64) as usize];
-        let sample = self.source.get(key)?;
+        let sample = self.sample(key)?;
         let t1 = Instant::now();
         let warmup = self.step < self.cfg.warmup_steps;
         let (colour, pred) = self.predict(&sample, warmup);
@@ -309,6 +336,7 @@ impl Trainer {
     /// Trains up to `cfg.steps`, logging every step to `metrics.jsonl`, checkpointing every
     /// `checkpoint_every` steps and at the end; `on_step` sees every step (progress bars).
     pub fn train(&mut self, mut on_step: impl FnMut(&StepStats, f64)) -> Result<TrainSummary> {
+        self.prepare(&|_| {})?;
         let start = Instant::now();
         let first = self.step;
         let mut recent = Vec::new();
@@ -344,7 +372,7 @@ impl Trainer {
     pub fn mean_loss(&mut self, keys: &[SampleKey], physical_shadow: bool) -> Result<(f64, f64, f64)> {
         let mut sum = (0.0, 0.0, 0.0);
         for &k in keys {
-            let sample = self.source.get(k)?;
+            let sample = self.sample(k)?;
             let (l, l2, ssim) = tch::no_grad(|| {
                 let (colour, pred) = self.predict(&sample, physical_shadow);
                 let (l, l2, ssim, _) = losses(&self.cfg, &pred, &colour, &sample);

@@ -58,13 +58,15 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-/// Trains `method` for `steps` on three training samples (one camera, three lights) and checks
-/// their mean loss (with the learned shadow, before and after) falls by at least `factor`.
+/// Trains `method` for `steps` on three training samples (the first of the right-hand, left-hand
+/// and two-hand sequences) and checks their mean loss (with the learned shadow, before and after)
+/// falls by at least `factor`.
 fn loss_falls(method: Method, steps: u64, factor: f64) {
     let dir = run_dir(&format!("falls-{}", method.name()));
     let mut t = Trainer::new(config(method, steps), capture(), &dir).unwrap();
-    assert_eq!(t.keys.len(), 14, "1 training frame × 2 cameras × 7 training lights");
-    t.keys.truncate(3);
+    assert_eq!(t.keys.len(), 3 * 14, "3 sequences × 1 training frame × 2 cameras × 7 training lights");
+    t.keys = vec![t.keys[0], t.keys[14], t.keys[28]];
+    assert_eq!(t.keys.iter().map(|k| k.seq).collect::<Vec<_>>(), [0, 1, 2]);
     let keys = t.keys.clone();
     let before = t.mean_loss(&keys, false).unwrap().0;
     let summary = t.train(|_, _| {}).unwrap();
@@ -199,8 +201,8 @@ fn missing_and_corrupt_capture_files_are_named() {
 fn render_matches_the_plain_plan_and_gradients_reach_the_teacher() {
     let dir = run_dir("render");
     let mut t = Trainer::new(config(Method::Teacher, 1), capture(), &dir).unwrap();
-    let (keys, _) = SampleSource::keys(&t.source.capture, Split::Test);
-    assert_eq!(keys.len(), 2, "1 held-out frame × 2 cameras × 1 held-out light");
+    let keys = SampleSource::keys(&t.source.capture, Split::Test);
+    assert_eq!(keys.len(), 3 * 2, "3 sequences × 1 held-out frame × 2 cameras × 1 held-out light");
     let key = t.keys[5];
     let sample = t.source.get(key).unwrap();
     let (s, slab) = (4i64, 32i64);
@@ -246,7 +248,7 @@ fn render_matches_the_plain_plan_and_gradients_reach_the_teacher() {
     let rel = ((&c16 - colour.detach()).abs().max() / colour.abs().max()).double_value(&[]);
     assert!(c16.kind() == Kind::Float && rel < 3e-2, "bf16 vs fp32 colour: relative error {rel}");
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let ggx = rh_train::model::Model::new(&vs, Method::Ggx, s, slab);
+    let ggx = rh_train::model::Model::new(&vs, &config(Method::Ggx, 1));
     let fp32 = rh_nets::Runtime::cpu_fp32();
     let (g32, g16) = tch::no_grad(|| {
         let c = |rt| ggx.colour(rt, &sample.features, &sample.theta, Some(&sample.transmittance));
@@ -271,6 +273,45 @@ fn render_matches_the_plain_plan_and_gradients_reach_the_teacher() {
     std::fs::remove_dir_all(dir).ok();
 }
 
+/// A two-hand sample: side-by-side slabs, each hand run through the network with its own θ, equal
+/// to running the network on each hand alone; the render covers both hands.
+#[test]
+fn two_hand_samples_run_each_hand_through_the_network() {
+    let dir = run_dir("two-hands");
+    let mut t = Trainer::new(config(Method::Teacher, 1), capture(), &dir).unwrap();
+    let key = *t.keys.iter().find(|k| t.source.capture.frames.sequences[k.seq].name == "both").unwrap();
+    let sample = t.source.get(key).unwrap();
+    let (s, slab) = (4i64, 32i64);
+    assert_eq!(sample.features.size(), vec![1, 7 * s, slab, 2 * slab]);
+    assert_eq!(sample.theta.size(), vec![2, 25]);
+    let rt = rh_nets::Runtime::cpu_fp32();
+    let (both, halves) = tch::no_grad(|| {
+        let both = t.model.colour(&rt, &sample.features, &sample.theta, None);
+        let halves: Vec<tch::Tensor> = (0..2)
+            .map(|h| {
+                let f = sample.features.narrow(3, h * slab, slab).contiguous();
+                t.model.colour(&rt, &f, &sample.theta.narrow(0, h, 1), None)
+            })
+            .collect();
+        (both, halves)
+    });
+    assert_eq!(both.size(), vec![1, 3 * s, slab, 2 * slab]);
+    for (h, half) in halves.iter().enumerate() {
+        let d = (both.narrow(3, h as i64 * slab, slab) - half).abs().max().double_value(&[]);
+        assert!(d < 1e-3, "hand {h}: batched and single colours differ by {d}");
+    }
+    let th: Vec<f32> = Vec::try_from(sample.theta.flatten(0, -1)).unwrap();
+    let entry = &t.source.capture.frames.sequences[key.seq].frames[key.frame];
+    assert_eq!(th, [entry.hands[0].theta.clone(), entry.hands[1].theta.clone()].concat());
+    let split = rh_train::model::split_hands(&sample.features, 2);
+    assert_eq!(split.size(), vec![2, 7 * s, slab, slab]);
+    assert!(rh_train::model::join_hands(&split, 2).equal(&sample.features));
+    let (_, pred) = t.predict(&sample, true);
+    assert_eq!(pred.size(), sample.target.size());
+    t.step().unwrap();
+    std::fs::remove_dir_all(dir).ok();
+}
+
 #[test]
 fn evaluation_writes_metrics_that_the_pngs_reproduce() {
     let mut runs = Vec::new();
@@ -283,7 +324,7 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
     let report = rh_train::eval::evaluate(&runs, capture(), &out, &|_| {}).unwrap();
     let json: rh_train::eval::EvalReport =
         serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
-    assert_eq!((&json.runs, &json.skipped_sequences), (&report.runs, &report.skipped_sequences));
+    assert_eq!(json.runs, report.runs);
     for (method, per) in &report.methods {
         let m = &per["right"];
         let j = &json.methods[method]["right"];
@@ -291,12 +332,13 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
     }
     let table = std::fs::read_to_string(out.join("table.md")).unwrap();
     for method in ["teacher", "ggx"] {
-        let m = &report.methods[method]["right"];
-        assert_eq!(m.images, 2, "1 held-out frame × 2 cameras × 1 held-out light");
-        assert!(
-            table.contains(&format!("| {method} | {:.2} | n/a | n/a | {:.3} | n/a | n/a |", m.mse_e3, m.ssim)),
-            "{table}"
-        );
+        let per = &report.methods[method];
+        let q = ["right", "left", "both"];
+        assert!(q.iter().all(|s| per[*s].images == 2), "1 held-out frame × 2 cameras × 1 held-out light per sequence");
+        let mse: Vec<String> = q.iter().map(|s| format!("{:.2}", per[*s].mse_e3)).collect();
+        let ssim: Vec<String> = q.iter().map(|s| format!("{:.3}", per[*s].ssim)).collect();
+        assert!(table.contains(&format!("| {method} | {} | {} |", mse.join(" | "), ssim.join(" | "))), "{table}");
+        let m = &per["right"];
         // The PNGs reproduce the numbers (up to 8-bit quantisation).
         let (mut mse, mut ssim) = (0.0, 0.0);
         for cam in ["cam00", "cam01"] {

@@ -38,6 +38,8 @@ enum What {
     Pose(super::bench_pose::PoseArgs),
     /// The volume path: render plan, deep shadow, teacher and student features.
     Volume(super::volume::BenchArgs),
+    /// Relighting one frame under an environment map: the student's stages, the teacher, DRAM.
+    Relight(super::bench_relight::Args),
 }
 
 #[derive(clap::Args)]
@@ -61,6 +63,7 @@ pub fn run(args: Args) -> Result<()> {
     match args.what {
         What::Pose(a) => super::bench_pose::run(&a),
         What::Volume(a) => super::volume::bench(&a),
+        What::Relight(a) => super::bench_relight::run(&a),
         What::Stage(a) => {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.max(1)).build()?;
             pool.install(|| bench_stage(&a))

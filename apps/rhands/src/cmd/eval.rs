@@ -23,7 +23,7 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<()> {
     let capture = rh_stage::Capture::open(&a.capture).with_context(|| format!("opening {}", a.capture.display()))?;
-    let (keys, _) = rh_train::SampleSource::keys(&capture, rh_train::Split::Test);
+    let keys = rh_train::SampleSource::keys(&capture, rh_train::Split::Test);
     let bar = super::progress((keys.len() * a.runs.len()) as u64, "eval");
     let report = rh_train::eval::evaluate(&a.runs, &a.capture, &a.out, &|n| bar.inc(n))
         .with_context(|| format!("evaluating into {}", a.out.display()))?;

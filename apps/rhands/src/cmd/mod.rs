@@ -2,11 +2,13 @@
 
 pub mod bench;
 pub mod bench_pose;
+pub mod bench_relight;
 pub mod demo;
 pub mod eval;
 pub mod info;
 pub mod metrics;
 pub mod pose;
+pub mod relight;
 pub mod stage;
 pub mod train;
 pub mod volume;

@@ -1,22 +1,34 @@
-//! `rhands train teacher|ggx`: trains the OLAT teacher or the GGX baseline on a light-stage
-//! capture (rh-train). The run folder holds `config.toml` (resolved, `method` at the top),
-//! `checkpoints/` (atomic; `--resume` continues exactly) and `metrics.jsonl`.
+//! `rhands train teacher|ggx|student|dram`: trains the OLAT teacher or the GGX baseline on a
+//! light-stage capture, or distils the environment-map student (or trains the DRAM baseline) from
+//! a teacher run and a folder of environment maps (rh-train). The run folder holds `config.toml`
+//! (resolved, `method` at the top), `checkpoints/` (atomic; `--resume` continues exactly),
+//! `metrics.jsonl` and, for the student and DRAM, `distill/` (the teacher's renders).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use rh_nets::Precision;
-use rh_train::{Method, TrainConfig, Trainer};
+use rh_train::{EnvConfig, Method, RunDir, TrainConfig, Trainer};
 
-/// Train the neural OLAT teacher or the GGX baseline on a capture from `rhands stage capture`.
+/// Train the neural OLAT teacher or the GGX baseline on a capture from `rhands stage capture`, or
+/// the environment-map student / DRAM baseline from a teacher run.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Model: teacher (neural OLAT teacher) or ggx (physically based GGX baseline).
+    /// Model: teacher (neural OLAT teacher), ggx (physically based GGX baseline), student
+    /// (environment-map student distilled from --teacher) or dram (DRAM-style baseline, same data).
     method: Method,
-    /// Capture folder (from `rhands stage capture`).
+    /// Capture folder (from `rhands stage capture`). Student and DRAM: default the teacher's; with
+    /// --resume: default the run's.
     #[arg(long)]
-    capture: PathBuf,
+    capture: Option<PathBuf>,
+    /// Student and DRAM: the teacher run to distil.
+    #[arg(long)]
+    teacher: Option<PathBuf>,
+    /// Student and DRAM: folder of lat-long environment maps (.hdr, .exr); map i is held out for
+    /// evaluation when i % 3 == 2 (sorted by name).
+    #[arg(long)]
+    envmaps: Option<PathBuf>,
     /// Run folder: config.toml, checkpoints/, metrics.jsonl.
     #[arg(long)]
     out: PathBuf,
@@ -42,12 +54,23 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
+    if !a.method.is_env() && (a.teacher.is_some() || a.envmaps.is_some()) {
+        bail!("--teacher and --envmaps are for student and dram runs, not {}", a.method.name());
+    }
     let mut trainer = if a.resume {
-        if a.precision.is_some() || a.seed.is_some() || a.threads.is_some() {
-            bail!("--precision, --seed and --threads cannot change on --resume (edit {}/config.toml)", a.out.display());
+        if a.precision.is_some() || a.seed.is_some() || a.threads.is_some() || a.teacher.is_some() || a.envmaps.is_some()
+        {
+            bail!(
+                "--precision, --seed, --threads, --teacher and --envmaps cannot change on --resume (edit {}/config.toml)",
+                a.out.display()
+            );
         }
-        let t = Trainer::resume(&a.out, &a.capture, a.steps)
-            .with_context(|| format!("resuming {} on {}", a.out.display(), a.capture.display()))?;
+        let recorded = RunDir::new(&a.out).load_config().ok().and_then(|c| c.capture);
+        let capture = a.capture.clone().or(recorded).with_context(|| {
+            format!("{}: the run records no capture; pass --capture", a.out.join("config.toml").display())
+        })?;
+        let t = Trainer::resume(&a.out, &capture, a.steps)
+            .with_context(|| format!("resuming {} on {}", a.out.display(), capture.display()))?;
         if t.cfg.method != a.method {
             bail!(
                 "{}: the run trains {}, not {}",
@@ -71,13 +94,40 @@ pub fn run(a: Args) -> Result<()> {
         if let Some(n) = a.threads {
             cfg.threads = n;
         }
-        Trainer::new(cfg, &a.capture, &a.out).with_context(|| {
-            format!("starting a {} run in {} on {}", a.method.name(), a.out.display(), a.capture.display())
-        })?
+        let capture = if a.method.is_env() {
+            let (Some(teacher), Some(envmaps)) = (&a.teacher, &a.envmaps) else {
+                bail!("a {} run needs --teacher RUN and --envmaps DIR", a.method.name());
+            };
+            let tcfg = RunDir::new(teacher).load_config().with_context(|| format!("reading the teacher run {}", teacher.display()))?;
+            cfg.w = tcfg.w;
+            cfg.s = tcfg.s;
+            cfg.env = Some(EnvConfig::preset(&a.preset, absolute(teacher)?, absolute(envmaps)?));
+            match a.capture.clone().or(tcfg.capture) {
+                Some(c) => c,
+                None => bail!("{}: the teacher run records no capture; pass --capture", teacher.join("config.toml").display()),
+            }
+        } else {
+            a.capture.clone().context("--capture DIR is required")?
+        };
+        cfg.capture = Some(absolute(&capture)?);
+        let mut t = Trainer::new(cfg, &capture, &a.out).with_context(|| {
+            format!("starting a {} run in {} on {}", a.method.name(), a.out.display(), capture.display())
+        })?;
+        if let Some(env) = &t.env {
+            let n = t.keys.len() as u64;
+            tracing::info!(
+                "distillation set: {n} teacher renders ({} draws of {} training maps, {} lights each) in {}",
+                env.draws.len(),
+                env.envs.train.len(),
+                env.cfg.rows * env.cfg.cols,
+                env.dir.display()
+            );
+            let bar = super::progress(n, "distil");
+            t.prepare(&|k| bar.inc(k)).with_context(|| format!("rendering the teacher's targets into {}", env_dir(&a.out)))?;
+            bar.finish_and_clear();
+        }
+        t
     };
-    if !trainer.skipped.is_empty() {
-        tracing::warn!("left out two-hand sequences {:?} (the networks take one hand per slab)", trainer.skipped);
-    }
     tracing::info!(
         "{} at preset {} (w {}, S {}), {} on {:?}, {} training samples, steps {}..{}",
         trainer.cfg.method.name(),
@@ -131,4 +181,13 @@ pub fn run(a: Args) -> Result<()> {
         summary.checkpoint.map_or_else(|| "none".into(), |p| p.display().to_string()),
     );
     Ok(())
+}
+
+fn env_dir(run: &std::path::Path) -> String {
+    run.join("distill").display().to_string()
+}
+
+/// `p` made absolute (run configs record paths that must survive a change of directory).
+fn absolute(p: &std::path::Path) -> Result<PathBuf> {
+    std::path::absolute(p).with_context(|| format!("{}: cannot make the path absolute", p.display()))
 }

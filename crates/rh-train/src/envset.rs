@@ -1,0 +1,225 @@
+//! Environment maps for the student and DRAM: the training / held-out split of a folder of
+//! maps, seeded (map, rotation) draws, the maps' directional lights, the normalisation the
+//! networks see, DRAM's hand-local environment input, and the tone-map exposure of env-lit
+//! images.
+//!
+//! - **Split**: the folder's `.hdr` and `.exr` maps sorted by file name; map `i` is held out when
+//!   `i % 3 == 2` (with 3 or more maps; the shared folder's 10 maps give 7 training and 3
+//!   held-out maps: dawn, lab, sunset). Training and evaluation also draw different rotations
+//!   (different seeds).
+//! - **Draws**: draw `i` takes map `split[i % n]` (every map equally often) and a rotation about
+//!   +y uniform in [0°, 360°) from a SplitMix64 of the seed.
+//! - **Lights**: the rotated map cut into a `rows × cols` lat-long grid
+//!   (`EnvMap::to_directional_lights`; energy-conserving, no clamping: a sun ends up as one bright
+//!   light that casts a hard shadow).
+//! - **Normalisation**: the networks predict colours for the map scaled to unit *mean
+//!   irradiance* `Ē = Σ_l E_l / 4` per channel (the irradiance any surface would receive if the
+//!   map's power came uniformly from all directions; a white Lambertian surface under a uniform
+//!   map of radiance L has Ē = πL). The light factor of a student sample is `Ē / π` per channel
+//!   (colour 255 ≙ the radiance of a white Lambertian surface under the uniform map), so a map's
+//!   exposure scale and tint pass through exactly.
+//! - **Exposure** of env-lit images for metrics and PNGs: `2π / lum(Σ_l E_l)`, i.e. a white
+//!   Lambertian surface under a uniform map of the same power maps to ½ before the sRGB curve;
+//!   the same for every method and the ground truth.
+//! - **DRAM input**: the map in each hand's root frame (directions `d_local = Rᵀ d_world`,
+//!   mirrored in x for left hands, whose canonical model is the right one mirrored) at `rows ×
+//!   cols`, as radiance over `Ē` (per channel), built by splatting a 4× finer grid of the map's
+//!   lights into the local cells (energy-conserving), `[3, rows, hands·cols]`.
+
+use std::path::{Path, PathBuf};
+
+use glam::{Quat, Vec2, Vec3};
+use rh_core::rng::SplitMix64;
+use rh_hand::Side;
+use rh_light::envmap::{direction_to_uv, lat_long_solid_angle};
+use rh_light::{DirectionalLight, EnvMap};
+
+use crate::error::{Result, TrainError};
+
+/// Training or held-out maps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EnvSplit {
+    Train,
+    Test,
+}
+
+/// One (map, rotation) draw.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnvDraw {
+    /// Index into [`EnvSet::names`].
+    pub map: usize,
+    /// Map file name (for people).
+    pub name: String,
+    pub rotation_deg: f32,
+}
+
+/// The maps of a folder.
+pub struct EnvSet {
+    pub dir: PathBuf,
+    pub names: Vec<String>,
+    pub maps: Vec<EnvMap>,
+    pub train: Vec<usize>,
+    pub test: Vec<usize>,
+}
+
+/// Luminance (Rec. 709) of linear RGB.
+pub fn luminance(c: Vec3) -> f32 {
+    c.dot(Vec3::new(0.2126, 0.7152, 0.0722))
+}
+
+/// Σ_l E_l of a light set (per channel).
+pub fn total_irradiance(lights: &[DirectionalLight]) -> Vec3 {
+    lights.iter().map(|l| l.irradiance).sum()
+}
+
+/// The mean irradiance `Ē = Σ E / 4` (per channel; see the module doc).
+pub fn mean_irradiance(lights: &[DirectionalLight]) -> Vec3 {
+    total_irradiance(lights) / 4.0
+}
+
+/// The tone-map exposure of images lit by `lights` (see the module doc).
+pub fn exposure(lights: &[DirectionalLight]) -> f32 {
+    let l = luminance(total_irradiance(lights));
+    if l > 0.0 { std::f32::consts::TAU / l } else { 1.0 }
+}
+
+impl EnvSet {
+    /// Loads every `.hdr` / `.exr` map of `dir` (errors name the file).
+    pub fn open(dir: &Path) -> Result<EnvSet> {
+        let rd = std::fs::read_dir(dir).map_err(|source| TrainError::Io { path: dir.into(), source })?;
+        let mut paths: Vec<PathBuf> = rd
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| e.eq_ignore_ascii_case("hdr") || e.eq_ignore_ascii_case("exr"))
+            })
+            .collect();
+        paths.sort();
+        if paths.is_empty() {
+            return Err(TrainError::config(dir, "no environment maps (.hdr or .exr) in this folder"));
+        }
+        let mut maps = Vec::with_capacity(paths.len());
+        for p in &paths {
+            maps.push(EnvMap::load(p).map_err(|e| TrainError::config(p, e.to_string()))?);
+        }
+        let names = paths.iter().map(|p| p.file_name().unwrap_or_default().to_string_lossy().into_owned()).collect();
+        let n = paths.len();
+        let (train, test) = if n >= 3 {
+            ((0..n).filter(|i| i % 3 != 2).collect(), (0..n).filter(|i| i % 3 == 2).collect())
+        } else {
+            ((0..n).collect(), Vec::new())
+        };
+        Ok(EnvSet { dir: dir.into(), names, maps, train, test })
+    }
+
+    /// `n` seeded draws from a split (see the module doc).
+    pub fn draws(&self, split: EnvSplit, n: usize, seed: u64) -> Result<Vec<EnvDraw>> {
+        let maps = match split {
+            EnvSplit::Train => &self.train,
+            EnvSplit::Test => &self.test,
+        };
+        if maps.is_empty() {
+            return Err(TrainError::config(&self.dir, "no held-out environment maps (need at least 3 maps)"));
+        }
+        let mut rng = SplitMix64::stream(seed, if split == EnvSplit::Train { 0xE17 } else { 0x7E57 });
+        Ok((0..n)
+            .map(|i| {
+                let map = maps[i % maps.len()];
+                EnvDraw { map, name: self.names[map].clone(), rotation_deg: rng.uniform(0.0, 360.0) }
+            })
+            .collect())
+    }
+
+    /// The rotated map of a draw.
+    pub fn map(&self, draw: &EnvDraw) -> Result<EnvMap> {
+        let m = self.maps.get(draw.map).ok_or_else(|| TrainError::invalid("env draw", "map index out of range"))?;
+        m.clone().with_rotation_deg(draw.rotation_deg).map_err(|e| TrainError::invalid("env draw", e.to_string()))
+    }
+}
+
+/// The `rows × cols` directional lights of a map (see the module doc).
+pub fn lights(map: &EnvMap, rows: u32, cols: u32) -> Result<Vec<DirectionalLight>> {
+    map.to_directional_lights(rows, cols).map_err(|e| TrainError::invalid("environment lights", e.to_string()))
+}
+
+/// DRAM's input for one frame: `[3, rows, hands·cols]` row-major (channel, row, column), the
+/// map in each hand's root frame over `Ē` (see the module doc).
+pub fn local_env(map: &EnvMap, hands: &[(Side, Quat)], rows: u32, cols: u32) -> Result<Vec<f32>> {
+    let fine = {
+        let (w, h) = (map.image().width, map.image().height);
+        lights(map, (4 * rows).min(h), (4 * cols).min(w))?
+    };
+    let unit = mean_irradiance(&fine);
+    let inv = Vec3::select(unit.cmpgt(Vec3::ZERO), unit.recip(), Vec3::ZERO);
+    let (r, c) = (rows as usize, cols as usize);
+    let width = hands.len() * c;
+    let mut out = vec![0.0f32; 3 * r * width];
+    for (h, (side, rot)) in hands.iter().enumerate() {
+        let to_local = rot.inverse();
+        for l in &fine {
+            let mut d = to_local * l.direction;
+            if *side == Side::Left {
+                d.x = -d.x;
+            }
+            let uv = direction_to_uv(d.normalize_or(Vec3::Y));
+            let uv = uv.clamp(Vec2::ZERO, Vec2::splat(0.999_999));
+            let (x, y) = ((uv.x * c as f32) as usize % c, ((uv.y * r as f32) as usize).min(r - 1));
+            let radiance = l.irradiance * inv / lat_long_solid_angle(y as u32, rows, cols);
+            for ch in 0..3 {
+                out[(ch * r + y) * width + h * c + x] += radiance[ch];
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shared() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/envmaps")
+    }
+
+    #[test]
+    fn split_draws_and_normalisation() {
+        let set = EnvSet::open(&shared()).unwrap();
+        assert_eq!((set.train.len(), set.test.len()), (7, 3));
+        let held: Vec<&str> = set.test.iter().map(|&i| set.names[i].as_str()).collect();
+        assert_eq!(held, ["dawn.hdr", "lab.hdr", "sunset.hdr"]);
+        let d = set.draws(EnvSplit::Train, 14, 1).unwrap();
+        assert!(d.iter().all(|d| set.train.contains(&d.map) && (0.0..360.0).contains(&d.rotation_deg)));
+        assert_eq!(d, set.draws(EnvSplit::Train, 14, 1).unwrap(), "seeded");
+        assert!(set.draws(EnvSplit::Test, 3, 1).unwrap().iter().all(|d| set.test.contains(&d.map)));
+        // A uniform map: Ē = πL, exposure makes a white Lambertian surface ½.
+        let uniform = EnvMap::constant(Vec3::splat(2.0), 64, 32).unwrap();
+        let l = lights(&uniform, 8, 16).unwrap();
+        assert!((mean_irradiance(&l) - Vec3::splat(std::f32::consts::PI * 2.0)).abs().max_element() < 1e-3);
+        assert!((exposure(&l) * 2.0 - 0.5).abs() < 1e-4);
+        // Hand-local input of a uniform map is 1/π everywhere (radiance L over Ē = πL), rotated or
+        // mirrored.
+        let q = Quat::from_rotation_z(0.7) * Quat::from_rotation_x(0.3);
+        let v = local_env(&uniform, &[(Side::Right, q), (Side::Left, Quat::IDENTITY)], 4, 8).unwrap();
+        assert_eq!(v.len(), 3 * 4 * 16);
+        let want = 1.0 / std::f32::consts::PI;
+        assert!(v.iter().all(|x| (x - want).abs() < 0.35 * want), "{v:?}");
+        let mean = v.iter().sum::<f32>() / v.len() as f32;
+        assert!((mean - want).abs() < 0.05 * want, "{mean}");
+    }
+
+    #[test]
+    fn local_env_rotates_with_the_hand() {
+        // A map bright in one direction: the hand-local input finds it at R⁻¹·d, and rotating
+        // map and hand together leaves it unchanged.
+        let set = EnvSet::open(&shared()).unwrap();
+        let map = &set.maps[set.train[0]];
+        let q = Quat::from_rotation_y(0.9);
+        let a = local_env(map, &[(Side::Right, Quat::IDENTITY)], 8, 16).unwrap();
+        let rotated = map.clone().with_rotation_deg(0.9f32.to_degrees()).unwrap();
+        let b = local_env(&rotated, &[(Side::Right, q)], 8, 16).unwrap();
+        let (sa, sb): (f32, f32) = (a.iter().sum(), b.iter().sum());
+        let diff: f32 = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum();
+        assert!(diff < 0.15 * sa.max(sb), "local maps differ by {diff} of {sa}");
+    }
+}
