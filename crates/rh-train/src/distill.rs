@@ -86,10 +86,8 @@ impl EnvSource {
     pub fn new(cfg: &EnvConfig, method: Method, seed: u64, run_dir: &Path) -> Result<EnvSource> {
         let envs = EnvSet::open(&cfg.envmaps)?;
         let draws = envs.draws(EnvSplit::Train, cfg.draws, seed)?;
-        let lights = draws
-            .iter()
-            .map(|d| envset::lights(&envs.map(d)?, cfg.rows, cfg.cols))
-            .collect::<Result<Vec<_>>>()?;
+        let lights =
+            draws.iter().map(|d| envset::lights(&envs.map(d)?, cfg.rows, cfg.cols)).collect::<Result<Vec<_>>>()?;
         Ok(EnvSource {
             cfg: cfg.clone(),
             method,
@@ -228,7 +226,13 @@ impl EnvSource {
         Ok(())
     }
 
-    fn frame(&mut self, source: &mut SampleSource, seq: usize, frame: usize, cfg: &crate::TrainConfig) -> Result<Rc<HandsFrame>> {
+    fn frame(
+        &mut self,
+        source: &mut SampleSource,
+        seq: usize,
+        frame: usize,
+        cfg: &crate::TrainConfig,
+    ) -> Result<Rc<HandsFrame>> {
         if let Some(f) = self.frames.get(&(seq, frame)) {
             return Ok(f.clone());
         }

@@ -10,20 +10,23 @@
 //!
 //! Outputs: `EVAL/metrics.json`, `EVAL/table.md`, and the tone-mapped PNGs
 //! `EVAL/images/<seq>/<frame>_<cam>_<light>_{pred_<method>,gt,mask}.png` (8-bit; the mask is
-//! the binary mask the metrics used), so anyone can recompute the numbers.
+//! the binary mask the metrics used), so anyone can recompute the numbers; and the qualitative
+//! grids `EVAL/grids/olat_{directional,nearfield}.png` ([`crate::eval_grids`]). Student and DRAM
+//! runs are skipped here (they relight environment maps only: see [`crate::eval_env`]).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use rh_core::{GrayImage, RgbImage, io, metrics, tonemap};
+use rh_core::{GrayImage, io, metrics, tonemap};
 use rh_nets::Runtime;
 use rh_stage::Capture;
-use tch::{Device, Kind, Tensor, nn};
+use tch::{Device, nn};
 
 use crate::adamw::AdamW;
 use crate::checkpoint::Checkpoint;
 use crate::config::TrainConfig;
 use crate::error::{Result, TrainError};
+use crate::infer::tensor_image;
 use crate::model::{Model, render};
 use crate::run::RunDir;
 use crate::sample::{SampleSource, Split};
@@ -79,16 +82,6 @@ pub struct EvalReport {
     pub runs: BTreeMap<String, (String, u64)>,
 }
 
-fn tensor_image(t: &Tensor) -> Result<RgbImage> {
-    // [1, 3, H, W] on the 0–255 scale → linear radiance.
-    let sz = t.size();
-    let hwc =
-        (t.detach().to_kind(Kind::Float).to_device(Device::Cpu).squeeze_dim(0).permute([1, 2, 0]) / 255.0).contiguous();
-    let v: Vec<f32> = Vec::try_from(hwc.flatten(0, -1)).map_err(TrainError::from)?;
-    let data = v.chunks_exact(3).map(|c| glam::Vec3::new(c[0], c[1], c[2])).collect();
-    Ok(RgbImage::from_data(sz[3] as u32, sz[2] as u32, data)?)
-}
-
 /// Evaluates `runs` on the capture in `capture_dir`, writing into `out`; `progress(n)` counts
 /// rendered images.
 pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn Fn(u64)) -> Result<EvalReport> {
@@ -98,6 +91,13 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
         return Err(TrainError::config(capture.layout.splits(), "no test samples (held-out frames × held-out lights)"));
     }
     let loaded: Vec<LoadedRun> = runs.iter().map(|r| load_run(r)).collect::<Result<_>>()?;
+    let loaded: Vec<LoadedRun> = loaded.into_iter().filter(|r| r.model.is_olat()).collect();
+    if loaded.is_empty() {
+        return Err(TrainError::invalid(
+            "--run",
+            "no teacher or GGX run (the student and DRAM relight environment maps only)",
+        ));
+    }
     let mut seen = std::collections::HashSet::new();
     for l in &loaded {
         if !seen.insert(l.cfg.method) {
@@ -160,6 +160,7 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
     let json = serde_json::to_string_pretty(&report).map_err(|e| TrainError::invalid("metrics.json", e.to_string()))?;
     io::write_atomic(&out.join("metrics.json"), json.as_bytes())?;
     io::write_atomic(&out.join("table.md"), table(&report).as_bytes())?;
+    crate::eval_grids::olat_grids(&loaded, &capture, &out.join("grids"))?;
     Ok(report)
 }
 

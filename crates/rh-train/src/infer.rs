@@ -130,7 +130,8 @@ pub fn olat_sum(
         times.features += t0.elapsed();
         for (v, sum) in views.iter().zip(sums.iter_mut()) {
             let t0 = Instant::now();
-            let features = Tensor::cat(&[dirs.shallow_clone(), v.expand([b, -1, -1, -1], false), occl.shallow_clone()], 1);
+            let features =
+                Tensor::cat(&[dirs.shallow_clone(), v.expand([b, -1, -1, -1], false), occl.shallow_clone()], 1);
             let colour = tch::no_grad(|| model.colour(rt, &features, &frame.theta, None));
             *sum += (colour * &factor).sum_dim_intlist([0i64].as_slice(), true, Kind::Float);
             times.network += t0.elapsed();
@@ -200,6 +201,14 @@ pub struct Renderer<'a> {
 }
 
 impl Renderer<'_> {
+    /// The run's environment settings (a teacher or GGX run: its preset's).
+    pub fn env_config(&self) -> crate::EnvConfig {
+        self.cfg
+            .env
+            .clone()
+            .unwrap_or_else(|| crate::EnvConfig::preset(&self.cfg.preset, Default::default(), Default::default()))
+    }
+
     /// Renders `frame` from `camera` under `lighting`: `[1, 3, H, W]` (0–255 scale) and the alpha
     /// image `[H, W]`.
     pub fn render(
@@ -213,7 +222,7 @@ impl Renderer<'_> {
         let t0 = Instant::now();
         let plan = tensor_plan(&frame.grid, camera, self.cfg.min_weight, device);
         times.plan += t0.elapsed();
-        let env = self.cfg.env.clone().unwrap_or_default();
+        let env = self.env_config();
         let env_lights = |map: &EnvMap| envset::lights(map, env.rows, env.cols);
         let slab = if self.model.is_olat() {
             let lights: Vec<Light> = match lighting {
@@ -225,10 +234,10 @@ impl Renderer<'_> {
                     .collect(),
             };
             let t0 = Instant::now();
-            let any = lights.first().copied().unwrap_or(Light::Directional(DirectionalLight {
-                direction: Vec3::Y,
-                irradiance: Vec3::ZERO,
-            }));
+            let any = lights
+                .first()
+                .copied()
+                .unwrap_or(Light::Directional(DirectionalLight { direction: Vec3::Y, irradiance: Vec3::ZERO }));
             let v = view_dirs(&frame.grid, camera.origin(), &any, device)?;
             times.features += t0.elapsed();
             let (res, chunk) = match lighting {

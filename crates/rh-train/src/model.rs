@@ -43,14 +43,9 @@ impl Model {
             Method::Teacher => Model::Teacher(Box::new(OlatTeacher::new(&vs.root(), s, slab))),
             Method::Ggx => Model::Ggx(Box::new(GgxBaseline::new(&vs.root(), s, slab))),
             Method::Student => Model::Student(Box::new(Student::new(&vs.root(), s, env.uv as i64, slab))),
-            Method::Dram => Model::Dram(Box::new(Dram::new(
-                &vs.root(),
-                s,
-                env.uv as i64,
-                slab,
-                env.rows as i64,
-                env.cols as i64,
-            ))),
+            Method::Dram => {
+                Model::Dram(Box::new(Dram::new(&vs.root(), s, env.uv as i64, slab, env.rows as i64, env.cols as i64)))
+            }
         }
     }
 

@@ -446,7 +446,12 @@ impl SampleSource {
     }
 
     /// The render plan, view directions and mask of (frame, camera), cached like a sample's.
-    pub(crate) fn view_parts(&mut self, seq: usize, frame: usize, cam: usize) -> Result<(Rc<TensorPlan>, Tensor, Tensor)> {
+    pub(crate) fn view_parts(
+        &mut self,
+        seq: usize,
+        frame: usize,
+        cam: usize,
+    ) -> Result<(Rc<TensorPlan>, Tensor, Tensor)> {
         let (v, _) = self.view(seq, frame, cam)?;
         Ok((v.plan.clone(), v.view_dirs.shallow_clone(), v.mask.shallow_clone()))
     }
@@ -489,7 +494,12 @@ pub fn view_dirs(grid: &PrimitiveGrid, origin: Vec3, any_light: &Light, device: 
 }
 
 /// Light directions, `1 − T`, T, falloff and intensity of one light, as tensors.
-pub(crate) fn light_entry(grid: &PrimitiveGrid, light: &Light, shadow: &DeepShadow, device: Device) -> Result<LightEntry> {
+pub(crate) fn light_entry(
+    grid: &PrimitiveGrid,
+    light: &Light,
+    shadow: &DeepShadow,
+    device: Device,
+) -> Result<LightEntry> {
     let l = grid.layout;
     let (s, hw) = (l.s, l.height() * l.width());
     // The light channels (0..3S) and 1 − T (6S..7S) do not depend on the camera.

@@ -32,11 +32,11 @@ use tch::{Tensor, nn};
 use crate::adamw::AdamW;
 use crate::checkpoint::{Checkpoint, TrainState};
 use crate::config::TrainConfig;
+use crate::distill::EnvSource;
 use crate::error::{Result, TrainError};
 use crate::loss;
 use crate::model::{Model, render};
 use crate::run::{MetricsLine, RunDir};
-use crate::distill::EnvSource;
 use crate::sample::{Sample, SampleKey, SampleSource, Split};
 
 /// Steps after which the exploding-loss guard is armed.

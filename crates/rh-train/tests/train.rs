@@ -361,3 +361,140 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
         std::fs::remove_dir_all(d).ok();
     }
 }
+
+fn envmaps() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/assets/envmaps"))
+}
+
+/// A tiny teacher (a few steps: the distillation only needs a deterministic teacher) shared by
+/// the student and DRAM tests.
+fn tiny_teacher() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = run_dir("env-teacher");
+        Trainer::new(config(Method::Teacher, 20), capture(), &dir).unwrap().train(|_, _| {}).unwrap();
+        dir
+    })
+}
+
+fn env_config(method: Method, steps: u64) -> TrainConfig {
+    let mut c = config(method, steps);
+    c.env = Some(rh_train::EnvConfig::preset("tiny", tiny_teacher().to_path_buf(), envmaps().to_path_buf()));
+    c
+}
+
+/// The student and DRAM learn the teacher's env-map renders: the distillation set is the
+/// teacher's OLAT sum (checked against a plain per-light sum), the loss falls, and a rerun reuses
+/// the cached targets.
+fn env_loss_falls(method: Method, steps: u64, factor: f64) {
+    let dir = run_dir(&format!("env-{}", method.name()));
+    let mut t = Trainer::new(env_config(method, steps), capture(), &dir).unwrap();
+    let env = t.env.as_ref().unwrap();
+    assert_eq!(env.draws.len(), 2);
+    assert_eq!(t.keys.len(), 3 * 2, "3 sequences × 1 training frame × 2 draws × 1 camera");
+    t.prepare(&|_| {}).unwrap();
+    let keys = t.keys.clone();
+    for k in &keys {
+        assert!(t.env.as_ref().unwrap().target_path(&t.source.capture, *k).exists());
+    }
+    let sample = t.sample(keys[4]).unwrap();
+    assert_eq!(sample.theta.size(), vec![2, 25], "the two-hand frame");
+    let before = t.mean_loss(&keys, false).unwrap().0;
+    t.train(|_, _| {}).unwrap();
+    let after = t.mean_loss(&keys, false).unwrap().0;
+    eprintln!("{}: mean loss {before:.4} → {after:.4}", method.name());
+    assert!(after < factor * before, "{}: mean loss {before:.4} → {after:.4}", method.name());
+    let text = std::fs::read_to_string(t.run.config()).unwrap();
+    let body: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(body[0], format!("method = \"{}\"", method.name()));
+    assert!(body.contains(&"[env]"), "{text}");
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn student_loss_falls() {
+    env_loss_falls(Method::Student, 30, 0.7);
+}
+
+#[test]
+fn dram_loss_falls() {
+    env_loss_falls(Method::Dram, 30, 0.8);
+}
+
+/// The distillation target is the teacher's render under the map's directional lights: the sum
+/// of its single-light renders.
+#[test]
+fn distillation_targets_are_sums_of_teacher_olats() {
+    use rh_train::infer::{InferTimes, Lighting, Renderer};
+    let teacher = rh_train::eval::load_run(tiny_teacher()).unwrap();
+    let rt = rh_nets::Runtime::cpu_fp32();
+    let r = Renderer { model: &teacher.model, rt: &rt, cfg: &teacher.cfg };
+    let mut source = SampleSource::new(
+        rh_stage::Capture::open(capture()).unwrap(),
+        teacher.cfg.w,
+        teacher.cfg.s,
+        32,
+        teacher.cfg.min_weight,
+        0,
+        tch::Device::Cpu,
+    )
+    .unwrap();
+    let frame = rh_train::distill::capture_frame(&mut source, 0, 0, &teacher.cfg).unwrap();
+    let camera = source.capture.cameras[0];
+    let set = rh_train::envset::EnvSet::open(envmaps()).unwrap();
+    let map = set.maps[set.train[1]].clone();
+    let lights: Vec<Light> =
+        rh_train::envset::lights(&map, 4, 8).unwrap().into_iter().map(Light::Directional).collect();
+    let mut times = InferTimes::default();
+    let (all, alpha) = r.render(&frame, &camera, &Lighting::Env(&map), &mut times).unwrap();
+    assert!(alpha.max().double_value(&[]) > 0.9, "the hand is in view");
+    let mut sum = all.zeros_like();
+    for l in lights.iter().filter(|l| match l {
+        Light::Directional(d) => d.irradiance.max_element() > 0.0,
+        _ => true,
+    }) {
+        sum += r.render(&frame, &camera, &Lighting::Lights(std::slice::from_ref(l)), &mut times).unwrap().0;
+    }
+    let rel = ((&all - &sum).abs().max() / sum.abs().max()).double_value(&[]);
+    assert!(rel < 1e-4, "env render vs sum of OLAT renders: relative difference {rel}");
+}
+
+/// Rotating the environment map, the hands and the camera together about +y leaves the student's
+/// UV features unchanged (they are in the texels' own frames: only relative directions matter).
+#[test]
+fn student_features_rotate_with_the_scene() {
+    use glam::Quat;
+    use rh_train::infer::{HandsFrame, StudentInputs};
+    let cfg = env_config(Method::Student, 1);
+    let mut source =
+        SampleSource::new(rh_stage::Capture::open(capture()).unwrap(), cfg.w, cfg.s, 32, 0.0, 0, tch::Device::Cpu)
+            .unwrap();
+    let frame = rh_train::distill::capture_frame(&mut source, 2, 0, &cfg).unwrap();
+    let set = rh_train::envset::EnvSet::open(envmaps()).unwrap();
+    let map = set.maps[set.train[0]].clone();
+    let cam = source.capture.cameras[1].origin();
+    let angle = 70f32;
+    let q = Quat::from_rotation_y(angle.to_radians());
+    let rotate = |m: &rh_core::TriMesh| {
+        let mut m = m.clone();
+        m.positions.iter_mut().for_each(|p| *p = q * *p);
+        m.normals.iter_mut().for_each(|n| *n = q * *n);
+        m
+    };
+    let meshes: Vec<_> = frame.meshes.iter().map(rotate).collect();
+    let thetas = vec![vec![0.0; 25]; meshes.len()];
+    let rotated = HandsFrame::new(meshes, &thetas, frame.roots.clone(), &cfg, tch::Device::Cpu).unwrap();
+    let feats = |f: &HandsFrame, map: &rh_light::EnvMap, origin| {
+        let lights = rh_train::envset::lights(map, 8, 16).unwrap();
+        let inputs = StudentInputs::new(f, 8).unwrap();
+        let vis = inputs.visibility(&lights);
+        inputs.features(origin, &lights, &vis, tch::Device::Cpu).unwrap()
+    };
+    let a = feats(&frame, &map, cam);
+    let b = feats(&rotated, &map.clone().with_rotation_deg(angle).unwrap(), q * cam);
+    assert_eq!(a.size(), vec![1, 12, 8, 16]);
+    assert!(a.abs().max().double_value(&[]) > 0.05, "features are not all zero");
+    let diff = (&a - &b).abs();
+    let mean = diff.mean(Kind::Float).double_value(&[]) / a.abs().mean(Kind::Float).double_value(&[]);
+    assert!(mean < 1e-3, "mean relative change {mean}");
+}

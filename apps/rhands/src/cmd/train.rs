@@ -58,7 +58,11 @@ pub fn run(a: Args) -> Result<()> {
         bail!("--teacher and --envmaps are for student and dram runs, not {}", a.method.name());
     }
     let mut trainer = if a.resume {
-        if a.precision.is_some() || a.seed.is_some() || a.threads.is_some() || a.teacher.is_some() || a.envmaps.is_some()
+        if a.precision.is_some()
+            || a.seed.is_some()
+            || a.threads.is_some()
+            || a.teacher.is_some()
+            || a.envmaps.is_some()
         {
             bail!(
                 "--precision, --seed, --threads, --teacher and --envmaps cannot change on --resume (edit {}/config.toml)",
@@ -98,13 +102,18 @@ pub fn run(a: Args) -> Result<()> {
             let (Some(teacher), Some(envmaps)) = (&a.teacher, &a.envmaps) else {
                 bail!("a {} run needs --teacher RUN and --envmaps DIR", a.method.name());
             };
-            let tcfg = RunDir::new(teacher).load_config().with_context(|| format!("reading the teacher run {}", teacher.display()))?;
+            let tcfg = RunDir::new(teacher)
+                .load_config()
+                .with_context(|| format!("reading the teacher run {}", teacher.display()))?;
             cfg.w = tcfg.w;
             cfg.s = tcfg.s;
             cfg.env = Some(EnvConfig::preset(&a.preset, absolute(teacher)?, absolute(envmaps)?));
             match a.capture.clone().or(tcfg.capture) {
                 Some(c) => c,
-                None => bail!("{}: the teacher run records no capture; pass --capture", teacher.join("config.toml").display()),
+                None => bail!(
+                    "{}: the teacher run records no capture; pass --capture",
+                    teacher.join("config.toml").display()
+                ),
             }
         } else {
             a.capture.clone().context("--capture DIR is required")?
@@ -123,7 +132,8 @@ pub fn run(a: Args) -> Result<()> {
                 env.dir.display()
             );
             let bar = super::progress(n, "distil");
-            t.prepare(&|k| bar.inc(k)).with_context(|| format!("rendering the teacher's targets into {}", env_dir(&a.out)))?;
+            t.prepare(&|k| bar.inc(k))
+                .with_context(|| format!("rendering the teacher's targets into {}", env_dir(&a.out)))?;
             bar.finish_and_clear();
         }
         t

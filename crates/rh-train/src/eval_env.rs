@@ -1,0 +1,262 @@
+//! Evaluation under held-out environment maps against the **true** ground truth (issue 6, DESIGN
+//! §5–§6): the light stage renders the same posed meshes under the map's fine ground-truth light
+//! set (`EnvMap::ground_truth_lights`, 1024 lights by default, with subsurface scattering and
+//! ray-traced shadows), independent of every model; the student, DRAM, the teacher (sum of its
+//! OLATs over the map's `rows × cols` lights) and GGX render the same frames, cameras and maps.
+//!
+//! - **Items**: held-out frames of every sequence × `draws` held-out map draws (held-out maps of
+//!   [`crate::envset`], rotations from their own seed) × `cameras_per_draw` cameras per (frame,
+//!   draw), cycling through the capture's cameras.
+//! - **Metrics**: both images tone-mapped with `rh_core::tonemap` at the draw's exposure
+//!   (`envset::exposure`: a white Lambertian surface under a uniform map of the same power → ½),
+//!   MSE and SSIM (rh_core::metrics) within the ground truth's mask (coverage > 0.5); means per
+//!   method and sequence; MSE × 10⁻³.
+//! - **Outputs** under `EVAL/env/`: `metrics.json`, `table.md`, the PNGs
+//!   `images/<seq>/<frame>_<cam>_<map>_r<deg>_{pred_<method>,gt,mask}.png`, the ground truth as
+//!   linear EXR under `gt/` (reused by later runs of the same evaluation), and the grid
+//!   `grids/env.png` (one row per map draw: the map's thumbnail, then for two frames the ground
+//!   truth followed by each method in the order of `--run`), described in `grids/README.md`.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rh_core::{GrayImage, RgbImage, io, metrics, tonemap};
+use rh_hand::HandModel;
+use rh_light::Light;
+use rh_stage::{Capture, LitScene, StageGeometry, StageObject};
+
+use crate::distill::capture_frame;
+use crate::envset::{self, EnvSet, EnvSplit};
+use crate::error::{Result, TrainError};
+use crate::eval::{EvalReport, LoadedRun, SeqMetrics, load_run, table};
+use crate::grids;
+use crate::infer::{HandsFrame, InferTimes, Lighting, Renderer, tensor_image};
+use crate::sample::SampleSource;
+
+/// What to evaluate.
+#[derive(Clone, Debug)]
+pub struct EnvEvalOptions {
+    /// Held-out map draws (default: one per held-out map).
+    pub draws: usize,
+    pub cameras_per_draw: usize,
+    /// Size of the ground truth's light set.
+    pub gt_lights: usize,
+    /// Ground-truth samples per pixel (the capture's by default).
+    pub spp: Option<u32>,
+    pub seed: u64,
+}
+
+impl Default for EnvEvalOptions {
+    fn default() -> EnvEvalOptions {
+        EnvEvalOptions { draws: 3, cameras_per_draw: 2, gt_lights: 1024, spp: None, seed: 0 }
+    }
+}
+
+/// The stage geometry of a capture frame (the subject's skin on every hand).
+pub fn stage_geometry(capture: &Capture, seq: usize, frame: usize) -> Result<StageGeometry> {
+    let entry = &capture.frames.sequences[seq].frames[frame];
+    let mut objects = Vec::new();
+    for (hi, h) in entry.hands.iter().enumerate() {
+        let model = HandModel::load(&capture.info.subject, h.side).map_err(rh_stage::StageError::from)?;
+        let pose = h.pose()?;
+        objects.push(StageObject {
+            name: format!("hands[{hi}]"),
+            mesh: model.pose(&pose, &h.root()),
+            material: rh_stage::scene::subject_skin(&model)?,
+        });
+    }
+    Ok(StageGeometry::new(objects)?)
+}
+
+fn mkdir(p: &Path) -> Result<()> {
+    std::fs::create_dir_all(p).map_err(|source| TrainError::Io { path: p.to_path_buf(), source })
+}
+
+/// Evaluates `runs` under held-out maps of `envmaps_dir` on the capture's held-out frames,
+/// writing into `out/env`; `progress(n)` counts (item, method) renders.
+pub fn evaluate_env(
+    runs: &[PathBuf],
+    capture_dir: &Path,
+    envmaps_dir: &Path,
+    out: &Path,
+    opts: &EnvEvalOptions,
+    progress: &dyn Fn(u64),
+) -> Result<EvalReport> {
+    let capture = Capture::open(capture_dir)?;
+    let envs = EnvSet::open(envmaps_dir)?;
+    let draws = envs.draws(EnvSplit::Test, opts.draws, opts.seed ^ 0xE7A1)?;
+    let loaded: Vec<LoadedRun> = runs.iter().map(|r| load_run(r)).collect::<Result<_>>()?;
+    let mut seen = std::collections::HashSet::new();
+    for l in &loaded {
+        if !seen.insert(l.cfg.method) {
+            return Err(TrainError::invalid("--run", format!("two runs train {}", l.cfg.method.name())));
+        }
+    }
+    let root = out.join("env");
+    let (images, gt_dir, grid_dir) = (root.join("images"), root.join("gt"), root.join("grids"));
+    let cams = capture.cameras.len();
+    let per = opts.cameras_per_draw.clamp(1, cams);
+    let spp = opts.spp.unwrap_or(capture.info.samples_per_pixel);
+    let mut groups = Vec::new();
+    let mut next = 0;
+    for (si, seq) in capture.frames.sequences.iter().enumerate() {
+        for &frame in capture.splits.test_frames.get(&seq.name).map(|v| v.as_slice()).unwrap_or(&[]) {
+            for d in 0..draws.len() {
+                groups.push((si, frame, d, (0..per).map(|j| (next + j) % cams).collect::<Vec<_>>()));
+                next += per;
+            }
+        }
+    }
+    if groups.is_empty() {
+        return Err(TrainError::config(capture.layout.splits(), "no held-out frames"));
+    }
+    let mut report = EvalReport {
+        protocol: format!(
+            "held-out frames × {} held-out environment-map draws ({}) × {per} cameras per (frame, draw); ground truth: \
+             the light stage under {} lights of the map (subsurface scattering, ray-traced shadows), {spp} spp; \
+             tone map rh_core::tonemap at the draw's exposure 2π / lum(Σ E) for every method; MSE and SSIM \
+             (rh_core::metrics: 11×11 Gaussian σ 1.5, K1 0.01, K2 0.03, data range 1) within the ground truth's \
+             mask (coverage > 0.5); mean over images; MSE × 10³",
+            draws.len(),
+            draws.iter().map(|d| format!("{} at {:.0}°", d.name, d.rotation_deg)).collect::<Vec<_>>().join(", "),
+            opts.gt_lights
+        ),
+        methods: BTreeMap::new(),
+        runs: BTreeMap::new(),
+    };
+    for r in &loaded {
+        report.runs.insert(r.cfg.method.name().into(), (r.dir.display().to_string(), r.step));
+    }
+    let mut sources: Vec<SampleSource> = loaded
+        .iter()
+        .map(|r| SampleSource::new(capture.clone(), r.cfg.w, r.cfg.s, 1, r.cfg.min_weight, 0, r.rt.device))
+        .collect::<Result<_>>()?;
+    let mut sums: BTreeMap<(String, String), (f64, f64, usize, f64)> = BTreeMap::new();
+    let mut grid_rows: HashMap<usize, Vec<RgbImage>> = HashMap::new();
+    let mut grid_frames: HashMap<usize, usize> = HashMap::new();
+    for (seq, frame, d, cam_list) in groups {
+        let draw = &draws[d];
+        let map = envs.map(draw)?;
+        let seq_name = capture.frames.sequences[seq].name.clone();
+        let frame_name = capture.frames.sequences[seq].frames[frame].name.clone();
+        let stem_of = |cam: usize| {
+            format!(
+                "{frame_name}_{}_{}_r{:03.0}",
+                capture.calibration.cameras[cam].name,
+                draw.name.trim_end_matches(".hdr").trim_end_matches(".exr"),
+                draw.rotation_deg
+            )
+        };
+        let model_lights = envset::lights(&map, 16, 32)?;
+        let exposure = envset::exposure(&model_lights);
+        // Ground truth (cached as EXR).
+        let mut gts = Vec::new();
+        let mut lit: Option<(StageGeometry, Vec<Light>)> = None;
+        for &cam in &cam_list {
+            let (gp, mp) = (
+                gt_dir.join(&seq_name).join(format!("{}.exr", stem_of(cam))),
+                gt_dir.join(&seq_name).join(format!("{}_mask.png", stem_of(cam))),
+            );
+            let cached = match (io::read_rgb(&gp), io::read_gray(&mp)) {
+                (Ok(i), Ok(m)) if i.width == capture.info.width && i.height == capture.info.height => Some((i, m)),
+                _ => None,
+            };
+            let (img, mask) = match cached {
+                Some(x) => x,
+                None => {
+                    if lit.is_none() {
+                        let geom = stage_geometry(&capture, seq, frame)?;
+                        let l = map.ground_truth_lights(opts.gt_lights).into_iter().map(Light::Directional).collect();
+                        lit = Some((geom, l));
+                    }
+                    let (geom, l) = lit.as_ref().ok_or_else(|| TrainError::invalid("ground truth", "no scene"))?;
+                    let r = LitScene::prepare(geom, l).render(&capture.cameras[cam], spp, opts.seed);
+                    mkdir(&gt_dir.join(&seq_name))?;
+                    io::write_rgb(&gp, &r.image)?;
+                    io::write_gray_png(&mp, &r.mask)?;
+                    (r.image, r.mask)
+                }
+            };
+            let binary: Vec<f32> = mask.data.iter().map(|&m| if m > 0.5 { 1.0 } else { 0.0 }).collect();
+            let mask = GrayImage::from_data(mask.width, mask.height, binary)?;
+            gts.push((tonemap::tonemap(&img, exposure), mask));
+        }
+        let dir = images.join(&seq_name);
+        mkdir(&dir)?;
+        for (ci, &cam) in cam_list.iter().enumerate() {
+            io::write_png_display(&dir.join(format!("{}_gt.png", stem_of(cam))), &gts[ci].0, 8)?;
+            io::write_gray_png(&dir.join(format!("{}_mask.png", stem_of(cam))), &gts[ci].1)?;
+        }
+        let in_grid = grid_frames.entry(d).or_insert(0);
+        let add_to_grid = *in_grid < 2;
+        if add_to_grid {
+            *in_grid += 1;
+            let row = grid_rows.entry(d).or_default();
+            if row.is_empty() {
+                let h = capture.info.height / 2;
+                row.push(grids::env_thumbnail(&map, h.max(8), exposure));
+            }
+            row.push(gts[0].0.clone());
+        }
+        for (run, source) in loaded.iter().zip(sources.iter_mut()) {
+            let name = run.cfg.method.name().to_string();
+            let frame_hands: HandsFrame = capture_frame(source, seq, frame, &run.cfg)?;
+            let renderer = Renderer { model: &run.model, rt: &run.rt, cfg: &run.cfg };
+            for (ci, &cam) in cam_list.iter().enumerate() {
+                let t0 = Instant::now();
+                let mut times = InferTimes::default();
+                let (img, _) =
+                    renderer.render(&frame_hands, &capture.cameras[cam], &Lighting::Env(&map), &mut times)?;
+                let seconds = t0.elapsed().as_secs_f64();
+                let pred = tonemap::tonemap(&tensor_image(&img)?, exposure);
+                io::write_png_display(&dir.join(format!("{}_pred_{name}.png", stem_of(cam))), &pred, 8)?;
+                let (gt, mask) = &gts[ci];
+                let mse = metrics::mse(&pred, gt, Some(mask))?;
+                let ssim = metrics::ssim(&pred, gt, Some(mask))?;
+                let e = sums.entry((name.clone(), seq_name.clone())).or_insert((0.0, 0.0, 0, 0.0));
+                *e = (e.0 + mse, e.1 + ssim, e.2 + 1, e.3 + seconds);
+                if add_to_grid && ci == 0 {
+                    grid_rows.entry(d).or_default().push(pred);
+                }
+                progress(1);
+            }
+        }
+    }
+    for ((method, seq), (mse, ssim, n, _)) in &sums {
+        let m = SeqMetrics { mse_e3: mse / *n as f64 * 1e3, ssim: ssim / *n as f64, images: *n };
+        report.methods.entry(method.clone()).or_default().insert(seq.clone(), m);
+    }
+    mkdir(&root)?;
+    let json = serde_json::to_string_pretty(&report).map_err(|e| TrainError::invalid("metrics.json", e.to_string()))?;
+    io::write_atomic(&root.join("metrics.json"), json.as_bytes())?;
+    let mut text = table(&report);
+    text.push_str("\nMean render time per image (s, this machine): ");
+    let mut per_method: BTreeMap<&str, (f64, usize)> = BTreeMap::new();
+    for ((method, _), (_, _, n, secs)) in &sums {
+        let e = per_method.entry(method).or_insert((0.0, 0));
+        *e = (e.0 + secs, e.1 + n);
+    }
+    let times: Vec<String> =
+        per_method.iter().map(|(m, (s, n))| format!("{m} {:.3}", s / (*n).max(1) as f64)).collect();
+    text.push_str(&times.join(", "));
+    text.push('\n');
+    io::write_atomic(&root.join("table.md"), text.as_bytes())?;
+    mkdir(&grid_dir)?;
+    let mut keys: Vec<usize> = grid_rows.keys().copied().collect();
+    keys.sort();
+    let rows: Vec<Vec<RgbImage>> = keys.iter().map(|k| grid_rows[k].clone()).collect();
+    io::write_png_display(&grid_dir.join("env.png"), &grids::compose(&rows), 8)?;
+    let order: Vec<&str> = loaded.iter().map(|r| r.cfg.method.name()).collect();
+    let readme = format!(
+        "# env.png\n\nOne row per held-out map draw ({}). Columns: the map (lat-long, tone-mapped), then for each of two \
+         held-out frames: ground truth, {}.\n",
+        keys.iter()
+            .map(|&k| format!("{} at {:.0}°", draws[k].name, draws[k].rotation_deg))
+            .collect::<Vec<_>>()
+            .join("; "),
+        order.join(", ")
+    );
+    io::write_atomic(&grid_dir.join("README.md"), readme.as_bytes())?;
+    Ok(report)
+}

@@ -1,0 +1,104 @@
+//! Qualitative OLAT grids like the paper's Figures 1–5: the light stage's ground truth, the
+//! teacher and GGX side by side, for one held-out frame of every sequence (its first camera),
+//!
+//! - `olat_directional.png`: two directional lights not in the stage rig (a key light from the
+//!   camera's upper left, a rim light from behind the hand); per row: [GT, teacher, GGX] × 2;
+//! - `olat_nearfield.png`: a near-field point light 3 cm from the fingertip farthest from the
+//!   wrist, toward the camera (intensity 2.8·10⁻³ W/sr: π W/m² at 3 cm, the stage lights'
+//!   irradiance); per row: GT, teacher, GGX, with the light's projected position marked by a dot.
+//!
+//! Tone map: `rh_core::tonemap` at exposure 1 (the evaluation's). `README.md` beside them says
+//! what the rows and columns are.
+
+use std::path::Path;
+
+use glam::Vec3;
+use rh_core::{RgbImage, io, tonemap};
+use rh_light::{DirectionalLight, Light, PointLight};
+use rh_stage::{Capture, LitScene};
+
+use crate::distill::capture_frame;
+use crate::error::{Result, TrainError};
+use crate::eval::LoadedRun;
+use crate::grids;
+use crate::infer::{InferTimes, Lighting, Renderer, tensor_image};
+use crate::sample::SampleSource;
+
+/// Near-field light intensity (W/sr) and distance from the fingertip (m).
+pub const NEAR_INTENSITY: f32 = std::f32::consts::PI * 9e-4;
+pub const NEAR_DISTANCE: f32 = 0.03;
+
+/// Writes the two grids into `dir` for the OLAT runs of `runs` (teacher, GGX; others skipped).
+pub fn olat_grids(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result<()> {
+    let runs: Vec<&LoadedRun> = runs.iter().filter(|r| r.model.is_olat()).collect();
+    if runs.is_empty() {
+        return Ok(());
+    }
+    std::fs::create_dir_all(dir).map_err(|source| TrainError::Io { path: dir.into(), source })?;
+    let spp = capture.info.samples_per_pixel;
+    let (mut directional, mut near) = (Vec::new(), Vec::new());
+    let mut sources: Vec<SampleSource> = runs
+        .iter()
+        .map(|r| SampleSource::new(capture.clone(), r.cfg.w, r.cfg.s, 1, r.cfg.min_weight, 0, r.rt.device))
+        .collect::<Result<_>>()?;
+    let mut names = Vec::new();
+    for (si, seq) in capture.frames.sequences.iter().enumerate() {
+        let Some(&frame) = capture.splits.test_frames.get(&seq.name).and_then(|v| v.first()) else { continue };
+        names.push(format!("{} {}", seq.name, seq.frames[frame].name));
+        let camera = capture.cameras[0];
+        let geom = crate::eval_env::stage_geometry(capture, si, frame)?;
+        let to_cam = camera.origin().normalize();
+        let right = Vec3::Y.cross(to_cam).normalize_or(Vec3::X);
+        let key = (to_cam + 0.8 * Vec3::Y - 0.8 * right).normalize();
+        let rim = (-to_cam + 0.5 * Vec3::Y + 0.3 * right).normalize();
+        let dl = |d: Vec3| {
+            Light::Directional(DirectionalLight { direction: d, irradiance: Vec3::splat(std::f32::consts::PI) })
+        };
+        // The fingertip: the vertex of the first hand farthest from its wrist (root).
+        let hand = &seq.frames[frame].hands[0];
+        let root = Vec3::from_array(hand.root_translation);
+        let mesh = &geom.objects[0].mesh;
+        let tip = mesh.positions.iter().copied().max_by(|a, b| (*a - root).length().total_cmp(&(*b - root).length()));
+        let tip = tip.ok_or_else(|| TrainError::invalid("hand mesh", "no vertices"))?;
+        let pos = tip + NEAR_DISTANCE * (camera.origin() - tip).normalize();
+        let point = Light::Point(PointLight { position: pos, intensity: Vec3::splat(NEAR_INTENSITY) });
+        let mut row_d = Vec::new();
+        let mut row_n = Vec::new();
+        for (light, row) in [(dl(key), 0), (dl(rim), 0), (point, 1)] {
+            let gt = LitScene::prepare(&geom, &[light]).render(&camera, spp, 0).image;
+            let mut tiles = vec![tonemap::tonemap(&gt, 1.0)];
+            for (run, source) in runs.iter().zip(sources.iter_mut()) {
+                let f = capture_frame(source, si, frame, &run.cfg)?;
+                let r = Renderer { model: &run.model, rt: &run.rt, cfg: &run.cfg };
+                let (img, _) = r.render(&f, &camera, &Lighting::Lights(&[light]), &mut InferTimes::default())?;
+                tiles.push(tonemap::tonemap(&tensor_image(&img)?, 1.0));
+            }
+            if row == 1 {
+                if let Some(p) = camera.project(pos) {
+                    for t in &mut tiles {
+                        grids::dot(t, p, 2.5);
+                    }
+                }
+                row_n.extend(tiles);
+            } else {
+                row_d.extend(tiles);
+            }
+        }
+        directional.push(row_d);
+        near.push(row_n);
+    }
+    let write = |name: &str, rows: &[Vec<RgbImage>]| io::write_png_display(&dir.join(name), &grids::compose(rows), 8);
+    write("olat_directional.png", &directional)?;
+    write("olat_nearfield.png", &near)?;
+    let methods: Vec<&str> = runs.iter().map(|r| r.cfg.method.name()).collect();
+    let cols = format!("ground truth, {}", methods.join(", "));
+    let readme = format!(
+        "# OLAT grids\n\nRows: {}.\n\n- `olat_directional.png`: key light (from the camera's upper left), then rim light \
+         (from behind); for each: {cols}.\n- `olat_nearfield.png`: a point light {} cm from the fingertip (yellow dot: \
+         its projected position), {cols}.\n\nTone map: srgb(clamp(radiance, 0, 1)) (exposure 1).\n",
+        names.join("; "),
+        NEAR_DISTANCE * 100.0
+    );
+    io::write_atomic(&dir.join("README.md"), readme.as_bytes())?;
+    Ok(())
+}
