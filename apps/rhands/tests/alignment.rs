@@ -152,13 +152,12 @@ fn deep_shadows_agree_with_the_stage_shadow_rays_on_hands() {
     use rh_volume::sdf::SurfaceDistance;
 
     let p = Preset::cpu();
-    // Measured at the cpu preset: one hand 91.9 % (point) / 90.3 % (directional), two hands
-    // 84.7 % / 86.1 %; at the paper preset (512² shadow rays) 95.9 % / 94.4 % and 89.6 % / 90.1 %.
-    // The 95 % is met on the sphere scene of rh-volume's own test; on hands the misses are
-    // voxels near the terminator (|n·l| ≲ 0.5, where the light's rays graze the finger through
-    // less than a voxel of the field) and the trilinear footprint of the splat reaching past the
-    // terminator; this guards against regressions.
-    const MIN_AGREE: f64 = 0.83;
+    // Measured at the cpu preset: one hand 96.7 % (point) / 95.8 % (directional), two hands
+    // 96.5 % / 96.9 %; at the paper preset 99.0 % / 98.6 % and 98.3 % / 98.5 % (the earlier
+    // splatting deep shadow: 91.9 / 90.3 and 84.7 / 86.1 % at cpu). Of the remaining misses on one
+    // hand, point light, about half are lit-by-trace voxels read as shadowed and half the reverse
+    // (back faces within |n·l| < 0.3 of the terminator, and cast-shadow edges a ray spacing wide).
+    const MIN_AGREE: f64 = 0.95;
     let scenes = [
         (
             "right_fist",

@@ -79,6 +79,15 @@ impl Checkpoint {
         Ok(Some(path))
     }
 
+    /// The step of the newest complete checkpoint in `dir` (from its folder name
+    /// `step_NNNNNNNN`), or `None` without one.
+    pub fn latest_step(dir: &Path) -> Result<Option<u64>> {
+        let Some(p) = Checkpoint::latest(dir)? else { return Ok(None) };
+        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+        let step = name.strip_prefix("step_").and_then(|n| n.parse().ok());
+        step.map(Some).ok_or_else(|| ck_err(&p, "checkpoint folder name is not step_N"))
+    }
+
     /// Restores weights (in place, by name), optimiser moments and step; returns the train state.
     pub fn load(path: &Path, opt: &mut AdamW) -> Result<TrainState> {
         let state_path = path.join("state.json");

@@ -63,11 +63,26 @@ fn deep_shadows_agree_with_ray_traced_shadows() {
         Light::Directional(DirectionalLight::new(Vec3::new(0.4, 1.0, -0.3), Vec3::ONE).unwrap()),
     ];
     for light in &lights {
-        // Twice the preset's image resolution: the spheres' pole boxes are a few mm wide, and a
-        // voxel that no ray reaches counts as shadowed.
-        let (share, n) = agreement(&grid, &refs, light, 2 * cpu.image);
+        // At the preset's image resolution, as the pipeline computes it.
+        let (share, n) = agreement(&grid, &refs, light, cpu.image);
         eprintln!("{light:?}: {:.2}% of {n} surface voxels agree", 100.0 * share);
         assert!(n > 1000);
-        assert!(share >= 0.95, "{light:?}: only {:.1}% agree", 100.0 * share);
+        // Measured 99.3 % (point) and 99.4 % (directional); the issue asks for 95 %.
+        assert!(share >= 0.98, "{light:?}: only {:.1}% agree", 100.0 * share);
     }
+}
+
+/// A point light among the primitives (between the two spheres, by the small one) uses the
+/// all-around lattice and still agrees with the ray-traced shadows.
+#[test]
+fn near_field_point_light_inside_the_bounding_sphere() {
+    let meshes =
+        [TriMesh::uv_sphere(Vec3::ZERO, 0.04, 32, 64), TriMesh::uv_sphere(Vec3::new(0.01, 0.07, 0.0), 0.022, 32, 64)];
+    let refs: Vec<_> = meshes.iter().collect();
+    let cpu = Preset::cpu();
+    let grid = PrimitiveGrid::build(&refs, cpu.w, cpu.s, &GridConfig::default()).unwrap();
+    let light = Light::Point(PointLight { position: Vec3::new(0.035, 0.06, 0.01), intensity: Vec3::splat(0.01) });
+    let (share, total) = agreement(&grid, &refs, &light, cpu.image);
+    eprintln!("near-field point light: {:.2}% of {total} surface voxels agree", 100.0 * share);
+    assert!(share >= 0.95, "only {:.1}% agree", 100.0 * share);
 }
