@@ -1,11 +1,707 @@
-//! `rhands bench relight` (being written).
+//! `rhands bench relight`: where the time of one relit frame goes (issue 6, "Runtime"; the
+//! paper's runtime analysis, DESIGN §3: joint features 0.3 ms, ray tracing 2.7 ms, grid sampling
+//! 1.5 ms, texture decoding 15.8 ms on a V100).
+//!
+//! A frame is a new pose each repetition (the capture's motion sequences, one hand and two
+//! hands, from one of the capture rig's cameras in turn), so nothing is cached between frames.
+//! The student's stages are timed one by one, in the order [`rh_train::infer::Renderer`] runs
+//! them: posing (LBS), the primitive grid, the joint encoder on θ, the texel points + mesh BVH,
+//! visibility ray tracing for the map's `rows × cols` lights, UV feature assembly, texture
+//! decoding (the student CNN after the joint encoder, the same ops as `Model::colour`, checked
+//! against it on the first warm-up frame), the render plan build and its application (the ray
+//! march). The total is the wall time around the whole frame, not the sum of the parts. The
+//! teacher (128 OLATs × U-Net at `cpu`) and DRAM run through `Renderer::render` under the same
+//! map on the same frames; the speedup is teacher ÷ student total, measured in the same run.
+//!
+//! Two what-ifs follow the table (not part of the frames): the primitive grid built without
+//! `cover_surface` / `interpolate_sdf`, and the decoder with its input concatenation forced
+//! channels-last. The output records `OMP_WAIT_POLICY`: under a loaded machine libgomp's default
+//! spinning makes 2-thread libtorch stages several times slower than `passive`.
+//!
+//! Tensor work is synchronised (one value read back) before a clock stops. Networks are randomly
+//! initialised at the preset unless `--run` names a trained run: the timings do not depend on
+//! the weights.
 
-use anyhow::Result;
+use std::path::PathBuf;
+use std::time::Instant;
 
-/// Relight benchmark.
+use anyhow::{Context, Result, bail};
+use glam::Quat;
+use rh_core::{Camera, TriMesh};
+use rh_hand::{HandModel, SequenceKind, Side};
+use rh_light::{DirectionalLight, EnvMap};
+use rh_nets::layers::channels_last;
+use rh_nets::student::decode;
+use rh_nets::{Precision, Runtime, Student};
+use rh_stage::CaptureConfig;
+use rh_stage::capture::camera_rig;
+use rh_train::config::{Method, TrainConfig};
+use rh_train::envset;
+use rh_train::infer::{self, HandsFrame, InferTimes, Lighting, Renderer, StudentInputs};
+use rh_train::model::{Model, join_hands, render_slab, split_hands};
+use rh_volume::{GridConfig, PrimitiveGrid};
+use serde_json::{Map, Value, json};
+use tch::{Device, Kind, Tensor, nn};
+
+/// The end-to-end target of a one-hand frame at the `cpu` preset on 2 cores (15 fps); two hands
+/// get twice that.
+const TARGET_MS: f64 = 66.0;
+
+/// The default environment map, relative to the repository root.
+const DEFAULT_ENV: &str = "../shared/assets/envmaps/studio.hdr";
+
+/// Time one relit frame per stage: the student, the teacher under the same map, DRAM.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Sizes: tiny, cpu or paper (ignored with --run: the run's config decides).
+    #[arg(long, default_value = "cpu")]
+    preset: String,
+    /// A trained student run to time (its teacher too, when its config names one that exists);
+    /// otherwise the networks are randomly initialised at the preset.
+    #[arg(long)]
+    run: Option<PathBuf>,
+    /// Environment map (lat-long .hdr/.exr), split into the preset's rows × cols lights
+    /// [default: ../shared/assets/envmaps/studio.hdr, or a built-in sky where that is missing].
+    #[arg(long)]
+    env: Option<PathBuf>,
+    /// Hands per frame: 1, 2 or both (a one-hand and a two-hand section).
+    #[arg(long, default_value = "both", value_parser = ["1", "2", "both"])]
+    hands: String,
+    /// Timed frames per case; the median is reported.
+    #[arg(long, default_value_t = 10)]
+    frames: usize,
+    /// Untimed warm-up frames before the timed ones.
+    #[arg(long, default_value_t = 2)]
+    warmup: usize,
+    /// libtorch and rayon threads (the target machine has 2 cores).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Network precision: auto (bf16 where the machine has native bf16 units), fp32 or bf16.
+    #[arg(long, default_value = "auto")]
+    precision: Precision,
+    /// Timed teacher frames (one hand; after one warm-up frame); 0 skips the teacher.
+    #[arg(long, default_value_t = 2)]
+    teacher_frames: usize,
+    /// Timed DRAM frames per case; 0 skips DRAM.
+    #[arg(long, default_value_t = 3)]
+    dram_frames: usize,
+    /// Print one JSON object (times in ms) instead of the table.
+    #[arg(long)]
+    json: bool,
+}
 
-pub fn run(_a: &Args) -> Result<()> {
-    anyhow::bail!("rhands bench relight is being written")
+/// The student's stages: JSON key, table label.
+const STAGES: [(&str, &str); 9] = [
+    ("pose_ms", "pose (LBS)"),
+    ("grid_ms", "primitives (grid)"),
+    ("joint_ms", "joint features (encoder on θ)"),
+    ("uv_points_ms", "texel points + mesh BVH"),
+    ("visibility_ms", "visibility ray tracing"),
+    ("uv_features_ms", "UV feature assembly"),
+    ("decoder_ms", "texture decoding (student CNN)"),
+    ("plan_ms", "ray march: render plan build"),
+    ("march_ms", "ray march: plan apply"),
+];
+
+/// The teacher's and DRAM's stages (as [`InferTimes`] splits them).
+const RENDERER_STAGES: [&str; 8] =
+    ["pose_ms", "grid_ms", "shadows_ms", "visibility_ms", "features_ms", "network_ms", "plan_ms", "march_ms"];
+
+pub fn run(a: &Args) -> Result<()> {
+    if a.frames == 0 {
+        bail!("--frames must be ≥ 1");
+    }
+    let threads = a.threads.max(1);
+    tch::set_num_threads(threads as i32);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    if let Some(v) = pool.install(|| bench(a, threads))? {
+        println!("{}", serde_json::to_string(&v)?);
+    }
+    Ok(())
+}
+
+/// `rhands bench relight --json` at `preset` with `frames` timed frames (one teacher frame),
+/// for `rhands demo`: the JSON object's bytes.
+pub fn demo_json(preset: &str, frames: usize) -> Result<Vec<u8>> {
+    let a = Args {
+        preset: preset.to_string(),
+        run: None,
+        env: None,
+        hands: "both".into(),
+        frames: frames.max(1),
+        warmup: 2,
+        threads: 2,
+        precision: Precision::Auto,
+        teacher_frames: 1,
+        dram_frames: 3,
+        json: true,
+    };
+    tch::set_num_threads(a.threads as i32);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build()?;
+    let v = pool.install(|| bench(&a, a.threads))?.context("the JSON of bench relight")?;
+    Ok(serde_json::to_vec_pretty(&v)?)
+}
+
+/// The default map, or a built-in sky (brighter above, a small sun) where it is missing.
+fn default_env() -> Result<(EnvMap, String)> {
+    let path = std::path::Path::new(DEFAULT_ENV);
+    if path.exists() {
+        return Ok((EnvMap::load(path).with_context(|| format!("loading {DEFAULT_ENV}"))?, DEFAULT_ENV.into()));
+    }
+    let mut img = rh_core::RgbImage::new(64, 32);
+    for y in 0..32 {
+        for x in 0..64 {
+            let up = (1.0 - y as f32 / 16.0).max(0.0);
+            img.set(x, y, glam::Vec3::new(0.4, 0.5, 0.8) * (0.3 + up) + glam::Vec3::splat(0.1));
+        }
+    }
+    img.set(25, 8, glam::Vec3::splat(500.0));
+    Ok((EnvMap::from_image(img)?, format!("built-in sky ({DEFAULT_ENV} is missing)")))
+}
+
+/// A network with its variables and where its weights came from.
+struct Net {
+    cfg: TrainConfig,
+    model: Model,
+    _vs: nn::VarStore,
+    weights: String,
+}
+
+impl Net {
+    fn random(method: Method, preset: &str, device: Device) -> Result<Net> {
+        let cfg = TrainConfig::preset(method, preset)?;
+        let vs = nn::VarStore::new(device);
+        let model = Model::new(&vs, &cfg);
+        Ok(Net { cfg, model, _vs: vs, weights: format!("random init at {preset}") })
+    }
+
+    fn load(dir: &std::path::Path) -> Result<Net> {
+        let r = rh_train::eval::load_run(dir).with_context(|| format!("loading {}", dir.display()))?;
+        Ok(Net { weights: format!("{} step {}", dir.display(), r.step), cfg: r.cfg, model: r.model, _vs: r.vs })
+    }
+}
+
+/// Hand models, frames and cameras of one case (one or two hands).
+struct Scene {
+    models: Vec<(Side, HandModel)>,
+    frames: Vec<rh_hand::Frame>,
+    cameras: Vec<Camera>,
+}
+
+/// What one frame's networks see, posed.
+struct Posed {
+    meshes: Vec<TriMesh>,
+    thetas: Vec<Vec<f32>>,
+    roots: Vec<(Side, Quat)>,
+}
+
+impl Scene {
+    fn new(kind: SequenceKind, count: usize, capture: &CaptureConfig, seed: u64) -> Result<Scene> {
+        let sides = if kind == SequenceKind::Both { vec![Side::Right, Side::Left] } else { vec![Side::Right] };
+        let models =
+            sides.iter().map(|&s| Ok((s, HandModel::load(&capture.subject, s)?))).collect::<Result<Vec<_>>>()?;
+        // Every 7th frame of the motion: distinct poses, still plausible.
+        let frames = rh_hand::sequence(kind, 7 * count, seed).into_iter().step_by(7).collect();
+        let cameras =
+            camera_rig(capture.cameras, capture.camera_distance, capture.fov_x_deg, capture.width, capture.height)?;
+        Ok(Scene { models, frames, cameras })
+    }
+
+    fn hands(&self) -> usize {
+        self.models.len()
+    }
+
+    fn camera(&self, i: usize) -> &Camera {
+        &self.cameras[i % self.cameras.len()]
+    }
+
+    fn pose(&self, i: usize) -> Posed {
+        let f = &self.frames[i % self.frames.len()];
+        let mut p = Posed { meshes: vec![], thetas: vec![], roots: vec![] };
+        for h in &f.hands {
+            // Scene::new loads a model for every side its sequence kind shows.
+            let m = &self.models.iter().find(|(s, _)| *s == h.side).expect("a model per side").1;
+            p.meshes.push(m.pose(&h.pose, &h.root));
+            p.thetas.push(h.pose.theta.to_vec());
+            p.roots.push((h.side, h.root.rotation));
+        }
+        p
+    }
+}
+
+/// Seconds since the last lap.
+struct Clock(Instant);
+
+impl Clock {
+    fn lap(&mut self) -> f64 {
+        let now = Instant::now();
+        let dt = (now - self.0).as_secs_f64();
+        self.0 = now;
+        dt
+    }
+}
+
+/// Waits for a tensor's producers (a read-back; a no-op cost on the CPU).
+fn sync(t: &Tensor) {
+    let _ = t.flatten(0, -1).double_value(&[0]);
+}
+
+/// One student frame: the stage times of [`STAGES`], the wall time of the whole frame, the lit
+/// slab and the input features (for the reference check).
+fn student_frame(
+    s: &Student,
+    cfg: &TrainConfig,
+    rt: &Runtime,
+    scene: &Scene,
+    i: usize,
+    lights: &[DirectionalLight],
+) -> Result<([f64; 9], f64, Tensor, Tensor, HandsFrame)> {
+    let env = cfg.env.clone().unwrap_or_default();
+    let device = rt.device;
+    let camera = scene.camera(i);
+    let mut t = [0.0; 9];
+    let start = Instant::now();
+    let mut clock = Clock(start);
+    let posed = scene.pose(i);
+    t[0] = clock.lap();
+    let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, cfg, device)?;
+    t[1] = clock.lap();
+    let _guard = tch::no_grad_guard();
+    let hands = frame.theta.size()[0];
+    let j = s.joint.forward_theta(&frame.theta.to_kind(rt.kind));
+    sync(&j);
+    t[2] = clock.lap();
+    let inputs = StudentInputs::new(&frame, env.uv)?;
+    t[3] = clock.lap();
+    let vis = inputs.visibility(lights);
+    t[4] = clock.lap();
+    let features = inputs.features(camera.origin(), lights, &vis, device)?;
+    t[5] = clock.lap();
+    // `Model::colour` for the student with the joint feature already computed.
+    let mut x = split_hands(&features, hands).to_kind(rt.kind);
+    if rt.kind == Kind::BFloat16 && device == Device::Cpu {
+        x = channels_last(&x);
+    }
+    let j = j.to_kind(x.kind());
+    let raw = decode(&s.layers, &s.upsample_before, Tensor::cat(&[x, j], 1));
+    let lit = join_hands(&Student::colour(&raw).to_kind(Kind::Float), hands) * infer::env_factor(lights, cfg.s, device);
+    sync(&lit);
+    t[6] = clock.lap();
+    let plan = infer::tensor_plan(&frame.grid, camera, cfg.min_weight, device);
+    t[7] = clock.lap();
+    let img = render_slab(&lit, &plan);
+    let alpha = plan.alpha_image();
+    sync(&img);
+    sync(&alpha);
+    t[8] = clock.lap();
+    Ok((t, start.elapsed().as_secs_f64(), lit, features, frame))
+}
+
+/// One frame through `Renderer::render` (teacher, DRAM): stage times keyed as
+/// [`RENDERER_STAGES`] and the wall time.
+fn renderer_frame(net: &Net, rt: &Runtime, scene: &Scene, i: usize, map: &EnvMap) -> Result<([f64; 8], f64)> {
+    let start = Instant::now();
+    let mut clock = Clock(start);
+    let posed = scene.pose(i);
+    let pose = clock.lap();
+    let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, &net.cfg, rt.device)?;
+    let grid = clock.lap();
+    let mut times = InferTimes::default();
+    let r = Renderer { model: &net.model, rt, cfg: &net.cfg };
+    let (img, _alpha) = r.render(&frame, scene.camera(i), &Lighting::Env(map), &mut times)?;
+    sync(&img);
+    let s = |d: std::time::Duration| d.as_secs_f64();
+    let t = [
+        pose,
+        grid,
+        s(times.shadows),
+        s(times.visibility),
+        s(times.features) + s(times.joint),
+        s(times.network),
+        s(times.plan),
+        s(times.march),
+    ];
+    Ok((t, start.elapsed().as_secs_f64()))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Per-stage medians (ms) and the median total, as a JSON object `{key: ms, .., "total_ms"}`.
+fn summary<const N: usize>(keys: &[&str; N], runs: &[([f64; N], f64)]) -> Map<String, Value> {
+    let mut m = Map::new();
+    for (k, key) in keys.iter().enumerate() {
+        m.insert(key.to_string(), json!(median(runs.iter().map(|r| r.0[k]).collect()) * 1e3));
+    }
+    m.insert("total_ms".into(), json!(median(runs.iter().map(|r| r.1).collect()) * 1e3));
+    m.insert("frames".into(), json!(runs.len()));
+    m
+}
+
+fn ms(m: &Map<String, Value>, key: &str) -> f64 {
+    m.get(key).and_then(Value::as_f64).unwrap_or(f64::NAN)
+}
+
+/// Median decoder time (ms) on one frame's inputs as `Student::forward_raw` lays them out (the
+/// concatenation of the channels-last lighting features with the joint feature) and with the
+/// concatenation made channels-last too (as `Dram::forward_raw` does), alternating, `reps` each.
+fn decoder_what_if(s: &Student, rt: &Runtime, features: &Tensor, theta: &Tensor, reps: usize) -> Map<String, Value> {
+    let _guard = tch::no_grad_guard();
+    let hands = theta.size()[0];
+    let mut x = split_hands(features, hands).to_kind(rt.kind);
+    if rt.kind == Kind::BFloat16 && rt.device == Device::Cpu {
+        x = channels_last(&x);
+    }
+    let j = s.joint.forward_theta(&theta.to_kind(rt.kind)).to_kind(x.kind());
+    let cat = Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1);
+    let (mut plain, mut last) = (Vec::new(), Vec::new());
+    for _ in 0..reps.max(1) {
+        let start = Instant::now();
+        sync(&decode(&s.layers, &s.upsample_before, Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1)));
+        plain.push(start.elapsed().as_secs_f64());
+        let start = Instant::now();
+        sync(&decode(
+            &s.layers,
+            &s.upsample_before,
+            channels_last(&Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1)),
+        ));
+        last.push(start.elapsed().as_secs_f64());
+    }
+    let mut m = Map::new();
+    m.insert("concat_channels_last".into(), json!(rh_nets::layers::is_channels_last(&cat)));
+    m.insert("as_model_ms".into(), json!(median(plain) * 1e3));
+    m.insert("channels_last_concat_ms".into(), json!(median(last) * 1e3));
+    m
+}
+
+/// Median primitive-grid build time (ms) of `reps` of the scene's frames with the default
+/// [`GridConfig`] and with `cover_surface` / `interpolate_sdf` off (a diagnostic for where the
+/// per-pose geometry time goes).
+fn grid_what_if(scene: &Scene, (w, s): (usize, usize), reps: usize) -> Result<Map<String, Value>> {
+    let d = GridConfig::default();
+    let variants = [
+        ("default_ms", d.clone()),
+        ("no_cover_surface_ms", GridConfig { cover_surface: false, ..d.clone() }),
+        ("no_interpolate_sdf_ms", GridConfig { interpolate_sdf: false, ..d.clone() }),
+        ("neither_ms", GridConfig { cover_surface: false, interpolate_sdf: false, ..d.clone() }),
+    ];
+    let mut m = Map::new();
+    for (key, gc) in variants {
+        let mut t = Vec::new();
+        for i in 0..reps.max(1) {
+            let posed = scene.pose(i);
+            let refs: Vec<&TriMesh> = posed.meshes.iter().collect();
+            let start = Instant::now();
+            std::hint::black_box(PrimitiveGrid::build(&refs, w, s, &gc)?);
+            t.push(start.elapsed().as_secs_f64());
+        }
+        m.insert(key.into(), json!(median(t) * 1e3));
+    }
+    Ok(m)
+}
+
+/// One case (one or two hands): the student's stages, DRAM's total.
+struct Case {
+    name: &'static str,
+    hands: usize,
+    student: Map<String, Value>,
+    dram: Option<Map<String, Value>>,
+    scene: Scene,
+}
+
+/// Runs the benchmark; prints the table, or returns the JSON object under `--json`.
+fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
+    let rt = Runtime::resolve(a.precision);
+    let (student, preset) = match &a.run {
+        Some(dir) => {
+            let n = Net::load(dir)?;
+            if n.cfg.method != Method::Student {
+                bail!("--run {}: a {} run; bench relight times a student run", dir.display(), n.cfg.method.name());
+            }
+            let p = n.cfg.preset.clone();
+            (n, p)
+        }
+        None => (Net::random(Method::Student, &a.preset, rt.device)?, a.preset.clone()),
+    };
+    let Model::Student(s) = &student.model else { unreachable!("checked or built as a student above") };
+    let env = student.cfg.env.clone().unwrap_or_else(|| rh_train::EnvConfig::preset(&preset, "".into(), "".into()));
+    let (map, env_name) = match &a.env {
+        Some(p) => (EnvMap::load(p).with_context(|| format!("--env {}", p.display()))?, p.display().to_string()),
+        None => default_env()?,
+    };
+    let lights = envset::lights(&map, env.rows, env.cols)?;
+    let capture = CaptureConfig::preset(&preset)?;
+    let seed = 7;
+    let count = a.warmup + a.frames.max(a.teacher_frames + 1).max(a.dram_frames);
+    let kinds: Vec<(&'static str, SequenceKind)> = match a.hands.as_str() {
+        "1" => vec![("one_hand", SequenceKind::Right)],
+        "2" => vec![("two_hands", SequenceKind::Both)],
+        _ => vec![("one_hand", SequenceKind::Right), ("two_hands", SequenceKind::Both)],
+    };
+    // The teacher and DRAM at the same sizes, under the same lights and deep-shadow resolution.
+    let teacher = if a.teacher_frames == 0 {
+        None
+    } else {
+        let trained = a.run.as_ref().map(|_| env.teacher.clone()).filter(|t| t.join("config.toml").exists());
+        let mut n = match trained {
+            Some(t) => Net::load(&t)?,
+            None => Net::random(Method::Teacher, &preset, rt.device)?,
+        };
+        n.cfg.env = Some(env.clone());
+        Some(n)
+    };
+    let dram = if a.dram_frames == 0 {
+        None
+    } else {
+        let mut n = Net::random(Method::Dram, &preset, rt.device)?;
+        n.cfg.env = Some(env.clone());
+        Some(n)
+    };
+
+    let mut cases = Vec::new();
+    let mut decoder_variants = None;
+    for (name, kind) in kinds {
+        let scene = Scene::new(kind, count, &capture, seed)?;
+        tracing::info!("student, {name}: {} warm-up + {} frames", a.warmup, a.frames);
+        let mut runs = Vec::new();
+        for i in 0..a.warmup + a.frames {
+            let (t, total, lit, features, frame) = student_frame(s, &student.cfg, &rt, &scene, i, &lights)?;
+            if i == 0 {
+                // The staged decoder must compute what `Model::colour` computes.
+                let reference = tch::no_grad(|| student.model.colour(&rt, &features, &frame.theta, None))
+                    * infer::env_factor(&lights, student.cfg.s, rt.device);
+                let err = (&lit - &reference).abs().max().double_value(&[]);
+                let scale = reference.abs().max().double_value(&[]).max(1.0);
+                if err.is_nan() || err > 1e-4 * scale {
+                    bail!("the staged student differs from Model::colour by {err} (scale {scale})");
+                }
+            }
+            if i >= a.warmup {
+                runs.push((t, total));
+            }
+            if i + 1 == a.warmup + a.frames && decoder_variants.is_none() {
+                decoder_variants = Some(decoder_what_if(s, &rt, &features, &frame.theta, a.frames.min(5)));
+            }
+        }
+        let mut student_summary = summary(&STAGES.map(|s| s.0), &runs);
+        // The paper's scope (DESIGN §3): from θ and the posed mesh to the image, without the
+        // per-pose LBS and primitive grid; the sum of the stage medians.
+        let scope: f64 = STAGES[2..].iter().map(|(k, _)| ms(&student_summary, k)).sum();
+        student_summary.insert("without_pose_grid_ms".into(), json!(scope));
+        let dram_summary = match &dram {
+            Some(d) => {
+                tracing::info!("DRAM, {name}: 1 warm-up + {} frames", a.dram_frames);
+                let mut runs = Vec::new();
+                for i in 0..=a.dram_frames {
+                    let r = renderer_frame(d, &rt, &scene, a.warmup + i, &map)?;
+                    if i > 0 {
+                        runs.push(r);
+                    }
+                }
+                Some(summary(&RENDERER_STAGES, &runs))
+            }
+            None => None,
+        };
+        cases.push(Case { name, hands: scene.hands(), student: student_summary, dram: dram_summary, scene });
+    }
+    // The teacher on the first case's frames (one hand unless --hands 2).
+    let teacher_summary = match &teacher {
+        Some(t) => {
+            let c = &cases[0];
+            tracing::info!("teacher, {}: 1 warm-up + {} frames ({} lights)", c.name, a.teacher_frames, lights.len());
+            let mut runs = Vec::new();
+            for i in 0..=a.teacher_frames {
+                let r = renderer_frame(t, &rt, &c.scene, a.warmup + i, &map)?;
+                if i > 0 {
+                    runs.push(r);
+                }
+            }
+            Some(summary(&RENDERER_STAGES, &runs))
+        }
+        None => None,
+    };
+    // What-if: the grid build without its two costliest refinements (not used by the frames).
+    let grid_variants = grid_what_if(&cases[0].scene, (student.cfg.w, student.cfg.s), a.frames.min(3))?;
+    let speedup = teacher_summary.as_ref().map(|t| ms(t, "total_ms") / ms(&cases[0].student, "total_ms"));
+
+    let (cpu, cores) = crate::cmd::info::machine();
+    let load = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().map(String::from))
+        .unwrap_or_else(|| "?".into());
+    let precision = match rt.kind {
+        Kind::BFloat16 => "bf16",
+        _ => "fp32",
+    };
+    let device = match rt.device {
+        Device::Cpu => "cpu".to_string(),
+        d => format!("{d:?}").to_lowercase(),
+    };
+    let image = (capture.width, capture.height);
+    let omp = std::env::var("OMP_WAIT_POLICY").unwrap_or_else(|_| "unset".into());
+    let cfg = &student.cfg;
+    if a.json {
+        let mut o = Map::new();
+        o.insert("preset".into(), json!(preset));
+        o.insert("precision".into(), json!(precision));
+        o.insert("device".into(), json!(device));
+        o.insert(
+            "machine".into(),
+            json!({"cpu": cpu, "cores": cores, "threads": threads, "load_average": load, "omp_wait_policy": omp}),
+        );
+        o.insert("weights".into(), json!(student.weights));
+        o.insert("env".into(), json!(env_name));
+        o.insert("lights".into(), json!(lights.len()));
+        o.insert("image".into(), json!([image.0, image.1]));
+        o.insert("student_uv".into(), json!(env.uv));
+        o.insert("slab".into(), json!(cfg.slab()));
+        for c in &cases {
+            let mut m = c.student.clone();
+            m.insert("target_ms".into(), json!(TARGET_MS * c.hands as f64));
+            m.insert("meets_target".into(), json!(ms(&c.student, "total_ms") <= TARGET_MS * c.hands as f64));
+            o.insert(c.name.into(), Value::Object(m));
+            if let Some(d) = &c.dram {
+                o.insert(format!("dram_{}", c.name), Value::Object(d.clone()));
+            }
+        }
+        if let Some(t) = &teacher_summary {
+            let mut m = t.clone();
+            m.insert("hands".into(), json!(cases[0].name));
+            m.insert("weights".into(), json!(teacher.as_ref().map(|t| t.weights.clone())));
+            o.insert("teacher".into(), Value::Object(m));
+        }
+        o.insert("grid_variants".into(), Value::Object(grid_variants));
+        o.insert("decoder_variants".into(), json!(decoder_variants));
+        o.insert("speedup".into(), json!(speedup));
+        return Ok(Some(Value::Object(o)));
+    }
+
+    println!(
+        "machine: {cpu}, {cores} logical cores; libtorch + rayon threads: {threads}; OMP_WAIT_POLICY {omp}; load average {load} (other jobs make these upper bounds)"
+    );
+    println!(
+        "preset: {preset} (w {}, S {}, slab {}², student UV {}², image {}×{}); {device}, {precision}; weights: {} (timings do not depend on them)",
+        cfg.w,
+        cfg.s,
+        cfg.slab(),
+        env.uv,
+        image.0,
+        image.1,
+        student.weights
+    );
+    println!(
+        "env: {} → {}×{} = {} lights; median of {} frames ({} warm-up), a new pose and camera each frame",
+        env_name,
+        env.rows,
+        env.cols,
+        lights.len(),
+        a.frames,
+        a.warmup
+    );
+    println!();
+    let mut head = "| stage |".to_string();
+    let mut rule = "| --- |".to_string();
+    for c in &cases {
+        head += &format!(" {} ms | share |", c.name.replace('_', " "));
+        rule += " ---: | ---: |";
+    }
+    println!("{head}\n{rule}");
+    let row = |label: &str, f: &dyn Fn(&Case) -> f64| {
+        let mut r = format!("| {label} |");
+        for c in &cases {
+            let v = f(c);
+            r += &format!(" {v:.2} | {:.0}% |", 100.0 * v / ms(&c.student, "total_ms"));
+        }
+        println!("{r}");
+    };
+    for (key, label) in STAGES {
+        let label = if key == "visibility_ms" { format!("{label} ({} lights)", lights.len()) } else { label.into() };
+        row(&label, &|c| ms(&c.student, key));
+    }
+    row("sum of stages without pose and grid (the paper's scope)", &|c| ms(&c.student, "without_pose_grid_ms"));
+    row("median total − Σ stage medians", &|c| {
+        ms(&c.student, "total_ms") - STAGES.iter().map(|(k, _)| ms(&c.student, k)).sum::<f64>()
+    });
+    row("**total, end to end (wall time)**", &|c| ms(&c.student, "total_ms"));
+    let mut r = "| fps |".to_string();
+    for c in &cases {
+        r += &format!(" {:.1} | |", 1e3 / ms(&c.student, "total_ms"));
+    }
+    println!("{r}");
+    if cases.iter().any(|c| c.dram.is_some()) {
+        let mut r = "| DRAM end to end (same frames) |".to_string();
+        for c in &cases {
+            match &c.dram {
+                Some(d) => r += &format!(" {:.2} | ({} frames) |", ms(d, "total_ms"), a.dram_frames),
+                None => r += " – | |",
+            }
+        }
+        println!("{r}");
+    }
+    println!();
+    let g = |k: &str| ms(&grid_variants, k);
+    println!(
+        "primitive grid build, {} (what-if, median of {}): default {:.0} ms; cover_surface off {:.0} ms; interpolate_sdf off {:.0} ms; both off {:.0} ms",
+        cases[0].name.replace('_', " "),
+        a.frames.min(3),
+        g("default_ms"),
+        g("no_cover_surface_ms"),
+        g("no_interpolate_sdf_ms"),
+        g("neither_ms")
+    );
+    if let Some(d) = &decoder_variants {
+        println!(
+            "texture decoding, {} (what-if, same inputs, alternating): as Student::forward_raw (concat channels-last: {}) {:.1} ms; concat made channels-last {:.1} ms",
+            cases[0].name.replace('_', " "),
+            d["concat_channels_last"],
+            ms(d, "as_model_ms"),
+            ms(d, "channels_last_concat_ms")
+        );
+    }
+    println!();
+    if let (Some(t), Some(sp)) = (&teacher_summary, speedup) {
+        println!(
+            "teacher ({}, {} lights, deep shadows {}², chunks of {}; {}; median of {}), {}:",
+            cases[0].name.replace('_', " "),
+            lights.iter().filter(|l| l.irradiance.max_element() > 0.0).count(),
+            env.shadow_resolution,
+            env.light_chunk,
+            teacher.as_ref().map(|t| t.weights.as_str()).unwrap_or("?"),
+            a.teacher_frames,
+            device
+        );
+        println!("| teacher stage | ms | share |\n| --- | ---: | ---: |");
+        let total = ms(t, "total_ms");
+        for (key, label) in [
+            ("pose_ms", "pose (LBS)"),
+            ("grid_ms", "primitives (grid)"),
+            ("shadows_ms", "deep shadow maps"),
+            ("features_ms", "per-light features"),
+            ("network_ms", "U-Net (all lights)"),
+            ("plan_ms", "render plan build"),
+            ("march_ms", "plan apply"),
+        ] {
+            println!("| {label} | {:.1} | {:.0}% |", ms(t, key), 100.0 * ms(t, key) / total);
+        }
+        println!("| **total** | {total:.1} | |");
+        println!(
+            "speedup, student vs teacher ({}): {sp:.0}× ({:.1} ms vs {total:.0} ms)",
+            cases[0].name.replace('_', " "),
+            ms(&cases[0].student, "total_ms")
+        );
+    }
+    for c in &cases {
+        let target = TARGET_MS * c.hands as f64;
+        let total = ms(&c.student, "total_ms");
+        let verdict = if total <= target { "met" } else { "MISSED" };
+        let note = if preset == "cpu" { "" } else { " (the target is defined at the cpu preset)" };
+        println!(
+            "target, {}: ≤ {target:.0} ms end to end{note}: {verdict} ({total:.1} ms, {:.1} fps)",
+            c.name.replace('_', " "),
+            1e3 / total
+        );
+    }
+    Ok(None)
 }

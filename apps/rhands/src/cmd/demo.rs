@@ -1,9 +1,20 @@
-//! `rhands demo`: the main job, on built-in defaults (no files needed).
+//! `rhands demo`: the main job, one command from nothing to the paper's results, on built-in
+//! defaults (no files needed besides the shared environment maps).
 //!
-//! Today it covers the articulated hand: two built-in subjects (different proportions and skin
-//! tones), right and left, posed in every named pose, written as meshes (OBJ, PLY, GLB) and
-//! shaded previews, plus a contact sheet of all previews and the resolved settings. Later stages
-//! (light-stage capture, training, evaluation, report) extend this command.
+//! Stages (each shows progress and reuses finished work when re-run, see [`super::demo_stages`]):
+//! 1. **hands**: two built-in subjects (different proportions and skin tones), right and left, in
+//!    every named pose: meshes (OBJ, PLY, GLB), shaded previews and a contact sheet;
+//! 2. **capture**, per subject: a light-stage OLAT capture of the right-hand, left-hand and
+//!    two-hand sequences (`subjects/<name>/capture`);
+//! 3. **teacher** and **GGX**, per subject, the same number of steps; **eval**: the Table 1
+//!    analog on held-out poses and lights, with the OLAT grids (`subjects/<name>/eval`);
+//! 4. **student** and **DRAM** for the first subject, distilled from its teacher on the training
+//!    environment maps; **eval env**: student, DRAM and teacher under held-out maps against the
+//!    light stage's ground truth (`subjects/<name>/eval/env`);
+//! 5. **turntable** (the student under a rotating held-out map, `turntable/`), **bench** (`rhands
+//!    bench relight --json` → `bench.json`), and the **report** (`report.html`, `report.md`).
+//!
+//! `--quick` runs the same stages at the tiny sizes with few steps (a smoke test, minutes).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -13,6 +24,9 @@ use glam::Vec3;
 use rh_core::{RgbImage, io};
 use rh_hand::preview::{PreviewItem, framing_camera, render_preview};
 use rh_hand::{HandModel, Pose, RootTransform, Side, SubjectParams};
+use rh_train::{Method, TrainConfig};
+
+use super::demo_stages::{self as st, DemoPlan, StageTimes};
 
 /// Run the end-to-end demo on built-in defaults and write everything under --out.
 #[derive(clap::Args)]
@@ -20,6 +34,15 @@ pub struct Args {
     /// Output folder.
     #[arg(long, default_value = "runs/demo")]
     out: PathBuf,
+    /// Size preset of the captures and networks (tiny, cpu, paper).
+    #[arg(long, default_value = "cpu")]
+    preset: String,
+    /// The same stages at the tiny sizes with few steps (minutes; lower quality).
+    #[arg(long)]
+    quick: bool,
+    /// Folder of environment maps (training and held-out maps).
+    #[arg(long, default_value = "../shared/assets/envmaps")]
+    envmaps: PathBuf,
     /// Preview image side in pixels.
     #[arg(long, default_value_t = 256)]
     preview_size: u32,
@@ -31,9 +54,10 @@ pub struct Args {
 /// The settings the demo resolved, saved as `config.toml` in the output folder.
 #[derive(serde::Serialize)]
 struct DemoConfig {
-    /// Subjects posed (built-in presets).
+    plan: DemoPlan,
+    /// Subjects (built-in presets).
     subjects: Vec<SubjectParams>,
-    /// Named poses, in order.
+    /// Named poses of the hand sheet, in order.
     poses: Vec<String>,
     /// Preview image side in pixels.
     preview_size: u32,
@@ -44,31 +68,164 @@ pub fn run(args: Args) -> Result<()> {
     if args.subjects == 0 || args.preview_size < 16 {
         anyhow::bail!("--subjects must be ≥ 1 and --preview-size ≥ 16");
     }
+    rh_volume::Preset::named(&args.preset).map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
+    if !args.envmaps.is_dir() {
+        anyhow::bail!("--envmaps {}: not a folder of environment maps", args.envmaps.display());
+    }
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let plan = DemoPlan::new(&args.preset, args.quick, args.subjects);
     let subjects: Vec<SubjectParams> = (0..args.subjects).map(SubjectParams::preset).collect();
     let poses: Vec<String> = rh_hand::pose_names().iter().map(|s| s.to_string()).collect();
-    let config = DemoConfig { subjects: subjects.clone(), poses: poses.clone(), preview_size: args.preview_size };
+    let config = DemoConfig {
+        plan: plan.clone(),
+        subjects: subjects.clone(),
+        poses: poses.clone(),
+        preview_size: args.preview_size,
+    };
     let toml = toml::to_string_pretty(&config).context("serialising the demo config")?;
     io::write_atomic(&out.join("config.toml"), toml.as_bytes())?;
+    let mut times = StageTimes::default();
+    let sheet_path = times.run("hands", || Ok((hand_sheet(out, &subjects, &poses, args.preview_size)?, true)))?;
+    let p = plan.preset.as_str();
+    let mut olat_evals = Vec::new();
+    let mut curves = Vec::new();
+    let mut figures =
+        vec![("The built-in hands in every named pose (two subjects, right and left)".to_string(), sheet_path)];
+    for (si, subject) in subjects.iter().enumerate() {
+        let dir = out.join("subjects").join(&subject.name);
+        let cap = dir.join("capture");
+        times.run(&format!("capture {}", subject.name), || Ok(((), st::capture(&cap, p, si)?)))?;
+        let (teacher, ggx) = (dir.join("teacher"), dir.join("ggx"));
+        let tcfg = TrainConfig::preset(Method::Teacher, p)?;
+        times.run(&format!("teacher {}", subject.name), || {
+            Ok(((), st::train(&teacher, &cap, tcfg, plan.teacher_steps)?))
+        })?;
+        let gcfg = TrainConfig::preset(Method::Ggx, p)?;
+        times.run(&format!("ggx {}", subject.name), || Ok(((), st::train(&ggx, &cap, gcfg, plan.ggx_steps)?)))?;
+        let eval = dir.join("eval");
+        let runs = [teacher.clone(), ggx.clone()];
+        times.run(&format!("eval {}", subject.name), || Ok(((), st::eval_olat(&eval, &cap, &runs)?)))?;
+        olat_evals.push((subject.name.clone(), eval.join("metrics.json")));
+        curves.push((format!("teacher ({})", subject.name), teacher.join("metrics.jsonl")));
+        curves.push((format!("GGX ({})", subject.name), ggx.join("metrics.jsonl")));
+        let g = eval.join("grids");
+        figures.push((
+            format!(
+                "{}: ground truth, teacher, GGX under a key and a rim directional light (held-out poses)",
+                subject.name
+            ),
+            g.join("olat_directional.png"),
+        ));
+        figures.push((
+            format!(
+                "{}: near-field point light by the fingertip (yellow dot): ground truth, teacher, GGX",
+                subject.name
+            ),
+            g.join("olat_nearfield.png"),
+        ));
+    }
+    // The student and DRAM of the first subject.
+    let first = &subjects[0];
+    let dir = out.join("subjects").join(&first.name);
+    let (cap, teacher) = (dir.join("capture"), dir.join("teacher"));
+    let (student, dram) = (dir.join("student"), dir.join("dram"));
+    let scfg = st::env_config(Method::Student, p, &teacher, &args.envmaps, plan.env_draws)?;
+    times.run("student", || Ok(((), st::train(&student, &cap, scfg, plan.student_steps)?)))?;
+    let dcfg = st::env_config(Method::Dram, p, &teacher, &args.envmaps, plan.env_draws)?;
+    times.run("dram", || Ok(((), st::train(&dram, &cap, dcfg, plan.dram_steps)?)))?;
+    curves.push((format!("student ({})", first.name), student.join("metrics.jsonl")));
+    curves.push((format!("DRAM ({})", first.name), dram.join("metrics.jsonl")));
+    let eval = dir.join("eval");
+    let env_runs = [student.clone(), dram.clone(), teacher.clone()];
+    times.run("eval env", || Ok(((), st::eval_env(&eval, &cap, &args.envmaps, &env_runs, &plan)?)))?;
+    figures.push((
+        "Held-out environment maps (left) and poses: ground truth, student, DRAM, teacher".to_string(),
+        eval.join("env").join("grids").join("env.png"),
+    ));
+    let envs = rh_train::envset::EnvSet::open(&args.envmaps)?;
+    let held = envs.test.first().or(envs.train.first()).copied().context("no environment maps")?;
+    let tt = out.join("turntable");
+    times
+        .run("turntable", || Ok(((), st::turntable(&tt, &student, &cap, &envs.maps[held], plan.turntable_frames)?)))?;
+    let bench = out.join("bench.json");
+    times
+        .run("bench", || Ok(((), st::write_once(&bench, || super::bench_relight::demo_json(p, plan.bench_frames))?)))?;
+    let total = start.elapsed().as_secs_f64();
+    let mut run_info = vec![
+        ("preset".to_string(), format!("{} ({})", plan.preset, if args.quick { "--quick" } else { "default" })),
+        ("machine".to_string(), {
+            let (cpu, cores) = super::info::machine();
+            format!("{cpu}, {cores} logical cores")
+        }),
+        ("subjects".to_string(), subjects.iter().map(|s| s.name.clone()).collect::<Vec<_>>().join(", ")),
+        (
+            "steps".to_string(),
+            format!(
+                "teacher {}, GGX {}, student {}, DRAM {}",
+                plan.teacher_steps, plan.ggx_steps, plan.student_steps, plan.dram_steps
+            ),
+        ),
+        ("seeds".to_string(), "0 (captures, weights, samples, draws)".to_string()),
+    ];
+    for (name, secs, worked) in &times.0 {
+        run_info.push((format!("time: {name}"), if *worked { format!("{secs:.1} s") } else { "reused".into() }));
+    }
+    run_info.push(("time: total".to_string(), format!("{total:.1} s")));
+    let inputs = super::report::ReportInputs {
+        title: "rhands demo: RelightableHands on a synthetic light stage".into(),
+        run_info,
+        olat: olat_evals,
+        env: Some(eval.join("env").join("metrics.json")),
+        bench: Some(bench),
+        curves,
+        figures,
+        turntable: Some(tt.join("turntable.gif")),
+        notes: vec![("Where we differ from the paper and why".to_string(), differences(&plan))],
+    };
+    let (html, md) = super::report::write_report(&inputs, out)?;
+    println!(
+        "demo: {} stages in {:.1} s → open {} (or {})",
+        times.0.len(),
+        start.elapsed().as_secs_f64(),
+        display(&html),
+        display(&md)
+    );
+    Ok(())
+}
 
+/// The report's section on how our setting differs from the paper's.
+fn differences(plan: &DemoPlan) -> String {
+    format!(
+        "- Data: a synthetic light stage (a procedural hand with Christensen–Burley subsurface scattering, GGX specular and ray-traced shadows) instead of real light-stage captures of people; errors are lower in absolute terms where the synthetic skin is simpler than real skin, and the two-hand sequences have less contact than real interactions.
+- Sizes: preset `{}` on a 2-core CPU (primitives, voxels, images and steps far below the paper's 64×64 primitives, 512² slabs and 100k+ GPU steps), so absolute numbers are not comparable with the paper's; the comparison that carries over is the ranking and the ratios (teacher ≈ 3× better than GGX; student close to the teacher and better than DRAM).
+- Loss: SSIM on tone-mapped renders stands in for the VGG perceptual term (no pretrained weights offline).
+- Environment maps: {} training-map draws for distillation; {}×{} directional lights per map (the paper's code: 16×32).
+- Metrics: MSE and SSIM on images tone-mapped with srgb(clamp(x, 0, 1)) within the foreground mask; the paper's exact tone map and masks are not published.",
+        plan.preset,
+        plan.env_draws,
+        rh_train::EnvConfig::preset(&plan.preset, PathBuf::new(), PathBuf::new()).rows,
+        rh_train::EnvConfig::preset(&plan.preset, PathBuf::new(), PathBuf::new()).cols,
+    )
+}
+
+/// The hand sheet: meshes, previews and a contact sheet; returns the sheet's path.
+fn hand_sheet(out: &Path, subjects: &[SubjectParams], poses: &[String], size: u32) -> Result<PathBuf> {
     let combos: Vec<(usize, Side)> = (0..subjects.len()).flat_map(|s| [(s, Side::Right), (s, Side::Left)]).collect();
     let bar = super::progress((combos.len() * poses.len()) as u64, "hand");
     let mut rows: Vec<Vec<RgbImage>> = Vec::new();
-    let mut vertices = 0;
     for &(s, side) in &combos {
         let model = HandModel::procedural(&subjects[s], side);
         let mut row = Vec::new();
-        for name in &poses {
+        for name in poses {
             bar.set_message(format!("{} {} {name}", subjects[s].name, side.name()));
             let pose = Pose::named(name)?;
             let mesh = model.pose(&pose, &RootTransform::IDENTITY);
-            vertices = mesh.positions.len();
             let stem = format!("{}_{}_{name}", subjects[s].name, side.name());
             for ext in ["obj", "ply", "glb"] {
                 rh_hand::write_mesh(&out.join("meshes").join(format!("{stem}.{ext}")), &mesh)?;
             }
-            let cam = framing_camera(&[&mesh], Vec3::NEG_Z, Vec3::Y, args.preview_size, args.preview_size)?;
+            let cam = framing_camera(&[&mesh], Vec3::NEG_Z, Vec3::Y, size, size)?;
             let img = render_preview(&[PreviewItem::new(&mesh, Some(model.skin()))], &cam);
             io::write_rgb(&out.join("previews").join(format!("{stem}.png")), &img)?;
             row.push(img);
@@ -77,19 +234,9 @@ pub fn run(args: Args) -> Result<()> {
         rows.push(row);
     }
     bar.finish_and_clear();
-    let sheet = contact_sheet(&rows);
     let sheet_path = out.join("previews").join("contact_sheet.png");
-    io::write_rgb(&sheet_path, &sheet)?;
-    println!(
-        "demo: {} hands × {} poses ({} vertices each) → {} in {:.1} s; look at {}",
-        combos.len(),
-        poses.len(),
-        vertices,
-        out.display(),
-        start.elapsed().as_secs_f64(),
-        display(&sheet_path)
-    );
-    Ok(())
+    io::write_rgb(&sheet_path, &contact_sheet(&rows))?;
+    Ok(sheet_path)
 }
 
 fn display(p: &Path) -> String {

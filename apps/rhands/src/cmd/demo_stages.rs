@@ -1,0 +1,253 @@
+//! The stages of `rhands demo` after the hand sheet: light-stage captures, training, evaluation,
+//! the runtime benchmark, the turntable and the report. Each stage reuses finished work: a
+//! capture resumes (complete images are kept), a run whose latest checkpoint has reached its
+//! step count is not trained again (a shorter one is resumed), an evaluation whose
+//! `metrics.json` names the same checkpoints is kept, and the turntable and benchmark files are
+//! kept when present.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use rh_core::io;
+use rh_train::eval::EvalReport;
+use rh_train::{Checkpoint, EnvConfig, Method, RunDir, TrainConfig, Trainer};
+
+/// Sizes and step counts of one demo preset.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct DemoPlan {
+    /// Capture and network size preset (tiny for `--quick`).
+    pub preset: String,
+    pub subjects: usize,
+    pub teacher_steps: u64,
+    pub ggx_steps: u64,
+    pub student_steps: u64,
+    pub dram_steps: u64,
+    /// Training-map draws of the distillation set.
+    pub env_draws: usize,
+    /// Held-out map draws and cameras per (frame, draw) of the env-map evaluation.
+    pub eval_draws: usize,
+    pub eval_cameras: usize,
+    pub turntable_frames: usize,
+    pub bench_frames: usize,
+}
+
+impl DemoPlan {
+    pub fn new(preset: &str, quick: bool, subjects: usize) -> DemoPlan {
+        if quick {
+            DemoPlan {
+                preset: "tiny".into(),
+                subjects,
+                teacher_steps: 80,
+                ggx_steps: 80,
+                student_steps: 60,
+                dram_steps: 60,
+                env_draws: 2,
+                eval_draws: 1,
+                eval_cameras: 1,
+                turntable_frames: 8,
+                bench_frames: 2,
+            }
+        } else {
+            DemoPlan {
+                preset: preset.into(),
+                subjects,
+                teacher_steps: 1500,
+                ggx_steps: 1500,
+                student_steps: 1500,
+                dram_steps: 1500,
+                env_draws: 4,
+                eval_draws: 3,
+                eval_cameras: 2,
+                turntable_frames: 24,
+                bench_frames: 10,
+            }
+        }
+    }
+}
+
+/// Wall time of each stage, for the report.
+#[derive(Default)]
+pub struct StageTimes(pub Vec<(String, f64, bool)>);
+
+impl StageTimes {
+    /// Runs `f` as stage `name` (timed; `f` returns whether it did work or reused it).
+    pub fn run<T>(&mut self, name: &str, f: impl FnOnce() -> Result<(T, bool)>) -> Result<T> {
+        let t0 = Instant::now();
+        let (v, worked) = f().with_context(|| format!("demo stage {name}"))?;
+        let s = t0.elapsed().as_secs_f64();
+        if worked {
+            tracing::info!("{name}: {s:.1} s");
+        } else {
+            tracing::info!("{name}: already done, reused");
+        }
+        self.0.push((name.to_string(), s, worked));
+        Ok(v)
+    }
+}
+
+/// Captures (or completes) the subject's light-stage data set.
+pub fn capture(dir: &Path, preset: &str, subject: usize) -> Result<bool> {
+    let mut cfg = rh_stage::CaptureConfig::preset(preset)?;
+    cfg.subject = if subject == 0 { "procedural".into() } else { format!("procedural:{subject}") };
+    cfg.sequences = vec![rh_hand::SequenceKind::Right, rh_hand::SequenceKind::Left, rh_hand::SequenceKind::Both];
+    let total = rh_stage::capture::image_count(&cfg);
+    let bar = super::progress(total, &format!("capture {}", cfg.subject));
+    let s = rh_stage::capture(dir, &cfg, &|n| bar.inc(n))?;
+    bar.finish_and_clear();
+    Ok(s.images_written > 0)
+}
+
+/// Trains (or resumes, or reuses) a run to `steps`.
+pub fn train(run: &Path, capture: &Path, mut cfg: TrainConfig, steps: u64) -> Result<bool> {
+    let dir = RunDir::new(run);
+    if let Ok(existing) = dir.load_config() {
+        let done = Checkpoint::latest_step(&dir.checkpoints())?.unwrap_or(0);
+        if existing.method == cfg.method && done >= steps && existing.steps >= steps {
+            return Ok(false);
+        }
+    }
+    let mut t = if dir.config().exists() {
+        Trainer::resume(run, capture, Some(steps))?
+    } else {
+        cfg.steps = steps;
+        cfg.capture = Some(std::path::absolute(capture)?);
+        Trainer::new(cfg, capture, run)?
+    };
+    if t.env.is_some() {
+        let n = t.keys.len() as u64;
+        let bar = super::progress(n, &format!("distil {}", t.cfg.method.name()));
+        t.prepare(&|k| bar.inc(k))?;
+        bar.finish_and_clear();
+    }
+    let name = format!("train {}", t.cfg.method.name());
+    let bar = super::progress(t.cfg.steps, &name);
+    bar.set_position(t.step);
+    t.train(|s, rate| {
+        bar.set_position(s.step);
+        bar.set_message(format!("loss {:.4} {rate:.1} steps/s", s.loss));
+    })?;
+    bar.finish_and_clear();
+    Ok(true)
+}
+
+/// Whether an evaluation's metrics name exactly the runs' current checkpoints.
+fn eval_current(metrics: &Path, runs: &[PathBuf]) -> bool {
+    let Ok(text) = std::fs::read_to_string(metrics) else { return false };
+    let Ok(r) = serde_json::from_str::<EvalReport>(&text) else { return false };
+    runs.iter().all(|run| {
+        let Ok(cfg) = RunDir::new(run).load_config() else { return false };
+        let step = Checkpoint::latest_step(&RunDir::new(run).checkpoints()).ok().flatten();
+        r.runs.get(cfg.method.name()).is_some_and(|(_, s)| Some(*s) == step)
+    })
+}
+
+/// The OLAT evaluation (Table 1 analog and OLAT grids) of a subject.
+pub fn eval_olat(out: &Path, capture: &Path, runs: &[PathBuf]) -> Result<bool> {
+    if eval_current(&out.join("metrics.json"), runs) {
+        return Ok(false);
+    }
+    let c = rh_stage::Capture::open(capture)?;
+    let n = rh_train::SampleSource::keys(&c, rh_train::Split::Test).len() * runs.len();
+    let bar = super::progress(n as u64, "eval");
+    rh_train::eval::evaluate(runs, capture, out, &|k| bar.inc(k))?;
+    bar.finish_and_clear();
+    Ok(true)
+}
+
+/// The env-map evaluation of the student, DRAM and teacher against the stage's ground truth.
+pub fn eval_env(out: &Path, capture: &Path, envmaps: &Path, runs: &[PathBuf], plan: &DemoPlan) -> Result<bool> {
+    if eval_current(&out.join("env").join("metrics.json"), runs) {
+        return Ok(false);
+    }
+    let opts = rh_train::eval_env::EnvEvalOptions {
+        draws: plan.eval_draws,
+        cameras_per_draw: plan.eval_cameras,
+        ..Default::default()
+    };
+    let bar = super::progress(0, "eval env");
+    rh_train::eval_env::evaluate_env(runs, capture, envmaps, out, &opts, &|k| bar.inc(k))?;
+    bar.finish_and_clear();
+    Ok(true)
+}
+
+/// The student or DRAM config of the demo.
+pub fn env_config(method: Method, preset: &str, teacher: &Path, envmaps: &Path, draws: usize) -> Result<TrainConfig> {
+    let mut cfg = TrainConfig::preset(method, preset)?;
+    let mut env = EnvConfig::preset(preset, std::path::absolute(teacher)?, std::path::absolute(envmaps)?);
+    env.draws = draws;
+    cfg.env = Some(env);
+    Ok(cfg)
+}
+
+/// Writes `bytes` to `path` unless it exists; returns whether it wrote.
+pub fn write_once(path: &Path, make: impl FnOnce() -> Result<Vec<u8>>) -> Result<bool> {
+    if path.exists() {
+        return Ok(false);
+    }
+    io::write_atomic(path, &make()?)?;
+    Ok(true)
+}
+
+/// A turntable of a relit hand: the run's model renders the first held-out frame of the capture's
+/// first sequence from its first camera under `map` turned by 360°·i/N, tone-mapped at the map's
+/// exposure; frames `DIR/frame_NNN.png` and `DIR/turntable.gif`.
+pub fn turntable(dir: &Path, run: &Path, capture: &Path, map: &rh_light::EnvMap, frames: usize) -> Result<bool> {
+    let gif = dir.join("turntable.gif");
+    if gif.exists() {
+        return Ok(false);
+    }
+    let loaded = rh_train::eval::load_run(run)?;
+    let cap = rh_stage::Capture::open(capture)?;
+    let seq = &cap.frames.sequences[0];
+    let frame = *cap.splits.test_frames.get(&seq.name).and_then(|v| v.first()).context("no held-out frame")?;
+    let mut source = rh_train::SampleSource::new(
+        cap.clone(),
+        loaded.cfg.w,
+        loaded.cfg.s,
+        1,
+        loaded.cfg.min_weight,
+        0,
+        loaded.rt.device,
+    )?;
+    let hands = rh_train::distill::capture_frame(&mut source, 0, frame, &loaded.cfg)?;
+    let renderer = rh_train::infer::Renderer { model: &loaded.model, rt: &loaded.rt, cfg: &loaded.cfg };
+    let exposure = rh_train::envset::exposure(&rh_train::envset::lights(map, 16, 32)?);
+    let bar = super::progress(frames as u64, "turntable");
+    let mut images = Vec::new();
+    for i in 0..frames {
+        let m = map.clone().with_rotation_deg(map.rotation_deg() + 360.0 * i as f32 / frames as f32)?;
+        let mut times = rh_train::infer::InferTimes::default();
+        let (img, _) = renderer.render(&hands, &cap.cameras[0], &rh_train::infer::Lighting::Env(&m), &mut times)?;
+        let display = rh_core::tonemap::tonemap(&rh_train::infer::tensor_image(&img)?, exposure);
+        io::write_png_display(&dir.join(format!("frame_{i:03}.png")), &display, 8)?;
+        images.push(display);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    io::write_atomic(&gif, &encode_gif(&images, 80)?)?;
+    Ok(true)
+}
+
+/// An endlessly looping GIF of display images (`delay_ms` per frame).
+pub fn encode_gif(images: &[rh_core::RgbImage], delay_ms: u32) -> Result<Vec<u8>> {
+    use image::codecs::gif::{GifEncoder, Repeat};
+    let mut buf = Vec::new();
+    {
+        let mut enc = GifEncoder::new_with_speed(&mut buf, 10);
+        enc.set_repeat(Repeat::Infinite)?;
+        for img in images {
+            let rgba: Vec<u8> = img
+                .data
+                .iter()
+                .flat_map(|p| {
+                    let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+                    [q(p.x), q(p.y), q(p.z), 255]
+                })
+                .collect();
+            let frame = image::RgbaImage::from_raw(img.width, img.height, rgba).context("frame size")?;
+            enc.encode_frame(image::Frame::from_parts(frame, 0, 0, image::Delay::from_numer_denom_ms(delay_ms, 1)))?;
+        }
+    }
+    Ok(buf)
+}

@@ -1,0 +1,1314 @@
+//! The end-to-end report (`runs/demo/report.html` and `report.md`, issue #7).
+//!
+//! One list of blocks (headings, paragraphs, tables, images, the curves chart) is rendered twice:
+//! as a self-contained HTML page (CSS inline, every image a base64 `data:` URI, the chart as inline
+//! SVG; it opens from disk with no server and no network) and as Markdown whose images are copies
+//! under `OUT/report/`, linked by relative path, so the report survives the runs being moved.
+//!
+//! Inputs are the files the pipeline already writes: `EVAL/metrics.json`
+//! ([`rh_train::eval::EvalReport`]), `RUN/metrics.jsonl` ([`rh_train::run::MetricsLine`]), the JSON
+//! of `rhands bench relight --json`, PNG grids and the turntable. The paper's numbers quoted here
+//! are those of DESIGN §3 (Table 1, subject 1; runtime on a V100).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use rh_train::eval::{EvalReport, SeqMetrics};
+use rh_train::run::MetricsLine;
+use serde_json::Value;
+
+/// Everything the report shows; see [`write_report`].
+pub struct ReportInputs {
+    pub title: String,
+    /// "What was run": ordered key/value rows (preset, sizes, machine, seeds, per-stage wall times...).
+    pub run_info: Vec<(String, String)>,
+    /// Per subject: its name and the path of an OLAT evaluation's metrics.json.
+    pub olat: Vec<(String, PathBuf)>,
+    /// The env-map evaluation's metrics.json (student, DRAM, teacher, maybe ggx vs ground truth).
+    pub env: Option<PathBuf>,
+    /// `rhands bench relight --json` output saved to a file (one JSON object, times in ms).
+    pub bench: Option<PathBuf>,
+    /// Training curves: (label, e.g. "teacher (subject procedural)", RUN/metrics.jsonl).
+    pub curves: Vec<(String, PathBuf)>,
+    /// Qualitative figures: (caption, PNG path); a README.md beside a figure is shown with it.
+    pub figures: Vec<(String, PathBuf)>,
+    /// Turntable: an animated GIF, or a folder of `frame_*.png` (shown as a row of frames).
+    pub turntable: Option<PathBuf>,
+    /// (heading, body): plain-text paragraphs, blank-line separated, "- " bullets.
+    pub notes: Vec<(String, String)>,
+}
+
+/// Paper, Table 1, subject 1 (right, left, both): MSE ×10⁻³ and SSIM.
+const PAPER_GGX: ([f64; 3], [f64; 3]) = ([15.2, 19.5, 59.8], [0.959, 0.958, 0.920]);
+const PAPER_OURS: ([f64; 3], [f64; 3]) = ([4.9, 5.9, 15.8], [0.979, 0.981, 0.954]);
+/// The paper's student runtime on a V100, one hand (ms).
+const PAPER_RUNTIME: [(&str, f64); 5] = [
+    ("joint features", 0.3),
+    ("ray tracing (visibility)", 2.7),
+    ("grid sampling 3D→UV", 1.5),
+    ("texture decoding", 15.8),
+    ("total (≈)", 21.0),
+];
+/// Sequences in the paper's order; any others follow alphabetically.
+const SEQS: [&str; 3] = ["right", "left", "both"];
+/// At most this many turntable frames are shown (evenly subsampled).
+const MAX_FRAMES: usize = 48;
+
+/// Writes `out_dir/report.html`, `out_dir/report.md` and `out_dir/report/curves.svg` (with copies
+/// of every image under `out_dir/report/`); returns the paths of the HTML and the Markdown.
+///
+/// Missing optional inputs are skipped with a line saying what is missing; a listed file that does
+/// not exist or does not parse is an error naming the file. Nothing is written before every input
+/// has been read.
+pub fn write_report(inputs: &ReportInputs, out_dir: &Path) -> Result<(PathBuf, PathBuf)> {
+    let mut doc = Doc::default();
+    let mut assets: Vec<(String, Vec<u8>)> = Vec::new();
+
+    doc.h2("What was run");
+    if inputs.run_info.is_empty() {
+        doc.para("No run information was given.");
+    } else {
+        let rows = inputs.run_info.iter().map(|(k, v)| vec![k.clone(), v.clone()]).collect();
+        doc.table(vec!["what".into(), "value".into()], rows, 2);
+    }
+
+    olat_section(&mut doc, &inputs.olat)?;
+    env_section(&mut doc, inputs.env.as_deref())?;
+    bench_section(&mut doc, inputs.bench.as_deref())?;
+
+    doc.h2("Training curves");
+    if inputs.curves.is_empty() {
+        doc.para("Missing: no training runs (metrics.jsonl) were given.");
+    } else {
+        let runs: Vec<Curve> = inputs.curves.iter().map(|(l, p)| read_curve(l, p)).collect::<Result<_>>()?;
+        let svg = curves_svg(&runs);
+        doc.para(&format!(
+            "Loss (log scale) and training SSIM against the step; thin lines are the raw values, thick lines a \
+             centred moving average over ≈2% of each run's steps. {}.",
+            runs.iter()
+                .map(|r| format!("{}: {} steps", r.label, r.points.last().map_or(0, |p| p.step)))
+                .collect::<Vec<_>>()
+                .join("; ")
+        ));
+        doc.blocks.push(Block::Svg { svg: svg.clone(), rel: "report/curves.svg".into() });
+        assets.push(("curves.svg".into(), svg.into_bytes()));
+    }
+
+    doc.h2("Qualitative results");
+    if inputs.figures.is_empty() {
+        doc.para("Missing: no figures were given.");
+    }
+    let mut readmes_shown = std::collections::HashSet::new();
+    for (i, (caption, path)) in inputs.figures.iter().enumerate() {
+        let bytes = read_image(path)?;
+        let name = format!("fig_{:02}_{}.{}", i + 1, safe_stem(path), ext_of(&bytes));
+        doc.blocks.push(Block::Image { caption: caption.clone(), rel: format!("report/{name}"), bytes: bytes.clone() });
+        assets.push((name, bytes));
+        let readme = path.parent().map(|d| d.join("README.md"));
+        if let Some(readme) = readme.filter(|r| r.is_file())
+            && readmes_shown.insert(readme.clone())
+        {
+            let text = std::fs::read_to_string(&readme).with_context(|| format!("reading {}", readme.display()))?;
+            let dir = readme.parent().and_then(|d| d.file_name()).map(|d| d.to_string_lossy().into_owned());
+            let summary = format!("About this figure ({}/README.md)", dir.unwrap_or_default());
+            doc.blocks.push(Block::Details { summary, text });
+        }
+    }
+
+    doc.h2("Turntable");
+    match &inputs.turntable {
+        None => doc.para("Missing: no turntable was given."),
+        Some(path) => turntable(&mut doc, &mut assets, path)?,
+    }
+
+    for (heading, body) in &inputs.notes {
+        doc.h2(heading);
+        doc.text(body);
+    }
+
+    let html = doc.html(&inputs.title);
+    let md = doc.markdown(&inputs.title);
+    let assets_dir = out_dir.join("report");
+    for (name, bytes) in &assets {
+        rh_core::io::write_atomic(&assets_dir.join(name), bytes)?;
+    }
+    let (html_path, md_path) = (out_dir.join("report.html"), out_dir.join("report.md"));
+    rh_core::io::write_atomic(&html_path, html.as_bytes())?;
+    rh_core::io::write_atomic(&md_path, md.as_bytes())?;
+    Ok((html_path, md_path))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Sections.
+
+fn read_eval(path: &Path) -> Result<EvalReport> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {} (an evaluation's metrics.json)", path.display()))
+}
+
+/// Sequences of a report: the paper's three first, then any others.
+fn seqs_of(r: &EvalReport) -> Vec<String> {
+    let mut all: Vec<String> = r.methods.values().flat_map(|m| m.keys().cloned()).collect();
+    all.sort();
+    all.dedup();
+    let mut out: Vec<String> = SEQS.iter().filter(|s| all.iter().any(|a| a == *s)).map(|s| s.to_string()).collect();
+    out.extend(all.into_iter().filter(|a| !SEQS.contains(&a.as_str())));
+    if out.is_empty() {
+        out = SEQS.iter().map(|s| s.to_string()).collect();
+    }
+    out
+}
+
+/// Methods in `preferred` order first, then the rest alphabetically.
+fn methods_of<'a>(r: &'a EvalReport, preferred: &[&str]) -> Vec<&'a str> {
+    let mut out: Vec<&str> =
+        preferred.iter().filter_map(|p| r.methods.get_key_value(*p).map(|(k, _)| k.as_str())).collect();
+    out.extend(r.methods.keys().map(String::as_str).filter(|k| !preferred.contains(k)));
+    out
+}
+
+fn metrics_header(seqs: &[String]) -> Vec<String> {
+    let mut h = vec!["method".to_string()];
+    h.extend(seqs.iter().map(|s| format!("MSE ×10⁻³ {s}")));
+    h.extend(seqs.iter().map(|s| format!("SSIM {s}")));
+    h
+}
+
+fn metrics_row(name: &str, per: &BTreeMap<String, SeqMetrics>, seqs: &[String]) -> Vec<String> {
+    let mut row = vec![name.to_string()];
+    row.extend(seqs.iter().map(|s| per.get(s).map_or("—".into(), |m| format!("{:.2}", m.mse_e3))));
+    row.extend(seqs.iter().map(|s| per.get(s).map_or("—".into(), |m| format!("{:.3}", m.ssim))));
+    row
+}
+
+/// "a MSE / b MSE: right 0.43, left 0.40, both 0.30".
+fn ratio_line(r: &EvalReport, a: &str, b: &str, seqs: &[String]) -> Option<String> {
+    let (pa, pb) = (r.methods.get(a)?, r.methods.get(b)?);
+    let parts: Vec<String> = seqs
+        .iter()
+        .filter_map(|s| {
+            let (x, y) = (pa.get(s)?.mse_e3, pb.get(s)?.mse_e3);
+            Some(format!("{s} {}", if y > 0.0 { format!("{:.2}", x / y) } else { "n/a".into() }))
+        })
+        .collect();
+    (!parts.is_empty()).then(|| format!("{a} MSE / {b} MSE: {}", parts.join(", ")))
+}
+
+fn provenance(doc: &mut Doc, r: &EvalReport, seqs: &[String]) {
+    let images: Vec<String> = seqs
+        .iter()
+        .filter_map(|s| r.methods.values().find_map(|m| m.get(s)).map(|m| format!("{s} {}", m.images)))
+        .collect();
+    let mut items = Vec::new();
+    if !images.is_empty() {
+        items.push(format!("Images per sequence: {}.", images.join(", ")));
+    }
+    for (method, (run, step)) in &r.runs {
+        items.push(format!("{method}: {run} at step {step}"));
+    }
+    if !items.is_empty() {
+        doc.blocks.push(Block::Bullets(items));
+    }
+    doc.para("Protocol:");
+    doc.blocks.push(Block::Pre(r.protocol.clone()));
+}
+
+fn olat_section(doc: &mut Doc, olat: &[(String, PathBuf)]) -> Result<()> {
+    doc.h2("Table 1 analog: neural teacher vs GGX");
+    if olat.is_empty() {
+        doc.para("Missing: no OLAT evaluation (metrics.json) was given.");
+        return Ok(());
+    }
+    doc.para(
+        "Held-out poses and lights of the synthetic light stage, one point light at a time (OLAT). Lower MSE and \
+         higher SSIM are better. The paper's rows are its subject 1 on a real light stage: the absolute numbers \
+         are not comparable with ours, the ratio between the two methods is.",
+    );
+    for (subject, path) in olat {
+        let r = read_eval(path)?;
+        let seqs = seqs_of(&r);
+        doc.h3(&format!("Subject {subject}"));
+        let mut rows: Vec<Vec<String>> =
+            methods_of(&r, &["ggx", "teacher"]).into_iter().map(|m| metrics_row(m, &r.methods[m], &seqs)).collect();
+        for (name, (mse, ssim)) in [("paper GGX (subject 1)", PAPER_GGX), ("paper ours (subject 1)", PAPER_OURS)] {
+            let mut row = vec![name.to_string()];
+            row.extend(
+                seqs.iter()
+                    .map(|s| SEQS.iter().position(|q| q == s).map_or("—".into(), |i| format!("{:.2}", mse[i]))),
+            );
+            row.extend(
+                seqs.iter()
+                    .map(|s| SEQS.iter().position(|q| q == s).map_or("—".into(), |i| format!("{:.3}", ssim[i]))),
+            );
+            rows.push(row);
+        }
+        doc.table(metrics_header(&seqs), rows, 1);
+        let paper: Vec<String> =
+            SEQS.iter().enumerate().map(|(i, s)| format!("{s} {:.2}", PAPER_OURS.0[i] / PAPER_GGX.0[i])).collect();
+        match ratio_line(&r, "teacher", "ggx", &seqs) {
+            Some(line) => doc.para(&format!("{line} (paper, subject 1: {}).", paper.join(", "))),
+            None => doc.para("teacher MSE / GGX MSE: n/a (this evaluation lacks the teacher or GGX)."),
+        }
+        provenance(doc, &r, &seqs);
+    }
+    Ok(())
+}
+
+fn env_section(doc: &mut Doc, env: Option<&Path>) -> Result<()> {
+    doc.h2("Student vs DRAM vs teacher (environment maps)");
+    let Some(path) = env else {
+        doc.para("Missing: no environment-map evaluation (metrics.json) was given.");
+        return Ok(());
+    };
+    let r = read_eval(path)?;
+    let seqs = seqs_of(&r);
+    doc.para(
+        "Held-out environment maps and rotations against the synthetic stage's ground truth (a finer light set than \
+         any model uses). Lower MSE and higher SSIM are better.",
+    );
+    let rows = methods_of(&r, &["student", "dram", "teacher", "ggx"])
+        .into_iter()
+        .map(|m| metrics_row(m, &r.methods[m], &seqs))
+        .collect();
+    doc.table(metrics_header(&seqs), rows, 1);
+    let lines: Vec<String> =
+        [("student", "teacher"), ("student", "dram")].iter().filter_map(|(a, b)| ratio_line(&r, a, b, &seqs)).collect();
+    for line in lines {
+        doc.para(&format!("{line}."));
+    }
+    provenance(doc, &r, &seqs);
+    Ok(())
+}
+
+/// One group of the bench JSON: `_ms` rows and other scalar lines.
+#[derive(Default)]
+struct BenchGroup {
+    name: String,
+    ms: Vec<(String, f64)>,
+    other: Vec<(String, String)>,
+}
+
+fn scalar(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        Value::Null => "n/a".into(),
+        Value::Number(n) => match n.as_f64() {
+            Some(f) if n.is_f64() => format!("{}", (f * 1000.0).round() / 1000.0),
+            _ => n.to_string(),
+        },
+        v => v.to_string(),
+    }
+}
+
+/// Walks `obj`: numeric `_ms` fields go to the group `name`; other scalars and arrays are lines
+/// (prefixed with `prefix`); nested objects with `_ms` fields become their own groups, others are
+/// flattened into this group's lines.
+fn bench_walk(name: &str, prefix: &str, obj: &serde_json::Map<String, Value>, groups: &mut Vec<BenchGroup>) -> usize {
+    let idx = groups.len();
+    groups.push(BenchGroup { name: name.to_string(), ..Default::default() });
+    bench_fill(idx, prefix, obj, groups);
+    idx
+}
+
+fn bench_fill(idx: usize, prefix: &str, obj: &serde_json::Map<String, Value>, groups: &mut Vec<BenchGroup>) {
+    for (k, v) in obj {
+        match v {
+            Value::Number(n) if k.ends_with("_ms") => {
+                let label = k.trim_end_matches("_ms").replace('_', " ");
+                groups[idx].ms.push((format!("{prefix}{label}"), n.as_f64().unwrap_or(f64::NAN)));
+            }
+            Value::Object(o) if o.iter().any(|(k, v)| k.ends_with("_ms") && v.is_number()) => {
+                let group = if groups[idx].name.is_empty() { k.clone() } else { format!("{}.{k}", groups[idx].name) };
+                bench_walk(&group, "", o, groups);
+            }
+            Value::Object(o) => bench_fill(idx, &format!("{prefix}{k}."), o, groups),
+            v => groups[idx].other.push((format!("{prefix}{k}"), scalar(v))),
+        }
+    }
+}
+
+fn bench_section(doc: &mut Doc, bench: Option<&Path>) -> Result<()> {
+    doc.h2("Runtime");
+    let Some(path) = bench else {
+        doc.para("Missing: no benchmark (rhands bench relight --json) was given.");
+        return Ok(());
+    };
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: Value = serde_json::from_str(text.trim())
+        .with_context(|| format!("parsing {} (rhands bench relight --json output)", path.display()))?;
+    let Value::Object(obj) = v else { bail!("parsing {}: expected one JSON object", path.display()) };
+    let mut groups = Vec::new();
+    bench_walk("", "", &obj, &mut groups);
+    doc.para("Median wall time per stage of one frame, in milliseconds, on the machine below.");
+    let top = groups.remove(0);
+    if !top.other.is_empty() {
+        doc.blocks.push(Block::Bullets(top.other.iter().map(|(k, v)| format!("{k}: {v}")).collect()));
+    }
+    // The student cases and the teacher first, then the what-ifs.
+    let rank = |n: &str| ["one_hand", "two_hands", "teacher"].iter().position(|p| *p == n).unwrap_or(3);
+    groups.sort_by_key(|g| rank(&g.name));
+    let mut loose = top.ms;
+    for g in groups {
+        doc.h3(&g.name);
+        if !g.ms.is_empty() {
+            doc.table(
+                vec!["stage".into(), "ms".into()],
+                g.ms.iter().map(|(k, v)| vec![k.clone(), fmt_ms(*v)]).collect(),
+                1,
+            );
+        }
+        if !g.other.is_empty() {
+            doc.blocks.push(Block::Bullets(g.other.iter().map(|(k, v)| format!("{k}: {v}")).collect()));
+        }
+    }
+    if !loose.is_empty() {
+        doc.h3("other");
+        let rows = loose.drain(..).map(|(k, v)| vec![k, fmt_ms(v)]).collect();
+        doc.table(vec!["stage".into(), "ms".into()], rows, 1);
+    }
+    doc.para("The paper's student, one hand, on a V100 GPU (for scale; our numbers are from the machine above):");
+    let rows = PAPER_RUNTIME.iter().map(|(k, v)| vec![k.to_string(), format!("{v:.1}")]).collect();
+    doc.table(vec!["stage".into(), "ms".into()], rows, 1);
+    Ok(())
+}
+
+fn fmt_ms(v: f64) -> String {
+    if v.abs() >= 100.0 {
+        format!("{v:.1}")
+    } else if v.abs() >= 1.0 {
+        format!("{v:.2}")
+    } else {
+        format!("{v:.3}")
+    }
+}
+
+fn turntable(doc: &mut Doc, assets: &mut Vec<(String, Vec<u8>)>, path: &Path) -> Result<()> {
+    if path.is_dir() {
+        let mut frames: Vec<PathBuf> = std::fs::read_dir(path)
+            .with_context(|| format!("reading {}", path.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                let n = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                n.starts_with("frame_") && n.ends_with(".png")
+            })
+            .collect();
+        frames.sort();
+        if frames.is_empty() {
+            bail!("{}: no frame_*.png in the turntable folder", path.display());
+        }
+        let n = frames.len();
+        let shown: Vec<PathBuf> =
+            if n > MAX_FRAMES { (0..MAX_FRAMES).map(|i| frames[i * n / MAX_FRAMES].clone()).collect() } else { frames };
+        let mut out = Vec::new();
+        for f in &shown {
+            let bytes = read_image(f)?;
+            let name = format!("turntable_{}", f.file_name().unwrap_or_default().to_string_lossy());
+            out.push((format!("report/{name}"), bytes.clone()));
+            assets.push((name, bytes));
+        }
+        doc.para(&format!(
+            "A relit hand under a rotating environment map: {} of {n} frames from {}, in order.",
+            shown.len(),
+            path.display()
+        ));
+        doc.blocks.push(Block::Frames(out));
+    } else {
+        let bytes = read_image(path)?;
+        let name = format!("turntable.{}", ext_of(&bytes));
+        doc.blocks.push(Block::Image {
+            caption: "A relit hand under a rotating environment map.".into(),
+            rel: format!("report/{name}"),
+            bytes: bytes.clone(),
+        });
+        assets.push((name, bytes));
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Images.
+
+fn mime_of(bytes: &[u8]) -> Option<&'static str> {
+    if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        Some("image/png")
+    } else if bytes.starts_with(b"GIF87a") || bytes.starts_with(b"GIF89a") {
+        Some("image/gif")
+    } else if bytes.starts_with(&[0xff, 0xd8, 0xff]) {
+        Some("image/jpeg")
+    } else {
+        None
+    }
+}
+
+fn ext_of(bytes: &[u8]) -> &'static str {
+    match mime_of(bytes) {
+        Some("image/gif") => "gif",
+        Some("image/jpeg") => "jpg",
+        _ => "png",
+    }
+}
+
+/// Reads an image file, checking that it is PNG, GIF or JPEG by its signature.
+fn read_image(path: &Path) -> Result<Vec<u8>> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    if mime_of(&bytes).is_none() {
+        bail!("{}: not a PNG, GIF or JPEG image", path.display());
+    }
+    Ok(bytes)
+}
+
+/// Pixel width from the header (PNG IHDR or GIF logical screen), to upscale small images.
+fn image_width(bytes: &[u8]) -> Option<u32> {
+    match mime_of(bytes)? {
+        "image/png" if bytes.len() >= 24 => Some(u32::from_be_bytes(bytes[16..20].try_into().ok()?)),
+        "image/gif" if bytes.len() >= 10 => Some(u16::from_le_bytes([bytes[6], bytes[7]]) as u32),
+        _ => None,
+    }
+}
+
+fn safe_stem(path: &Path) -> String {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let s: String = stem.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect();
+    if s.is_empty() { "figure".into() } else { s }
+}
+
+/// Standard base64 (RFC 4648, with padding).
+fn base64(bytes: &[u8]) -> String {
+    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut s = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for c in bytes.chunks(3) {
+        let b = [c[0], c.get(1).copied().unwrap_or(0), c.get(2).copied().unwrap_or(0)];
+        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
+        for i in 0..4 {
+            s.push(if i <= c.len() { T[(n >> (18 - 6 * i)) as usize & 63] as char } else { '=' });
+        }
+    }
+    s
+}
+
+fn data_uri(bytes: &[u8]) -> String {
+    format!("data:{};base64,{}", mime_of(bytes).unwrap_or("application/octet-stream"), base64(bytes))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Training curves.
+
+struct Curve {
+    label: String,
+    points: Vec<MetricsLine>,
+}
+
+/// Reads `metrics.jsonl`; a resumed run that re-logs steps replaces the earlier lines from there.
+fn read_curve(label: &str, path: &Path) -> Result<Curve> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut points: Vec<MetricsLine> = Vec::new();
+    for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let m: MetricsLine =
+            serde_json::from_str(line).with_context(|| format!("parsing {} line {}", path.display(), i + 1))?;
+        let keep = points.partition_point(|p| p.step < m.step);
+        points.truncate(keep);
+        points.push(m);
+    }
+    if points.is_empty() {
+        bail!("{}: no metrics lines", path.display());
+    }
+    Ok(Curve { label: label.to_string(), points })
+}
+
+/// Centred moving average with a window of ≈2% of the points (at least 1).
+fn smooth(v: &[f64]) -> Vec<f64> {
+    let half = ((v.len() as f64 * 0.02).round() as usize).max(1) / 2;
+    let mut prefix = vec![0.0];
+    for x in v {
+        prefix.push(prefix.last().unwrap() + x);
+    }
+    (0..v.len())
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(half), (i + half + 1).min(v.len()));
+            (prefix[b] - prefix[a]) / (b - a) as f64
+        })
+        .collect()
+}
+
+const PALETTE: [&str; 8] = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"];
+
+/// "Nice" linear ticks (1, 2, 5 × 10ᵏ) covering [lo, hi].
+fn linear_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let span = (hi - lo).max(1e-12);
+    let raw = span / 5.0;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(10.0 * mag);
+    let mut t = (lo / step).ceil() * step;
+    let mut out = Vec::new();
+    while t <= hi + step * 1e-9 {
+        out.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
+        t += step;
+    }
+    out
+}
+
+/// Log ticks: the decades in [lo, hi], with 2 and 5 between them when the range is short.
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let (a, b) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
+    let mults: &[f64] = if hi / lo < 1e3 { &[1.0, 2.0, 5.0] } else { &[1.0] };
+    let mut out = Vec::new();
+    for e in a..=b {
+        for m in mults {
+            let t = m * 10f64.powi(e);
+            if t >= lo * (1.0 - 1e-9) && t <= hi * (1.0 + 1e-9) {
+                out.push(t);
+            }
+        }
+    }
+    out
+}
+
+fn fmt_tick(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 {
+        "0".into()
+    } else if !(1e-3..1e5).contains(&a) {
+        let e = a.log10().floor() as i32;
+        let m = v / 10f64.powi(e);
+        if (m - m.round()).abs() < 1e-6 { format!("{}e{e}", m.round()) } else { format!("{m:.1}e{e}") }
+    } else {
+        let s = format!("{v:.4}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    }
+}
+
+/// One panel of the chart: axes, ticks, a raw and a smoothed polyline per run.
+fn panel(
+    svg: &mut String,
+    runs: &[Curve],
+    (x0, y0, w, h): (f64, f64, f64, f64),
+    title: &str,
+    log: bool,
+    get: fn(&MetricsLine) -> f64,
+) {
+    let ok = |v: f64| v.is_finite() && (!log || v > 0.0);
+    let vals: Vec<f64> = runs.iter().flat_map(|r| r.points.iter().map(get)).filter(|v| ok(*v)).collect();
+    let max_step = runs.iter().filter_map(|r| r.points.last()).map(|p| p.step).max().unwrap_or(1).max(1) as f64;
+    svg.push_str(&format!(
+        "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"14\" font-weight=\"bold\" text-anchor=\"middle\">{}</text>\n",
+        x0 + w / 2.0,
+        y0 - 10.0,
+        esc(title)
+    ));
+    svg.push_str(&format!(
+        "<rect x=\"{x0:.1}\" y=\"{y0:.1}\" width=\"{w:.1}\" height=\"{h:.1}\" fill=\"none\" stroke=\"#444\"/>\n"
+    ));
+    if vals.is_empty() {
+        return;
+    }
+    let (mut lo, mut hi) = vals.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+    if log {
+        (lo, hi) = (lo.log10(), hi.log10());
+    }
+    if hi - lo < 1e-9 {
+        (lo, hi) = (lo - 0.5, hi + 0.5);
+    }
+    let pad = 0.04 * (hi - lo);
+    (lo, hi) = (lo - pad, hi + pad);
+    let sx = |s: f64| x0 + w * s / max_step;
+    let sy = |v: f64| {
+        let t = if log { v.log10() } else { v };
+        y0 + h * (1.0 - (t - lo) / (hi - lo))
+    };
+    let yt = if log { log_ticks(10f64.powf(lo), 10f64.powf(hi)) } else { linear_ticks(lo, hi) };
+    for t in yt {
+        let y = sy(t);
+        svg.push_str(&format!(
+            "<line x1=\"{x0:.1}\" y1=\"{y:.1}\" x2=\"{:.1}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>\
+             <text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\" text-anchor=\"end\">{}</text>\n",
+            x0 + w,
+            x0 - 4.0,
+            y + 4.0,
+            fmt_tick(t)
+        ));
+    }
+    for t in linear_ticks(0.0, max_step) {
+        let x = sx(t);
+        svg.push_str(&format!(
+            "<line x1=\"{x:.1}\" y1=\"{:.1}\" x2=\"{x:.1}\" y2=\"{:.1}\" stroke=\"#444\"/>\
+             <text x=\"{x:.1}\" y=\"{:.1}\" font-size=\"11\" text-anchor=\"middle\">{}</text>\n",
+            y0 + h,
+            y0 + h + 4.0,
+            y0 + h + 16.0,
+            fmt_tick(t)
+        ));
+    }
+    svg.push_str(&format!(
+        "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"12\" text-anchor=\"middle\">step</text>\n",
+        x0 + w / 2.0,
+        y0 + h + 32.0
+    ));
+    for (i, r) in runs.iter().enumerate() {
+        let color = PALETTE[i % PALETTE.len()];
+        let pts: Vec<(f64, f64)> = r.points.iter().map(|p| (p.step as f64, get(p))).filter(|(_, v)| ok(*v)).collect();
+        if pts.is_empty() {
+            continue;
+        }
+        let smoothed = smooth(&pts.iter().map(|p| p.1).collect::<Vec<_>>());
+        // At most ~800 vertices per line keeps the page small.
+        let stride = pts.len().div_ceil(800).max(1);
+        let line = |vals: &mut dyn Iterator<Item = (f64, f64)>| -> String {
+            vals.enumerate()
+                .filter(|(j, _)| j % stride == 0 || *j == pts.len() - 1)
+                .map(|(_, (s, v))| format!("{:.1},{:.1}", sx(s), sy(v)))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        let raw = line(&mut pts.iter().copied());
+        let sm = line(&mut pts.iter().map(|p| p.0).zip(smoothed.iter().copied()));
+        svg.push_str(&format!(
+            "<polyline fill=\"none\" stroke=\"{color}\" stroke-opacity=\"0.25\" stroke-width=\"1\" points=\"{raw}\"/>\n\
+             <polyline fill=\"none\" stroke=\"{color}\" stroke-width=\"2\" points=\"{sm}\"/>\n"
+        ));
+    }
+}
+
+/// The curves chart: loss (log y) and SSIM side by side, a legend below.
+fn curves_svg(runs: &[Curve]) -> String {
+    let (width, pw, ph, top) = (980.0, 400.0, 280.0, 40.0);
+    let legend_rows = runs.len().div_ceil(2);
+    let height = top + ph + 50.0 + 20.0 * legend_rows as f64 + 10.0;
+    let mut svg = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{width}\" height=\"{height}\" viewBox=\"0 0 {width} {height}\" \
+         font-family=\"sans-serif\" role=\"img\" aria-label=\"training curves\">\n\
+         <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
+    );
+    panel(&mut svg, runs, (70.0, top, pw, ph), "loss (log scale)", true, |p| p.loss);
+    panel(&mut svg, runs, (70.0 + pw + 90.0, top, pw, ph), "training SSIM", false, |p| p.ssim);
+    for (i, r) in runs.iter().enumerate() {
+        let (x, y) = (70.0 + (i % 2) as f64 * (pw + 90.0), top + ph + 50.0 + 20.0 * (i / 2) as f64);
+        svg.push_str(&format!(
+            "<line x1=\"{x:.1}\" y1=\"{y:.1}\" x2=\"{:.1}\" y2=\"{y:.1}\" stroke=\"{}\" stroke-width=\"3\"/>\
+             <text x=\"{:.1}\" y=\"{:.1}\" font-size=\"12\">{}</text>\n",
+            x + 24.0,
+            PALETTE[i % PALETTE.len()],
+            x + 30.0,
+            y + 4.0,
+            esc(&r.label)
+        ));
+    }
+    svg.push_str("</svg>\n");
+    svg
+}
+
+// ---------------------------------------------------------------------------------------------
+// The document and its two renderings.
+
+enum Block {
+    H2(String),
+    H3(String),
+    Para(String),
+    Bullets(Vec<String>),
+    /// Header (all empty: no header row in HTML), rows; columns from `num_from` are right-aligned.
+    Table {
+        head: Vec<String>,
+        rows: Vec<Vec<String>>,
+        num_from: usize,
+    },
+    Pre(String),
+    Image {
+        caption: String,
+        rel: String,
+        bytes: Vec<u8>,
+    },
+    Frames(Vec<(String, Vec<u8>)>),
+    Svg {
+        svg: String,
+        rel: String,
+    },
+    Details {
+        summary: String,
+        text: String,
+    },
+}
+
+#[derive(Default)]
+struct Doc {
+    blocks: Vec<Block>,
+}
+
+/// Escapes text for HTML (element content and quoted attributes).
+fn esc(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => o.push_str("&amp;"),
+            '<' => o.push_str("&lt;"),
+            '>' => o.push_str("&gt;"),
+            '"' => o.push_str("&quot;"),
+            '\'' => o.push_str("&#39;"),
+            c => o.push(c),
+        }
+    }
+    o
+}
+
+/// A Markdown table cell: no pipes or line breaks.
+fn md_cell(s: &str) -> String {
+    s.replace('|', "\\|").replace('\n', " ")
+}
+
+/// GitHub-style heading anchor.
+fn slug(s: &str) -> String {
+    s.to_lowercase()
+        .chars()
+        .filter_map(|c| match c {
+            ' ' => Some('-'),
+            c if c.is_alphanumeric() || c == '-' || c == '_' => Some(c),
+            _ => None,
+        })
+        .collect()
+}
+
+const CSS: &str = "body{font-family:system-ui,-apple-system,'Segoe UI',Roboto,sans-serif;margin:0;background:#fafafa;color:#222;line-height:1.45}\
+main{max-width:1040px;margin:0 auto;padding:24px 32px;background:#fff}\
+h1{font-size:1.8em;margin-top:0}h2{border-bottom:1px solid #ccc;padding-bottom:4px;margin-top:2em}\
+nav ul{columns:2;padding-left:1.2em}\
+table{border-collapse:collapse;margin:8px 0 12px}th,td{border:1px solid #ccc;padding:3px 8px}\
+th{background:#f0f0f0}td.n{text-align:right;font-variant-numeric:tabular-nums}\
+pre{background:#f4f4f4;padding:8px;white-space:pre-wrap;font-size:.85em}\
+figure{margin:12px 0}figcaption{color:#555;font-size:.9em}\
+img{max-width:100%;image-rendering:pixelated}.frames img{width:128px;margin:2px}\
+details{margin:4px 0 16px}svg{max-width:100%;height:auto}";
+
+impl Doc {
+    fn h2(&mut self, s: &str) {
+        self.blocks.push(Block::H2(s.to_string()));
+    }
+    fn h3(&mut self, s: &str) {
+        self.blocks.push(Block::H3(s.to_string()));
+    }
+    fn para(&mut self, s: &str) {
+        self.blocks.push(Block::Para(s.to_string()));
+    }
+    fn table(&mut self, head: Vec<String>, rows: Vec<Vec<String>>, num_from: usize) {
+        self.blocks.push(Block::Table { head, rows, num_from });
+    }
+
+    /// Plain text: blank-line separated paragraphs, lines starting with "- " as bullets.
+    fn text(&mut self, body: &str) {
+        for chunk in body.split("\n\n").map(str::trim).filter(|c| !c.is_empty()) {
+            let mut para: Vec<&str> = Vec::new();
+            let mut bullets: Vec<String> = Vec::new();
+            for line in chunk.lines().map(str::trim) {
+                if let Some(b) = line.strip_prefix("- ") {
+                    if !para.is_empty() {
+                        self.para(&para.join(" "));
+                        para.clear();
+                    }
+                    bullets.push(b.to_string());
+                } else if !bullets.is_empty() && !line.is_empty() && para.is_empty() {
+                    // A continuation line of the last bullet.
+                    let last = bullets.last_mut().unwrap(); // non-empty, checked above
+                    last.push(' ');
+                    last.push_str(line);
+                } else {
+                    para.push(line);
+                }
+            }
+            if !bullets.is_empty() {
+                self.blocks.push(Block::Bullets(bullets));
+            }
+            if !para.is_empty() {
+                self.para(&para.join(" "));
+            }
+        }
+    }
+
+    fn html(&self, title: &str) -> String {
+        let mut o = format!(
+            "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n\
+             <meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n\
+             <title>{t}</title>\n<style>{CSS}</style>\n</head>\n<body>\n<main>\n<h1>{t}</h1>\n<nav><ul>\n",
+            t = esc(title)
+        );
+        for b in &self.blocks {
+            if let Block::H2(s) = b {
+                o.push_str(&format!("<li><a href=\"#{}\">{}</a></li>\n", esc(&slug(s)), esc(s)));
+            }
+        }
+        o.push_str("</ul></nav>\n");
+        for b in &self.blocks {
+            match b {
+                Block::H2(s) => o.push_str(&format!("<h2 id=\"{}\">{}</h2>\n", esc(&slug(s)), esc(s))),
+                Block::H3(s) => o.push_str(&format!("<h3>{}</h3>\n", esc(s))),
+                Block::Para(s) => o.push_str(&format!("<p>{}</p>\n", esc(s))),
+                Block::Bullets(items) => {
+                    o.push_str("<ul>\n");
+                    for i in items {
+                        o.push_str(&format!("<li>{}</li>\n", esc(i)));
+                    }
+                    o.push_str("</ul>\n");
+                }
+                Block::Table { head, rows, num_from } => {
+                    o.push_str("<table>\n");
+                    if head.iter().any(|h| !h.is_empty()) {
+                        o.push_str("<tr>");
+                        for h in head {
+                            o.push_str(&format!("<th>{}</th>", esc(h)));
+                        }
+                        o.push_str("</tr>\n");
+                    }
+                    for r in rows {
+                        o.push_str("<tr>");
+                        for (j, c) in r.iter().enumerate() {
+                            let class = if j >= *num_from { " class=\"n\"" } else { "" };
+                            o.push_str(&format!("<td{class}>{}</td>", esc(c)));
+                        }
+                        o.push_str("</tr>\n");
+                    }
+                    o.push_str("</table>\n");
+                }
+                Block::Pre(s) => o.push_str(&format!("<pre>{}</pre>\n", esc(s))),
+                Block::Image { caption, bytes, .. } => {
+                    // Small renders are shown enlarged (pixelated) so that detail is visible.
+                    let width = image_width(bytes)
+                        .filter(|w| *w > 0 && *w < 480)
+                        .map(|w| format!(" width=\"{}\"", w * (480 / w).min(8)))
+                        .unwrap_or_default();
+                    o.push_str(&format!(
+                        "<figure><img src=\"{}\" alt=\"{c}\"{width}><figcaption>{c}</figcaption></figure>\n",
+                        data_uri(bytes),
+                        c = esc(caption)
+                    ));
+                }
+                Block::Frames(frames) => {
+                    o.push_str("<div class=\"frames\">");
+                    for (i, (_, bytes)) in frames.iter().enumerate() {
+                        o.push_str(&format!("<img src=\"{}\" alt=\"frame {}\">", data_uri(bytes), i + 1));
+                    }
+                    o.push_str("</div>\n");
+                }
+                Block::Svg { svg, .. } => o.push_str(&format!("<figure>{svg}</figure>\n")),
+                Block::Details { summary, text } => o.push_str(&format!(
+                    "<details><summary>{}</summary><pre>{}</pre></details>\n",
+                    esc(summary),
+                    esc(text)
+                )),
+            }
+        }
+        o.push_str("</main>\n</body>\n</html>\n");
+        o
+    }
+
+    fn markdown(&self, title: &str) -> String {
+        let mut o = format!("# {title}\n\n");
+        for b in &self.blocks {
+            if let Block::H2(s) = b {
+                o.push_str(&format!("- [{s}](#{})\n", slug(s)));
+            }
+        }
+        o.push('\n');
+        for b in &self.blocks {
+            match b {
+                Block::H2(s) => o.push_str(&format!("## {s}\n\n")),
+                Block::H3(s) => o.push_str(&format!("### {s}\n\n")),
+                Block::Para(s) => o.push_str(&format!("{s}\n\n")),
+                Block::Bullets(items) => {
+                    for i in items {
+                        o.push_str(&format!("- {i}\n"));
+                    }
+                    o.push('\n');
+                }
+                Block::Table { head, rows, num_from } => {
+                    let cols = head.len().max(rows.iter().map(Vec::len).max().unwrap_or(0));
+                    let cell = |r: &Vec<String>, j: usize| md_cell(r.get(j).map_or("", String::as_str));
+                    o.push_str(&format!("| {} |\n|", (0..cols).map(|j| cell(head, j)).collect::<Vec<_>>().join(" | ")));
+                    for j in 0..cols {
+                        o.push_str(if j >= *num_from { " ---: |" } else { " --- |" });
+                    }
+                    o.push('\n');
+                    for r in rows {
+                        o.push_str(&format!("| {} |\n", (0..cols).map(|j| cell(r, j)).collect::<Vec<_>>().join(" | ")));
+                    }
+                    o.push('\n');
+                }
+                Block::Pre(s) => o.push_str(&format!("```text\n{s}\n```\n\n")),
+                Block::Image { caption, rel, .. } => {
+                    o.push_str(&format!("![{}]({rel})\n\n*{caption}*\n\n", md_cell(caption)))
+                }
+                Block::Frames(frames) => {
+                    let row: Vec<String> =
+                        frames.iter().enumerate().map(|(i, (rel, _))| format!("![frame {}]({rel})", i + 1)).collect();
+                    o.push_str(&format!("{}\n\n", row.join(" ")));
+                }
+                Block::Svg { rel, .. } => o.push_str(&format!("![training curves]({rel})\n\n")),
+                Block::Details { summary, text } => {
+                    o.push_str(&format!("*{summary}:*\n\n"));
+                    for line in text.lines() {
+                        o.push_str(&format!("> {line}\n"));
+                    }
+                    o.push('\n');
+                }
+            }
+        }
+        o
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A fresh scratch folder under the system temp dir (removed by the test on success).
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("rhands-report-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn unbase64(s: &str) -> Vec<u8> {
+        let val = |c: u8| match c {
+            b'A'..=b'Z' => c - b'A',
+            b'a'..=b'z' => c - b'a' + 26,
+            b'0'..=b'9' => c - b'0' + 52,
+            b'+' => 62,
+            b'/' => 63,
+            _ => panic!("not base64: {c}"),
+        } as u32;
+        let mut out = Vec::new();
+        for q in s.as_bytes().chunks(4) {
+            assert_eq!(q.len(), 4, "base64 length is a multiple of 4");
+            let pad = q.iter().filter(|c| **c == b'=').count();
+            let n = q.iter().take(4 - pad).enumerate().fold(0u32, |n, (i, c)| n | val(*c) << (18 - 6 * i));
+            out.extend_from_slice(&[(n >> 16) as u8, (n >> 8) as u8, n as u8][..3 - pad]);
+        }
+        out
+    }
+
+    /// A 1×1, two-frame, looping GIF written by hand (black, then white).
+    fn tiny_gif() -> Vec<u8> {
+        let mut g = b"GIF89a\x01\x00\x01\x00\x80\x00\x00\x00\x00\x00\xff\xff\xff".to_vec();
+        g.extend_from_slice(b"\x21\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00");
+        for lzw in [[0x44u8, 0x01], [0x4c, 0x01]] {
+            g.extend_from_slice(b"\x21\xf9\x04\x00\x32\x00\x00\x00\x2c\x00\x00\x00\x00\x01\x00\x01\x00\x00\x02\x02");
+            g.extend_from_slice(&lzw);
+            g.push(0);
+        }
+        g.push(0x3b);
+        g
+    }
+
+    fn eval_report(methods: &[(&str, f64)]) -> EvalReport {
+        let mut m = BTreeMap::new();
+        let mut runs = BTreeMap::new();
+        for (name, base) in methods {
+            let per = SEQS
+                .iter()
+                .enumerate()
+                .map(|(i, s)| {
+                    (
+                        s.to_string(),
+                        SeqMetrics { mse_e3: base * (1.0 + i as f64), ssim: 0.9 + 0.01 * i as f64, images: 12 },
+                    )
+                })
+                .collect();
+            m.insert(name.to_string(), per);
+            runs.insert(name.to_string(), (format!("runs/{name}"), 500));
+        }
+        EvalReport { protocol: "tone map t/(1+t), masked MSE and SSIM (11×11, σ 1.5)".into(), methods: m, runs }
+    }
+
+    struct Fixture {
+        dir: PathBuf,
+        inputs: ReportInputs,
+        /// Bytes of every image the report must embed.
+        images: Vec<Vec<u8>>,
+    }
+
+    fn fixture(name: &str, gif: bool) -> Fixture {
+        let dir = scratch(name);
+        let olat = dir.join("eval/metrics.json");
+        let env = dir.join("eval_env/metrics.json");
+        rh_core::io::write_atomic(
+            &olat,
+            serde_json::to_string(&eval_report(&[("ggx", 15.0), ("teacher", 6.4821)])).unwrap().as_bytes(),
+        )
+        .unwrap();
+        let env_r = eval_report(&[("student", 8.0), ("dram", 12.0), ("teacher", 6.0)]);
+        rh_core::io::write_atomic(&env, serde_json::to_string_pretty(&env_r).unwrap().as_bytes()).unwrap();
+        let jsonl = dir.join("run/metrics.jsonl");
+        let lines: String = (1..=50u64)
+            .map(|s| {
+                let l = MetricsLine {
+                    step: s,
+                    loss: 10.0 / s as f64,
+                    l2: 5.0 / s as f64,
+                    ssim: 0.5 + 0.009 * s as f64,
+                    rate: 3.0,
+                };
+                serde_json::to_string(&l).unwrap() + "\n"
+            })
+            .collect();
+        rh_core::io::write_atomic(&jsonl, lines.as_bytes()).unwrap();
+        let bench = dir.join("bench.json");
+        rh_core::io::write_atomic(
+            &bench,
+            br#"{"preset":"tiny","machine":{"cpu":"Test CPU","cores":2},"one_hand":{"grid_ms":1.5,"total_ms":9.0,"meets_target":true},"speedup":12.3}"#,
+        )
+        .unwrap();
+        let mut img = rh_core::RgbImage::new(8, 6);
+        for (i, p) in img.data.iter_mut().enumerate() {
+            *p = rh_core::Vec3::new(i as f32 / 48.0, 0.5, 1.0 - i as f32 / 48.0);
+        }
+        let png = dir.join("grids/directional.png");
+        rh_core::io::write_png_display(&png, &img, 8).unwrap();
+        rh_core::io::write_atomic(&dir.join("grids/README.md"), b"Rows: methods.\nColumns: lights.").unwrap();
+        let mut images = vec![std::fs::read(&png).unwrap()];
+        let turntable = if gif {
+            let p = dir.join("turntable.gif");
+            rh_core::io::write_atomic(&p, &tiny_gif()).unwrap();
+            images.push(tiny_gif());
+            p
+        } else {
+            let d = dir.join("frames");
+            for i in 0..3 {
+                let mut f = img.clone();
+                f.data[i] = rh_core::Vec3::ONE;
+                rh_core::io::write_png_display(&d.join(format!("frame_{i:03}.png")), &f, 8).unwrap();
+                images.push(std::fs::read(d.join(format!("frame_{i:03}.png"))).unwrap());
+            }
+            d
+        };
+        let inputs = ReportInputs {
+            title: "rhands demo <test> & report".into(),
+            run_info: vec![("preset".into(), "tiny".into()), ("seed".into(), "7".into())],
+            olat: vec![("procedural".into(), olat)],
+            env: Some(env),
+            bench: Some(bench),
+            curves: vec![("teacher (subject procedural)".into(), jsonl)],
+            figures: vec![("Directional light, held out".into(), png)],
+            turntable: Some(turntable),
+            notes: vec![(
+                "Where we differ from the paper and why".into(),
+                "Synthetic stage.\nSecond line.\n\n- CPU sizes\n- fewer steps".into(),
+            )],
+        };
+        Fixture { dir, inputs, images }
+    }
+
+    /// Every `src="…"` value in `html`.
+    fn srcs(html: &str) -> Vec<&str> {
+        html.split("src=\"").skip(1).map(|s| &s[..s.find('"').unwrap()]).collect()
+    }
+
+    /// Every relative link target `](…)` in `md` (anchors excluded).
+    fn md_links(md: &str) -> Vec<&str> {
+        md.split("](").skip(1).map(|s| &s[..s.find(')').unwrap()]).filter(|l| !l.starts_with('#')).collect()
+    }
+
+    fn check_report(f: &Fixture) -> (String, String) {
+        let out = f.dir.join("out");
+        let (html_path, md_path) = write_report(&f.inputs, &out).unwrap();
+        assert_eq!((html_path.clone(), md_path.clone()), (out.join("report.html"), out.join("report.md")));
+        let html = std::fs::read_to_string(&html_path).unwrap();
+        let md = std::fs::read_to_string(&md_path).unwrap();
+
+        // Self-contained: every image is a data URI whose payload is exactly one input file.
+        let s = srcs(&html);
+        assert_eq!(s.len(), f.images.len(), "one <img> per input image");
+        for src in &s {
+            assert!(src.starts_with("data:image/"), "img src is not a data URI: {}", &src[..src.len().min(60)]);
+            let (_, b64) = src.split_once(";base64,").unwrap();
+            let bytes = unbase64(b64);
+            assert!(f.images.contains(&bytes), "a data URI decodes to none of the input images");
+        }
+        assert!(!html.contains("href=\"http") && !html.contains("<script") && !html.contains("<link"));
+        assert!(!html.contains("<test>"), "the title is escaped");
+        assert!(html.contains("rhands demo &lt;test&gt; &amp; report"));
+
+        // Tables: Table 1 analog, paper rows, ratios, student table, runtime.
+        for text in [&html, &md] {
+            for needle in [
+                "6.48",
+                "12.96",
+                "15.00",
+                "0.900",
+                "paper GGX (subject 1)",
+                "59.80",
+                "0.954",
+                "teacher MSE / ggx MSE: right 0.43",
+                "student MSE / teacher MSE: right 1.33",
+                "student MSE / dram MSE: right 0.67",
+                "| 1.50",
+                "speedup: 12.3",
+                "preset: tiny",
+                "machine.cpu: Test CPU",
+                "meets_target: true",
+                "Synthetic stage. Second line.",
+                "CPU sizes",
+                "Rows: methods.",
+            ] {
+                let needle =
+                    if text == &html { esc(needle).replace("| ", "<td class=\"n\">") } else { needle.to_string() };
+                assert!(text.contains(&needle), "missing {needle:?}");
+            }
+        }
+        assert!(html.contains("t/(1+t)"), "protocol shown");
+
+        // The chart: one <svg>, balanced, with one raw + one smoothed line per run, inlined.
+        let svg = std::fs::read_to_string(out.join("report/curves.svg")).unwrap();
+        assert!(svg.starts_with("<svg"));
+        assert_eq!(svg.matches("<svg").count(), 1);
+        assert_eq!(svg.matches("</svg>").count(), 1);
+        assert_eq!(svg.matches("<polyline").count(), 4, "2 panels × (raw + smoothed)");
+        for needle in ["teacher (subject procedural)", ">0.2<", ">10<", ">50<", "loss (log scale)"] {
+            assert!(svg.contains(needle), "curves.svg lacks {needle:?}");
+        }
+        assert!(html.contains(svg.trim_end()), "the SVG is inlined in the HTML");
+
+        // Markdown links resolve to copies under out/report/.
+        let links = md_links(&md);
+        assert!(links.len() > f.images.len(), "{links:?}");
+        for l in links {
+            assert!(l.starts_with("report/"), "{l}");
+            assert!(out.join(l).is_file(), "md link {l} does not exist");
+        }
+        (html, md)
+    }
+
+    #[test]
+    fn report_with_gif_is_self_contained_and_complete() {
+        let f = fixture("gif", true);
+        let (html, _) = check_report(&f);
+        assert!(html.contains("data:image/gif;base64,"));
+        std::fs::remove_dir_all(&f.dir).unwrap();
+    }
+
+    #[test]
+    fn report_with_frame_folder_shows_every_frame() {
+        let f = fixture("frames", false);
+        let (html, md) = check_report(&f);
+        assert_eq!(html.matches("alt=\"frame ").count(), 3);
+        assert!(md.contains("report/turntable_frame_002.png"));
+        std::fs::remove_dir_all(&f.dir).unwrap();
+    }
+
+    #[test]
+    fn missing_optional_inputs_are_said_missing() {
+        let f = fixture("optional", true);
+        let inputs = ReportInputs {
+            env: None,
+            bench: None,
+            turntable: None,
+            curves: vec![],
+            figures: vec![],
+            notes: vec![],
+            run_info: vec![],
+            olat: vec![],
+            title: "t".into(),
+        };
+        let (_, md) = write_report(&inputs, &f.dir.join("out")).unwrap();
+        let md = std::fs::read_to_string(md).unwrap();
+        for what in
+            ["no OLAT evaluation", "no environment-map evaluation", "no benchmark", "no training runs", "no turntable"]
+        {
+            assert!(md.contains(what), "{what}");
+        }
+        std::fs::remove_dir_all(&f.dir).unwrap();
+    }
+
+    #[test]
+    fn a_listed_file_that_is_missing_or_corrupt_is_an_error_naming_it() {
+        let f = fixture("errors", true);
+        let out = f.dir.join("out");
+        let msg = |inputs: &ReportInputs| format!("{:#}", write_report(inputs, &out).unwrap_err());
+
+        let gone = f.dir.join("nope/metrics.json");
+        let mut inputs = fixture("errors2", true).inputs;
+        inputs.olat.push(("two".into(), gone.clone()));
+        assert!(msg(&inputs).contains(&gone.display().to_string()));
+        assert!(!out.join("report.html").exists(), "nothing written on error");
+
+        let bad = f.dir.join("bad.jsonl");
+        std::fs::write(&bad, "{\"step\":1,\"loss\":1,\"l2\":1,\"ssim\":0.5,\"rate\":1}\n{\"step\":2,\"lo").unwrap();
+        inputs.olat.pop();
+        inputs.curves.push(("bad".into(), bad.clone()));
+        let m = msg(&inputs);
+        assert!(m.contains(&bad.display().to_string()) && m.contains("line 2"), "{m}");
+
+        inputs.curves.pop();
+        let not_png = f.dir.join("eval/metrics.json");
+        inputs.figures.push(("x".into(), not_png.clone()));
+        assert!(msg(&inputs).contains(&not_png.display().to_string()));
+
+        inputs.figures.pop();
+        inputs.env = Some(f.dir.join("bench.json"));
+        assert!(msg(&inputs).contains("bench.json"), "a bench JSON is not an EvalReport");
+        std::fs::remove_dir_all(&f.dir).unwrap();
+        std::fs::remove_dir_all(std::env::temp_dir().join(format!("rhands-report-errors2-{}", std::process::id())))
+            .unwrap();
+    }
+
+    #[test]
+    fn base64_matches_rfc4648_vectors_and_round_trips() {
+        for (raw, enc) in
+            [("", ""), ("f", "Zg=="), ("fo", "Zm8="), ("foo", "Zm9v"), ("foob", "Zm9vYg=="), ("foobar", "Zm9vYmFy")]
+        {
+            assert_eq!(base64(raw.as_bytes()), enc);
+        }
+        let bytes: Vec<u8> = (0..=255u8).chain(0..7).collect();
+        assert_eq!(unbase64(&base64(&bytes)), bytes);
+    }
+
+    #[test]
+    fn resumed_runs_replace_relogged_steps_and_smoothing_keeps_the_mean() {
+        let d = scratch("resume");
+        let p = d.join("m.jsonl");
+        let line = |s: u64, loss: f64| format!("{{\"step\":{s},\"loss\":{loss},\"l2\":0,\"ssim\":0,\"rate\":1}}\n");
+        std::fs::write(&p, [line(1, 1.0), line(2, 2.0), line(3, 3.0), line(2, 20.0), line(3, 30.0)].concat()).unwrap();
+        let c = read_curve("r", &p).unwrap();
+        assert_eq!(c.points.iter().map(|m| (m.step, m.loss)).collect::<Vec<_>>(), [(1, 1.0), (2, 20.0), (3, 30.0)]);
+        // A linear ramp is unchanged by a centred average away from the ends.
+        let ramp: Vec<f64> = (0..200).map(|i| i as f64).collect();
+        let s = smooth(&ramp);
+        assert!((50..150).all(|i| (s[i] - ramp[i]).abs() < 1e-9));
+        assert!(s[0] > ramp[0], "the window is wider than one point");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn ticks_cover_the_range_with_round_numbers() {
+        assert_eq!(linear_ticks(0.0, 50.0), [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]);
+        assert_eq!(log_ticks(0.15, 12.0), [0.2, 0.5, 1.0, 2.0, 5.0, 10.0]);
+        assert_eq!(log_ticks(1e-4, 1e2), [1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0]);
+        assert_eq!((fmt_tick(0.2), fmt_tick(1e-4), fmt_tick(2500.0)), ("0.2".into(), "1e-4".into(), "2500".into()));
+    }
+
+    fn chromium() -> Option<PathBuf> {
+        let path = std::env::var_os("PATH")?;
+        std::env::split_paths(&path)
+            .flat_map(|d| ["chromium", "chromium-browser"].map(|n| d.join(n)))
+            .find(|p| p.is_file())
+    }
+
+    #[test]
+    fn report_renders_in_headless_chromium() {
+        let Some(chromium) = chromium() else {
+            eprintln!("skipped: no chromium or chromium-browser on PATH");
+            return;
+        };
+        let f = fixture("chromium", true);
+        let (html, _) = write_report(&f.inputs, &f.dir.join("out")).unwrap();
+        let shot = f.dir.join("shot.png");
+        let status = std::process::Command::new(chromium)
+            .args(["--headless", "--disable-gpu", "--no-sandbox", "--window-size=1200,3000"])
+            .arg(format!("--screenshot={}", shot.display()))
+            .arg(format!("file://{}", html.canonicalize().unwrap().display()))
+            .status()
+            .unwrap();
+        assert!(status.success());
+        let img = rh_core::io::read_display(&shot).unwrap();
+        let lum: Vec<f32> = img.data.iter().map(|p| p.x + p.y + p.z).collect();
+        let (lo, hi) = lum.iter().fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+        assert!(hi - lo > 0.5, "the screenshot is blank");
+        std::fs::remove_dir_all(&f.dir).unwrap();
+    }
+}
