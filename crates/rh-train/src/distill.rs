@@ -10,16 +10,18 @@
 //!   resolution), rendered through the frame's plan, divided by the map's `Ē / π` (the
 //!   normalisation of [`crate::envset`]): linear radiance of the hand under the map scaled to
 //!   unit mean irradiance. Written once, atomically, as EXR under
-//!   `RUN/distill/<seq>/<frame>_<cam>_draw<NNN>.exr` with `RUN/distill/distill.json` naming the
-//!   teacher run, its checkpoint step and the draws; a rerun (or `--resume`) reuses every file
-//!   whose manifest matches and regenerates the set when the teacher or the draws changed.
+//!   `TEACHER/distill/<set>/<seq>/<frame>_<cam>_draw<NNN>.exr` ([`distill_dir`]: the set is
+//!   shared by the student and DRAM runs of a teacher with the same settings) with
+//!   `distill.json` naming the teacher run, its checkpoint step and the draws; a rerun (or
+//!   `--resume`) reuses every file whose manifest matches and regenerates the set when the teacher
+//!   or the draws changed.
 //! - **Inputs**: the student's UV features (visibility per (frame, draw), features per camera) or
 //!   DRAM's hand-local map, cached in memory; plans and masks come from the [`SampleSource`].
 //! - The sample's light factor is 1 (the prediction and the target are both normalised), so the
 //!   losses are the teacher's, on the same 0–255 scale.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::rc::Rc;
 
 use glam::{Quat, Vec3};
@@ -63,6 +65,15 @@ pub fn capture_frame(
     HandsFrame::new(meshes, &thetas, roots, cfg, source.device())
 }
 
+/// Where the distillation set of `cfg` lives: `TEACHER/distill/<rows>x<cols>_s<shadow>_d<draws>_c<cameras>_seed<seed>`,
+/// shared by every student and DRAM run of the teacher with the same settings.
+pub fn distill_dir(cfg: &EnvConfig, seed: u64) -> PathBuf {
+    cfg.teacher.join("distill").join(format!(
+        "{}x{}_s{}_d{}_c{}_seed{seed}",
+        cfg.rows, cfg.cols, cfg.shadow_resolution, cfg.draws, cfg.cameras_per_draw
+    ))
+}
+
 /// Distillation samples of one student or DRAM run.
 pub struct EnvSource {
     pub cfg: EnvConfig,
@@ -82,8 +93,8 @@ pub struct EnvSource {
 }
 
 impl EnvSource {
-    /// The source of a run in `run_dir` with `cfg` (draws seeded by `seed`).
-    pub fn new(cfg: &EnvConfig, method: Method, seed: u64, run_dir: &Path) -> Result<EnvSource> {
+    /// The source of a run with `cfg` (draws seeded by `seed`).
+    pub fn new(cfg: &EnvConfig, method: Method, seed: u64) -> Result<EnvSource> {
         let envs = EnvSet::open(&cfg.envmaps)?;
         let draws = envs.draws(EnvSplit::Train, cfg.draws, seed)?;
         let lights =
@@ -93,7 +104,7 @@ impl EnvSource {
             method,
             envs,
             draws,
-            dir: run_dir.join("distill"),
+            dir: distill_dir(cfg, seed),
             lights,
             frames: HashMap::new(),
             student: HashMap::new(),

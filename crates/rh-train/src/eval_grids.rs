@@ -4,8 +4,8 @@
 //! - `olat_directional.png`: two directional lights not in the stage rig (a key light from the
 //!   camera's upper left, a rim light from behind the hand); per row: [GT, teacher, GGX] × 2;
 //! - `olat_nearfield.png`: a near-field point light 3 cm from the fingertip farthest from the
-//!   wrist, toward the camera (intensity 2.8·10⁻³ W/sr: π W/m² at 3 cm, the stage lights'
-//!   irradiance); per row: GT, teacher, GGX, with the light's projected position marked by a dot.
+//!   wrist, toward the camera (intensity 1.1·10⁻² W/sr: 4π W/m² at 3 cm, four times the stage
+//!   lights' irradiance, so the falloff over the hand stays visible); per row: GT, teacher, GGX, with the light's projected position marked by a dot.
 //!
 //! Tone map: `rh_core::tonemap` at exposure 1 (the evaluation's). `README.md` beside them says
 //! what the rows and columns are.
@@ -25,7 +25,7 @@ use crate::infer::{InferTimes, Lighting, Renderer, tensor_image};
 use crate::sample::SampleSource;
 
 /// Near-field light intensity (W/sr) and distance from the fingertip (m).
-pub const NEAR_INTENSITY: f32 = std::f32::consts::PI * 9e-4;
+pub const NEAR_INTENSITY: f32 = 4.0 * std::f32::consts::PI * 9e-4;
 pub const NEAR_DISTANCE: f32 = 0.03;
 
 /// Writes the two grids into `dir` for the OLAT runs of `runs` (teacher, GGX; others skipped).

@@ -172,7 +172,7 @@ impl Trainer {
         }
         let rt = Runtime::resolve(cfg.precision);
         let env = match &cfg.env {
-            Some(e) => Some(EnvSource::new(e, cfg.method, cfg.seed, &run.root)?),
+            Some(e) => Some(EnvSource::new(e, cfg.method, cfg.seed)?),
             None => None,
         };
         let keys = match &env {

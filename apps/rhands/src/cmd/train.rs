@@ -2,7 +2,7 @@
 //! light-stage capture, or distils the environment-map student (or trains the DRAM baseline) from
 //! a teacher run and a folder of environment maps (rh-train). The run folder holds `config.toml`
 //! (resolved, `method` at the top), `checkpoints/` (atomic; `--resume` continues exactly),
-//! `metrics.jsonl` and, for the student and DRAM, `distill/` (the teacher's renders).
+//! `metrics.jsonl`; the student and DRAM distillation set (the teacher's renders) goes to `TEACHER/distill/<set>/`.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -132,8 +132,7 @@ pub fn run(a: Args) -> Result<()> {
                 env.dir.display()
             );
             let bar = super::progress(n, "distil");
-            t.prepare(&|k| bar.inc(k))
-                .with_context(|| format!("rendering the teacher's targets into {}", env_dir(&a.out)))?;
+            t.prepare(&|k| bar.inc(k)).context("rendering the teacher's distillation targets")?;
             bar.finish_and_clear();
         }
         t
@@ -191,10 +190,6 @@ pub fn run(a: Args) -> Result<()> {
         summary.checkpoint.map_or_else(|| "none".into(), |p| p.display().to_string()),
     );
     Ok(())
-}
-
-fn env_dir(run: &std::path::Path) -> String {
-    run.join("distill").display().to_string()
 }
 
 /// `p` made absolute (run configs record paths that must survive a change of directory).

@@ -1,0 +1,71 @@
+//! The main job as a new user runs it, at `--quick` sizes with one subject (the smoke test; the
+//! full demo is the same code at the cpu preset): every stage runs, the report is self-contained
+//! and names its images, and a second run reuses everything.
+
+mod common;
+
+use common::{fresh_path, rhands};
+
+#[test]
+fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
+    let out = fresh_path("demo", "quick");
+    let envmaps = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/assets/envmaps");
+    let o = out.to_str().unwrap();
+    let args = ["demo", "--quick", "--subjects", "1", "--out", o, "--envmaps", envmaps, "--preview-size", "32"];
+    let first = rhands(&args);
+    let err = String::from_utf8_lossy(&first.stderr);
+    assert!(first.status.success(), "{err}");
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    // Self-contained: every image is a data URI, no external references.
+    let srcs: Vec<&str> = html.split("src=\"").skip(1).map(|s| &s[..s.find('"').unwrap()]).collect();
+    assert!(srcs.len() >= 5, "figures, grids and the turntable are in the page: {}", srcs.len());
+    assert!(srcs.iter().all(|s| s.starts_with("data:image/")), "{:?}", &srcs[..srcs.len().min(3)]);
+    // (The inline SVG's xmlns is a name, not a fetch.)
+    for external in ["src=\"http", "href=\"http", "url(http", "<script", "<link"] {
+        assert!(!html.contains(external), "{external}");
+    }
+    assert!(html.contains("<svg"), "training curves");
+    for section in ["Table 1", "Student", "Runtime", "Training curves", "Turntable", "differ from the paper"] {
+        assert!(html.contains(section) && md.contains(section), "section {section}");
+    }
+    // The markdown's images exist next to it.
+    for link in md.split("](").skip(1).map(|s| &s[..s.find(')').unwrap()]) {
+        if link.starts_with("report/") {
+            assert!(out.join(link).exists(), "{link}");
+        }
+    }
+    // The stages' own outputs.
+    let subject = out.join("subjects").join("subject0");
+    for f in [
+        "eval/metrics.json",
+        "eval/table.md",
+        "eval/grids/olat_nearfield.png",
+        "eval/env/metrics.json",
+        "eval/env/grids/env.png",
+    ] {
+        assert!(subject.join(f).exists(), "{f}");
+    }
+    let gif = std::fs::read(out.join("turntable").join("turntable.gif")).unwrap();
+    assert!(gif.starts_with(b"GIF89a"));
+    let bench: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("bench.json")).unwrap()).unwrap();
+    assert!(bench.is_object());
+    // A second run reuses every stage.
+    let second = rhands(&args);
+    let err2 = String::from_utf8_lossy(&second.stderr);
+    assert!(second.status.success(), "{err2}");
+    for stage in [
+        "capture subject0",
+        "teacher subject0",
+        "ggx subject0",
+        "eval subject0",
+        "student",
+        "dram",
+        "eval env",
+        "turntable",
+        "bench",
+    ] {
+        assert!(err2.contains(&format!("{stage}: already done, reused")), "{stage} was redone:\n{err2}");
+    }
+    std::fs::remove_dir_all(&out).ok();
+}
