@@ -182,6 +182,7 @@ fn flag_form_matches_its_scene_file_and_turntable_frames_turn() {
     let stdout =
         relight(&r.teacher, &[&flags[..], &["--turntable", "3", "--exr", "--out", tt.to_str().unwrap()]].concat());
     assert!(stdout.contains("3 turntable frames"), "{stdout}");
+    assert!(std::fs::read(tt.join("turntable.gif")).unwrap().starts_with(b"GIF89a"), "the frames as a GIF");
     let frames: Vec<RgbImage> = (0..3).map(|i| io::read_rgb(&tt.join(format!("frame_{i:03}.exr"))).unwrap()).collect();
     for i in 0..3 {
         assert!(tt.join(format!("frame_{i:03}.png")).is_file());

@@ -160,12 +160,14 @@ impl EnvConfig {
     /// Lights: 4×8 at `tiny`, 8×16 at `cpu` (128 lights: a quarter of the paper's 512, which keeps
     /// the teacher's distillation renders at ≈ 1–2 s per image on 2 cores and the student's
     /// visibility tracing under 10 ms; 22.5° cells still resolve the maps' suns and windows as
-    /// distinct lights), 16×32 at `paper`.
+    /// distinct lights), 16×32 at `paper`. Draws per training frame: 2 / 4 / 64 (each (frame,
+    /// draw) costs the teacher one deep shadow and one U-Net pass per light and camera: about 5 s
+    /// for two cameras at `cpu` on 2 cores).
     pub fn preset(name: &str, teacher: std::path::PathBuf, envmaps: std::path::PathBuf) -> EnvConfig {
         let p = rh_volume::Preset::named(name).unwrap_or_else(|_| rh_volume::Preset::paper());
         let (rows, draws, cams, shadow, chunk) = match name {
             "tiny" => (4, 2, 1, 32, 8),
-            "cpu" => (8, 10, 2, 64, 8),
+            "cpu" => (8, 4, 2, 64, 8),
             _ => (16, 64, 4, 256, 16),
         };
         EnvConfig {

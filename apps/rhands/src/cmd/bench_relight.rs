@@ -215,17 +215,17 @@ impl Scene {
         &self.cameras[i % self.cameras.len()]
     }
 
-    fn pose(&self, i: usize) -> Posed {
+    fn pose(&self, i: usize) -> Result<Posed> {
         let f = &self.frames[i % self.frames.len()];
         let mut p = Posed { meshes: vec![], thetas: vec![], roots: vec![] };
         for h in &f.hands {
             // Scene::new loads a model for every side its sequence kind shows.
-            let m = &self.models.iter().find(|(s, _)| *s == h.side).expect("a model per side").1;
+            let m = &self.models.iter().find(|(s, _)| *s == h.side).context("no hand model for this side")?.1;
             p.meshes.push(m.pose(&h.pose, &h.root));
             p.thetas.push(h.pose.theta.to_vec());
             p.roots.push((h.side, h.root.rotation));
         }
-        p
+        Ok(p)
     }
 }
 
@@ -262,7 +262,7 @@ fn student_frame(
     let mut t = [0.0; 9];
     let start = Instant::now();
     let mut clock = Clock(start);
-    let posed = scene.pose(i);
+    let posed = scene.pose(i)?;
     t[0] = clock.lap();
     let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, cfg, device)?;
     t[1] = clock.lap();
@@ -302,7 +302,7 @@ fn student_frame(
 fn renderer_frame(net: &Net, rt: &Runtime, scene: &Scene, i: usize, map: &EnvMap) -> Result<([f64; 8], f64)> {
     let start = Instant::now();
     let mut clock = Clock(start);
-    let posed = scene.pose(i);
+    let posed = scene.pose(i)?;
     let pose = clock.lap();
     let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, &net.cfg, rt.device)?;
     let grid = clock.lap();
@@ -391,7 +391,7 @@ fn grid_what_if(scene: &Scene, (w, s): (usize, usize), reps: usize) -> Result<Ma
     for (key, gc) in variants {
         let mut t = Vec::new();
         for i in 0..reps.max(1) {
-            let posed = scene.pose(i);
+            let posed = scene.pose(i)?;
             let refs: Vec<&TriMesh> = posed.meshes.iter().collect();
             let start = Instant::now();
             std::hint::black_box(PrimitiveGrid::build(&refs, w, s, &gc)?);

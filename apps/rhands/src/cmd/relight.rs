@@ -23,7 +23,8 @@
 //!   Everything is rendered before anything is written, and every write is atomic, so a failed
 //!   run leaves no output.
 //! - **Turntable**: `--turntable N --out DIR` writes `DIR/frame_000.png` … (and `.exr` with
-//!   `--exr`), frame i with every env map rotated by a further 360°·i/N about +y.
+//!   `--exr`), frame i with every env map rotated by a further 360°·i/N about +y, and the frames
+//!   as a looping `DIR/turntable.gif`.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -206,19 +207,22 @@ pub fn run(a: Args) -> Result<()> {
             }
             let bar = super::progress(n as u64, "relight");
             let digits = n.saturating_sub(1).to_string().len().max(3);
+            let mut shown = Vec::with_capacity(n);
             for i in 0..n {
                 let (img, _) = render(&renderer, &job, 360.0 * i as f32 / n as f32, &mut times)?;
                 let stem = a.out.join(format!("frame_{i:0digits$}"));
                 write_image(&stem.with_extension("png"), &img, exposure)?;
+                shown.push(rh_core::tonemap::tonemap(&img, exposure));
                 if a.exr {
                     write_image(&stem.with_extension("exr"), &img, exposure)?;
                 }
                 bar.inc(1);
             }
             bar.finish_and_clear();
+            io::write_atomic(&a.out.join("turntable.gif"), &super::demo_stages::encode_gif(&shown, 80)?)?;
             write_scene(&a, scene_text.as_deref())?;
             println!(
-                "relit {} with {method} (step {}): {n} turntable frames in {} in {:.2} s (network {:.2} s)",
+                "relit {} with {method} (step {}): {n} turntable frames and turntable.gif in {} in {:.2} s (network {:.2} s)",
                 job.what,
                 run.step,
                 a.out.display(),
@@ -290,7 +294,7 @@ fn render(r: &Renderer, job: &Job, turn_deg: f32, times: &mut InferTimes) -> Res
         alpha = Some(a);
     }
     // `job_from_scene` guarantees at least one light group.
-    let (sum, alpha) = (sum.expect("at least one light"), alpha.expect("at least one light"));
+    let (Some(sum), Some(alpha)) = (sum, alpha) else { bail!("the scene has no lights") };
     let img = tensor_image(&sum)?;
     let a: Vec<f32> = Vec::try_from(alpha.to_kind(tch::Kind::Float).to_device(tch::Device::Cpu).flatten(0, -1))
         .context("reading the alpha image")?;
@@ -449,7 +453,10 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
         bail!("--size: {size} is not in 1..=8192");
     }
     // "cpu" is one of the capture's presets, so the fallback cannot fail.
-    let rig = CaptureConfig::preset(&run.cfg.preset).unwrap_or_else(|_| CaptureConfig::preset("cpu").expect("cpu"));
+    let rig = match CaptureConfig::preset(&run.cfg.preset) {
+        Ok(r) => r,
+        Err(_) => CaptureConfig::preset("cpu")?,
+    };
     let cam = rh_stage::capture::camera_rig(1, rig.camera_distance, rig.fov_x_deg, size, size)?;
     let origin = cam[0].origin();
     let objects: Vec<_> = roots

@@ -519,9 +519,12 @@ fn read_curve(label: &str, path: &Path) -> Result<Curve> {
 /// Centred moving average with a window of ≈2% of the points (at least 1).
 fn smooth(v: &[f64]) -> Vec<f64> {
     let half = ((v.len() as f64 * 0.02).round() as usize).max(1) / 2;
-    let mut prefix = vec![0.0];
+    let mut prefix = Vec::with_capacity(v.len() + 1);
+    let mut acc = 0.0;
+    prefix.push(acc);
     for x in v {
-        prefix.push(prefix.last().unwrap() + x);
+        acc += x;
+        prefix.push(acc);
     }
     (0..v.len())
         .map(|i| {
@@ -803,9 +806,8 @@ impl Doc {
                         para.clear();
                     }
                     bullets.push(b.to_string());
-                } else if !bullets.is_empty() && !line.is_empty() && para.is_empty() {
+                } else if let Some(last) = bullets.last_mut().filter(|_| !line.is_empty() && para.is_empty()) {
                     // A continuation line of the last bullet.
-                    let last = bullets.last_mut().unwrap(); // non-empty, checked above
                     last.push(' ');
                     last.push_str(line);
                 } else {

@@ -132,8 +132,19 @@ pub fn run(a: Args) -> Result<()> {
                 env.dir.display()
             );
             let bar = super::progress(n, "distil");
+            let t0 = Instant::now();
             t.prepare(&|k| bar.inc(k)).context("rendering the teacher's distillation targets")?;
             bar.finish_and_clear();
+            if let Some(env) = &t.env {
+                let p = &env.prepare_times;
+                tracing::info!(
+                    "distillation set ready in {:.1} s (teacher renders: deep shadows {:.1} s, light features {:.1} s, U-Net {:.1} s)",
+                    t0.elapsed().as_secs_f64(),
+                    p.shadows.as_secs_f64(),
+                    p.features.as_secs_f64(),
+                    p.network.as_secs_f64()
+                );
+            }
         }
         t
     };
