@@ -35,6 +35,19 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
             assert!(out.join(link).exists(), "{link}");
         }
     }
+    // The hand sheet: every named pose of both sides as meshes, and the contact sheet.
+    let names = rh_hand::pose_names();
+    for name in names {
+        for side in ["right", "left"] {
+            for ext in ["obj", "ply", "glb"] {
+                assert!(out.join("meshes").join(format!("subject0_{side}_{name}.{ext}")).exists());
+            }
+        }
+    }
+    let sheet = rh_core::io::read_rgb(&out.join("previews/contact_sheet.png")).unwrap();
+    assert_eq!((sheet.width, sheet.height), (32 * names.len() as u32, 64));
+    let cfg = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(cfg.contains("subject0") && cfg.contains("preview_size = 32") && cfg.contains("teacher_steps"));
     // The stages' own outputs.
     let subject = out.join("subjects").join("subject0");
     for f in [

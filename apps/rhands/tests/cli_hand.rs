@@ -86,23 +86,3 @@ fn metrics_prints_json_and_rejects_bad_images() {
     assert_clean_failure(&rhands(&["metrics", "--bogus"]), "--bogus");
     std::fs::remove_dir_all(d).ok();
 }
-
-#[test]
-fn demo_writes_meshes_previews_and_config() {
-    let d = tmp("demo");
-    let out = rhands(&["--quiet", "demo", "--out", d.to_str().unwrap(), "--subjects", "1", "--preview-size", "64"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let names = rh_hand::pose_names();
-    for name in names {
-        for side in ["right", "left"] {
-            for ext in ["obj", "ply", "glb"] {
-                assert!(d.join("meshes").join(format!("subject0_{side}_{name}.{ext}")).exists());
-            }
-        }
-    }
-    let sheet = rh_core::io::read_rgb(&d.join("previews/contact_sheet.png")).unwrap();
-    assert_eq!((sheet.width, sheet.height), (64 * names.len() as u32, 128));
-    let cfg = std::fs::read_to_string(d.join("config.toml")).unwrap();
-    assert!(cfg.contains("subject0") && cfg.contains("preview_size = 64"));
-    std::fs::remove_dir_all(d).ok();
-}

@@ -70,7 +70,10 @@ pub fn run(args: Args) -> Result<()> {
     }
     rh_volume::Preset::named(&args.preset).map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
     if !args.envmaps.is_dir() {
-        anyhow::bail!("--envmaps {}: not a folder of environment maps", args.envmaps.display());
+        anyhow::bail!(
+            "--envmaps {}: not a folder of environment maps (run from the repository root, beside ../shared, or pass --envmaps DIR)",
+            args.envmaps.display()
+        );
     }
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
