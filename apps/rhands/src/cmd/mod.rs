@@ -11,6 +11,7 @@ pub mod metrics;
 pub mod pose;
 pub mod relight;
 pub mod report;
+pub mod report_curves;
 pub mod stage;
 pub mod train;
 pub mod volume;
