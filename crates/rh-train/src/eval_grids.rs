@@ -64,13 +64,18 @@ pub fn olat_grids(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result<(
         let point = Light::Point(PointLight { position: pos, intensity: Vec3::splat(NEAR_INTENSITY) });
         let mut row_d = Vec::new();
         let mut row_n = Vec::new();
+        // Each run's primitives of the frame, built once for the three lights.
+        let frames = runs
+            .iter()
+            .zip(sources.iter_mut())
+            .map(|(run, source)| capture_frame(source, si, frame, &run.cfg))
+            .collect::<Result<Vec<_>>>()?;
         for (light, row) in [(dl(key), 0), (dl(rim), 0), (point, 1)] {
             let gt = LitScene::prepare(&geom, &[light]).render(&camera, spp, 0).image;
             let mut tiles = vec![tonemap::tonemap(&gt, 1.0)];
-            for (run, source) in runs.iter().zip(sources.iter_mut()) {
-                let f = capture_frame(source, si, frame, &run.cfg)?;
+            for (run, f) in runs.iter().zip(&frames) {
                 let r = Renderer { model: &run.model, rt: &run.rt, cfg: &run.cfg };
-                let (img, _) = r.render(&f, &camera, &Lighting::Lights(&[light]), &mut InferTimes::default())?;
+                let (img, _) = r.render(f, &camera, &Lighting::Lights(&[light]), &mut InferTimes::default())?;
                 tiles.push(tonemap::tonemap(&tensor_image(&img)?, 1.0));
             }
             if row == 1 {
