@@ -14,7 +14,7 @@ use rh_core::{GrayImage, RgbImage, TriMesh, io, metrics};
 use rh_stage::{Scene, render_unlit_albedo};
 use rh_volume::march::Marcher;
 use rh_volume::plan::DEFAULT_MIN_WEIGHT;
-use rh_volume::{GridConfig, Preset, PrimitiveGrid, RenderPlan, bake};
+use rh_volume::{GridConfig, HandTemplate, Preset, PrimitiveGrid, RenderPlan, bake};
 
 fn hand(side: &str, pose: &str, rot: [f32; 3], t: [f32; 3]) -> String {
     format!(
@@ -43,6 +43,23 @@ fn side_by_side(a: &RgbImage, b: &RgbImage) -> RgbImage {
         }
     }
     out
+}
+
+/// The two ways of making a scene's primitives: `built` from the posed meshes' signed distance
+/// ([`PrimitiveGrid::build`], the reference), `placed` from each hand model's bind-pose template
+/// ([`HandTemplate::place`], what the networks see: training, evaluation, relighting).
+fn grids(sc: &Scene, w: usize, s: usize) -> [(&'static str, PrimitiveGrid); 2] {
+    let meshes: Vec<&TriMesh> = sc.objects.iter().map(|o| &o.mesh).collect();
+    let templates: Vec<HandTemplate> = sc
+        .objects
+        .iter()
+        .map(|o| rh_train::infer::hand_template(&o.hand.as_ref().unwrap().model, w, s).unwrap())
+        .collect();
+    let refs: Vec<&HandTemplate> = templates.iter().collect();
+    [
+        ("built", PrimitiveGrid::build(&meshes, w, s, &GridConfig::default()).unwrap()),
+        ("placed", HandTemplate::place(&refs, &meshes).unwrap()),
+    ]
 }
 
 fn iou(a: &GrayImage, b: &GrayImage) -> f64 {
@@ -109,27 +126,34 @@ fn volume_render_aligns_with_the_light_stage() {
     // Both presets are held to the bounds. Measured with the sampled signed-distance field
     // (GridConfig::interpolate_sdf): cpu IoU 0.978–0.998, PSNR 33.2–40.7 dB; paper IoU ≥ 0.998,
     // PSNR ≥ 50 dB.
+    // Placed grids (bind-pose templates re-placed on the posed mesh, what the networks see).
+    // Measured: cpu IoU 0.965 (fist: boxes that bend with a finger) – 0.993, PSNR 33.3–40.2 dB;
+    // paper IoU ≥ 0.991, PSNR ≥ 40.5 dB. Built grids at cpu (w 32, S 4): IoU 0.992–0.995.
+    const MIN_PLACED_PSNR: f64 = 30.0;
+    const MIN_PLACED_IOU: f64 = 0.96;
     for (preset, min_iou) in [(Preset::paper(), 0.97), (Preset::cpu(), 0.97)] {
         for (name, sc) in &cases {
-            let meshes: Vec<&TriMesh> = sc.objects.iter().map(|o| &o.mesh).collect();
-            let grid = PrimitiveGrid::build(&meshes, preset.w, preset.s, &GridConfig::default()).unwrap();
-            let slab = bake::bake_rgb(&grid, |h, uv| sc.objects[h].material.albedo_at(uv));
-            let plan = RenderPlan::build(&Marcher::new(&grid), &sc.camera, DEFAULT_MIN_WEIGHT);
-            let vol = plan.apply(&slab).unwrap();
             // One sample at each pixel centre, as the plan's rays.
             let (stage, mask) = render_unlit_albedo(sc, &sc.camera, 1).unwrap();
-            let psnr = metrics::psnr_from_mse(metrics::mse(&vol, &stage, Some(&mask)).unwrap());
-            let iou = iou(&plan.alpha_image(), &mask);
-            eprintln!(
-                "{} {name}: {} primitives, PSNR {psnr:.2} dB inside the mask, IoU {iou:.4}",
-                preset.name,
-                grid.len()
-            );
-            let stem = format!("{}_{name}", preset.name);
-            io::write_rgb(&dir.join(format!("{stem}.png")), &side_by_side(&stage, &vol)).unwrap();
-            io::write_gray_png(&dir.join(format!("{stem}_alpha.png")), &plan.alpha_image()).unwrap();
-            if psnr < 30.0 || iou < min_iou {
-                failures.push(format!("{stem}: PSNR {psnr:.2} dB, IoU {iou:.4}"));
+            for (how, grid) in grids(sc, preset.w, preset.s) {
+                let slab = bake::bake_rgb(&grid, |h, uv| sc.objects[h].material.albedo_at(uv));
+                let plan = RenderPlan::build(&Marcher::new(&grid), &sc.camera, DEFAULT_MIN_WEIGHT);
+                let vol = plan.apply(&slab).unwrap();
+                let psnr = metrics::psnr_from_mse(metrics::mse(&vol, &stage, Some(&mask)).unwrap());
+                let iou = iou(&plan.alpha_image(), &mask);
+                eprintln!(
+                    "{} {name} {how}: {} primitives, PSNR {psnr:.2} dB inside the mask, IoU {iou:.4}",
+                    preset.name,
+                    grid.len()
+                );
+                let stem = format!("{}_{name}_{how}", preset.name);
+                io::write_rgb(&dir.join(format!("{stem}.png")), &side_by_side(&stage, &vol)).unwrap();
+                io::write_gray_png(&dir.join(format!("{stem}_alpha.png")), &plan.alpha_image()).unwrap();
+                let (min_psnr, min_iou) =
+                    if how == "built" { (30.0, min_iou) } else { (MIN_PLACED_PSNR, MIN_PLACED_IOU) };
+                if psnr < min_psnr || iou < min_iou {
+                    failures.push(format!("{stem}: PSNR {psnr:.2} dB, IoU {iou:.4}"));
+                }
             }
         }
     }
@@ -152,12 +176,15 @@ fn deep_shadows_agree_with_the_stage_shadow_rays_on_hands() {
     use rh_volume::sdf::SurfaceDistance;
 
     let p = Preset::cpu();
-    // Measured at the cpu preset: one hand 96.7 % (point) / 95.8 % (directional), two hands
-    // 96.5 % / 96.9 %; at the paper preset 99.0 % / 98.6 % and 98.3 % / 98.5 % (the earlier
+    // Placed grids (what the networks see), cpu: one hand 91.6 % / 90.5 %, two hands 94.0 % /
+    // 93.8 % (a box that bends with a finger keeps opacity its rigid frame no longer matches).
+    // Built grids, cpu (w 32, S 4): 96.3 % / 95.1 %, 96.1 % / 96.0 %. Earlier, at w 16, S 8:
+    // one hand 96.7 % (point) / 95.8 % (directional), two hands 96.5 % / 96.9 %; at the paper preset 99.0 % / 98.6 % and 98.3 % / 98.5 % (the earlier
     // splatting deep shadow: 91.9 / 90.3 and 84.7 / 86.1 % at cpu). Of the remaining misses on one
     // hand, point light, about half are lit-by-trace voxels read as shadowed and half the reverse
     // (back faces within |n·l| < 0.3 of the terminator, and cast-shadow edges a ray spacing wide).
     const MIN_AGREE: f64 = 0.95;
+    const MIN_AGREE_PLACED: f64 = 0.90;
     let scenes = [
         (
             "right_fist",
@@ -180,37 +207,45 @@ fn deep_shadows_agree_with_the_stage_shadow_rays_on_hands() {
         Light::Point(PointLight::new(glam::Vec3::new(0.25, 0.35, 0.4), glam::Vec3::ONE).unwrap()),
         Light::Directional(DirectionalLight::new(glam::Vec3::new(-0.5, 0.3, 1.0), glam::Vec3::ONE).unwrap()),
     ];
+    let mut failures = Vec::new();
     for (name, sc) in &scenes {
         let meshes: Vec<&TriMesh> = sc.objects.iter().map(|o| &o.mesh).collect();
-        let grid = PrimitiveGrid::build(&meshes, p.w, p.s, &GridConfig::default()).unwrap();
         let geom = sc.geometry().unwrap();
         let sdf = SurfaceDistance::new(&meshes, 0.01);
-        let marcher = Marcher::new(&grid);
-        // The median normal voxel spacing (the grid's step is half of it by default).
-        let spacing = grid.step / GridConfig::default().step_voxels;
-        // Where the opacity field starts: the shifted distance d + offset is 0 there.
-        let offset = GridConfig::default().surface_offset_voxels * spacing;
-        for light in &lights {
-            let shadow = DeepShadow::compute(&marcher, light, p.image).unwrap();
-            let s3 = p.s.pow(3);
-            let (mut agree, mut total) = (0usize, 0usize);
-            for k in 0..grid.len() {
-                for l in 0..s3 {
-                    let d = grid.voxel_sdf[k * s3 + l];
-                    if !(d + offset >= -0.25 * spacing && d + offset <= 0.5 * spacing) {
-                        continue;
+        for (how, grid) in grids(sc, p.w, p.s) {
+            let marcher = Marcher::new(&grid);
+            // The median normal voxel spacing (the grid's step is half of it by default).
+            let spacing = grid.step / GridConfig::default().step_voxels;
+            // Where the opacity field starts: the shifted distance d + offset is 0 there.
+            let offset = GridConfig::default().surface_offset_voxels * spacing;
+            for light in &lights {
+                let shadow = DeepShadow::compute(&marcher, light, p.image).unwrap();
+                let s3 = p.s.pow(3);
+                let (mut agree, mut total) = (0usize, 0usize);
+                for k in 0..grid.len() {
+                    for l in 0..s3 {
+                        // Surface voxels by their distance to the posed meshes (a placed grid's
+                        // own voxel distances are the bind pose's).
+                        let Some(c) = sdf.query(grid.voxel_position(k, l)) else { continue };
+                        let d = c.distance;
+                        if !(d + offset >= -0.25 * spacing && d + offset <= 0.5 * spacing) {
+                            continue;
+                        }
+                        let inc = light.incident(c.point);
+                        let ray = Ray::new(c.point + c.normal * geom.ray_eps, inc.dir);
+                        let lit = c.normal.dot(inc.dir) > 0.0 && !geom.bvh.occluded(&ray, 0.0, inc.distance);
+                        agree += (lit == (shadow.at(&grid, k, l) > 0.5)) as usize;
+                        total += 1;
                     }
-                    let c = sdf.query(grid.voxel_position(k, l)).unwrap();
-                    let inc = light.incident(c.point);
-                    let ray = Ray::new(c.point + c.normal * geom.ray_eps, inc.dir);
-                    let lit = c.normal.dot(inc.dir) > 0.0 && !geom.bvh.occluded(&ray, 0.0, inc.distance);
-                    agree += (lit == (shadow.at(&grid, k, l) > 0.5)) as usize;
-                    total += 1;
+                }
+                let share = agree as f64 / total as f64;
+                eprintln!("{name} {how} {light:?}: {:.2}% of {total} surface voxels agree", 100.0 * share);
+                let min = if how == "built" { MIN_AGREE } else { MIN_AGREE_PLACED };
+                if !(total > 1000 && share >= min) {
+                    failures.push(format!("{name} {how} {light:?}: {:.2}% of {total}", 100.0 * share));
                 }
             }
-            let share = agree as f64 / total as f64;
-            eprintln!("{name} {light:?}: {:.2}% of {total} surface voxels agree", 100.0 * share);
-            assert!(total > 1000 && share >= MIN_AGREE, "{name} {light:?}: {:.2}%", 100.0 * share);
         }
     }
+    assert!(failures.is_empty(), "{failures:?}");
 }

@@ -142,6 +142,79 @@ impl TriangleBvh {
         TriangleBvh { nodes, tris, ids: order }
     }
 
+    /// Moves the triangles to `corners` (indexed by original triangle, as the soup or mesh the
+    /// tree was built from) and recomputes every node's bounds, keeping the tree: for a mesh that
+    /// deforms (a posed hand) this costs a pass over the triangles instead of a build; the tree
+    /// only loses some quality where the deformation moves triangles far apart. Hits are exact
+    /// whatever the tree. Fails when `corners` has another triangle count.
+    pub fn refit(&mut self, corners: &[[Vec3; 3]]) -> crate::Result<()> {
+        if corners.len() != self.tris.len() {
+            return Err(crate::CoreError::Mismatch {
+                what: format!("refit with {} triangles, the BVH holds {}", corners.len(), self.tris.len()),
+            });
+        }
+        for (tri, &id) in self.tris.iter_mut().zip(&self.ids) {
+            let [a, b, c] = corners[id as usize];
+            *tri = Tri { v0: a, e1: b - a, e2: c - a };
+        }
+        // Depth-first order: children follow their parent, so a reverse pass sees them first.
+        for i in (0..self.nodes.len()).rev() {
+            let n = self.nodes[i];
+            let (min, max) = if n.count > 0 {
+                let tris = &self.tris[n.offset as usize..(n.offset + n.count) as usize];
+                tris.iter().fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), t| {
+                    let (b, c) = (t.v0 + t.e1, t.v0 + t.e2);
+                    (lo.min(t.v0).min(b).min(c), hi.max(t.v0).max(b).max(c))
+                })
+            } else {
+                let (l, r) = (self.nodes[i + 1], self.nodes[n.offset as usize]);
+                (l.min.min(r.min), l.max.max(r.max))
+            };
+            self.nodes[i].min = min;
+            self.nodes[i].max = max;
+        }
+        Ok(())
+    }
+
+    /// One BVH over the triangles of `parts` in order: triangle `i` of part `k` is reported as
+    /// `i` plus the triangle counts of the parts before it (as [`TriMesh::append`] numbers a
+    /// concatenated mesh). The parts' trees become subtrees of a balanced top.
+    pub fn concat(parts: Vec<TriangleBvh>) -> TriangleBvh {
+        let mut parts: Vec<TriangleBvh> = parts.into_iter().filter(|p| !p.nodes.is_empty()).collect();
+        let mut base = 0u32;
+        for p in &mut parts {
+            p.ids.iter_mut().for_each(|i| *i += base);
+            base += p.tris.len() as u32;
+        }
+        fn merge(mut parts: Vec<TriangleBvh>) -> TriangleBvh {
+            if parts.len() <= 1 {
+                return parts.pop().unwrap_or(TriangleBvh { nodes: Vec::new(), tris: Vec::new(), ids: Vec::new() });
+            }
+            let right = merge(parts.split_off(parts.len() / 2));
+            let left = merge(parts);
+            let (l0, r0) = (&left.nodes[0], &right.nodes[0]);
+            let mut nodes = Vec::with_capacity(1 + left.nodes.len() + right.nodes.len());
+            nodes.push(Node { min: l0.min.min(r0.min), max: l0.max.max(r0.max), offset: 0, count: 0 });
+            let shift = |n: &Node, node_base: u32, tri_base: u32| {
+                if n.count > 0 {
+                    Node { offset: n.offset + tri_base, ..*n }
+                } else {
+                    Node { offset: n.offset + node_base, ..*n }
+                }
+            };
+            nodes.extend(left.nodes.iter().map(|n| shift(n, 1, 0)));
+            let right_root = nodes.len() as u32;
+            nodes.extend(right.nodes.iter().map(|n| shift(n, right_root, left.tris.len() as u32)));
+            nodes[0].offset = right_root;
+            let mut tris = left.tris;
+            tris.extend(right.tris);
+            let mut ids = left.ids;
+            ids.extend(right.ids);
+            TriangleBvh { nodes, tris, ids }
+        }
+        merge(parts)
+    }
+
     /// Number of triangles.
     pub fn triangle_count(&self) -> usize {
         self.tris.len()
@@ -432,6 +505,56 @@ mod tests {
         m.uvs.clear();
         m.append(&soup);
         m
+    }
+
+    /// Closest and any hits of `bvh` equal the brute-force ones on `mesh` (ties: same distance).
+    fn assert_matches_brute_force(bvh: &TriangleBvh, mesh: &TriMesh, seed: u64) -> usize {
+        let mut rng = Rng(seed);
+        let mut hits = 0;
+        for k in 0..2000 {
+            let origin = rng.v() * 2.0;
+            let target = rng.v() * 0.7;
+            let ray = Ray::new(origin, (target - origin).normalize());
+            let (a, b) =
+                (bvh.intersect(&ray, 1e-4, f32::INFINITY), intersect_brute_force(mesh, &ray, 1e-4, f32::INFINITY));
+            match (a, b) {
+                (Some(a), Some(b)) => {
+                    hits += 1;
+                    assert!(a.triangle == b.triangle || (a.t - b.t).abs() <= 1e-5 * b.t.max(1.0), "{a:?} vs {b:?}");
+                }
+                (None, None) => {}
+                (a, b) => panic!("ray {k}: bvh {a:?} vs brute force {b:?}"),
+            }
+            assert_eq!(bvh.occluded(&ray, 1e-4, f32::INFINITY), b.is_some(), "ray {k}");
+        }
+        hits
+    }
+
+    #[test]
+    fn refitted_and_concatenated_bvhs_hit_what_brute_force_hits() {
+        let mesh = scene();
+        let mut bvh = TriangleBvh::new(&mesh);
+        // Deform: a twist about y plus a shift that grows with height.
+        let mut moved = mesh.clone();
+        for p in &mut moved.positions {
+            let a = 1.2 * p.y;
+            *p = Vec3::new(p.x * a.cos() - p.z * a.sin(), p.y, p.x * a.sin() + p.z * a.cos()) + Vec3::X * 0.3 * p.y;
+        }
+        let corners: Vec<_> = (0..moved.triangles.len()).map(|i| moved.corners(i)).collect();
+        bvh.refit(&corners).unwrap();
+        assert!(assert_matches_brute_force(&bvh, &moved, 99) > 500);
+        assert!(bvh.refit(&corners[1..]).is_err());
+
+        let a = TriMesh::uv_sphere(Vec3::new(-0.4, 0.0, 0.0), 0.3, 12, 24);
+        let b = TriMesh::uv_sphere(Vec3::new(0.4, 0.1, 0.0), 0.35, 16, 32);
+        let c = TriMesh::uv_sphere(Vec3::new(0.0, -0.5, 0.2), 0.2, 8, 16);
+        let joined = TriangleBvh::concat(vec![TriangleBvh::new(&a), TriangleBvh::new(&b), TriangleBvh::new(&c)]);
+        let mut all = a.clone();
+        all.append(&b);
+        all.append(&c);
+        assert_eq!(joined.triangle_count(), all.triangles.len());
+        assert!(assert_matches_brute_force(&joined, &all, 5) > 500);
+        assert_eq!(TriangleBvh::concat(vec![]).triangle_count(), 0);
     }
 
     #[test]

@@ -61,8 +61,10 @@ pub fn capture_frame(
     let meshes = source.meshes(seq, frame)?;
     let entry = &source.capture.frames.sequences[seq].frames[frame];
     let thetas: Vec<Vec<f32>> = entry.hands.iter().map(|h| h.theta.clone()).collect();
-    let roots = entry.hands.iter().map(|h| (h.side, Quat::from_array(h.root_rotation_xyzw).normalize())).collect();
-    HandsFrame::new(meshes, &thetas, roots, cfg, source.device())
+    let roots: Vec<_> =
+        entry.hands.iter().map(|h| (h.side, Quat::from_array(h.root_rotation_xyzw).normalize())).collect();
+    let sides: Vec<_> = roots.iter().map(|r| r.0).collect();
+    HandsFrame::new(meshes, &thetas, roots, &source.templates(&sides)?, cfg, source.device())
 }
 
 /// Where the distillation set of `cfg` lives: `TEACHER/distill/<rows>x<cols>_s<shadow>_d<draws>_c<cameras>_seed<seed>`,

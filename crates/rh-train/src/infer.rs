@@ -20,14 +20,14 @@
 use std::time::{Duration, Instant};
 
 use glam::{Quat, Vec3};
-use rh_core::{Camera, RgbImage, TriMesh};
-use rh_hand::Side;
+use rh_core::{Camera, RgbImage, TriMesh, TriangleBvh};
+use rh_hand::{HandModel, Pose, RootTransform, Side};
 use rh_light::{DirectionalLight, EnvMap, Light};
 use rh_nets::Runtime;
 use rh_nets::plan::TensorPlan;
 use rh_volume::march::Marcher;
 use rh_volume::uvfeatures::{DEFAULT_OFFSET, STUDENT_CHANNELS, StudentUv, Visibility};
-use rh_volume::{DeepShadow, GridConfig, PrimitiveGrid, RenderPlan};
+use rh_volume::{DeepShadow, GridConfig, HandTemplate, PrimitiveGrid, RenderPlan, SurfaceParts};
 use tch::{Device, Kind, Tensor};
 
 use crate::config::TrainConfig;
@@ -44,14 +44,51 @@ pub struct HandsFrame {
     /// θ `[hands, 25]`.
     pub theta: Tensor,
     pub grid: PrimitiveGrid,
+    /// Triangle BVH over the meshes in order (the templates' bind-pose trees refitted).
+    pub mesh_bvh: TriangleBvh,
+}
+
+/// A hand model's primitives at its bind pose (`w × w` of `s³` voxels), to be placed on each
+/// posed mesh of that model ([`HandTemplate::place`]): built once per model, as MVP's primitives
+/// carry their opacity with them. Every frame the networks see (training samples, distillation,
+/// evaluation, relighting, the benchmark) is placed from these.
+pub fn hand_template(model: &HandModel, w: usize, s: usize) -> Result<HandTemplate> {
+    let bind = model.pose(&Pose::rest(), &RootTransform::default());
+    HandTemplate::new(&bind, &surface_parts(model), w, s, &GridConfig::default())
+        .map_err(|e| TrainError::invalid(format!("hand model {} ({:?})", model.name(), model.side()), e.to_string()))
+}
+
+/// Each triangle's part: the joint with the largest skinning weight summed over its corners; parts
+/// are related along the rig's parent links.
+pub fn surface_parts(model: &HandModel) -> SurfaceParts {
+    let (mesh, weights) = (model.bind_mesh(), model.skin_weights());
+    let joints = model.rig().joints();
+    let label = mesh
+        .triangles
+        .iter()
+        .map(|tri| {
+            let mut sum = vec![0.0f32; joints.len()];
+            for &v in tri {
+                for (&j, &wt) in weights.joints[v as usize].iter().zip(&weights.weights[v as usize]) {
+                    if let Some(s) = sum.get_mut(j as usize) {
+                        *s += wt;
+                    }
+                }
+            }
+            (0..sum.len()).max_by(|&a, &b| sum[a].total_cmp(&sum[b])).unwrap_or(0) as u16
+        })
+        .collect();
+    SurfaceParts { label, parent: joints.iter().map(|j| j.parent.map(|p| p as u16)).collect() }
 }
 
 impl HandsFrame {
-    /// From posed meshes and each hand's θ (25 values) and root.
+    /// From posed meshes, each hand's θ (25 values), root and primitive template (built by
+    /// [`hand_template`] at the sizes of `cfg`).
     pub fn new(
         meshes: Vec<TriMesh>,
         thetas: &[Vec<f32>],
         roots: Vec<(Side, Quat)>,
+        templates: &[&HandTemplate],
         cfg: &TrainConfig,
         device: Device,
     ) -> Result<HandsFrame> {
@@ -65,10 +102,17 @@ impl HandsFrame {
             }
             flat.extend_from_slice(t);
         }
+        if let Some(t) = templates.iter().find(|t| t.size() != (cfg.w, cfg.s)) {
+            return Err(TrainError::invalid(
+                "hands",
+                format!("a primitive template of {:?} (w, s), the config asks for ({}, {})", t.size(), cfg.w, cfg.s),
+            ));
+        }
         let refs: Vec<&TriMesh> = meshes.iter().collect();
-        let grid = PrimitiveGrid::build(&refs, cfg.w, cfg.s, &GridConfig::default())?;
+        let grid = HandTemplate::place(templates, &refs)?;
+        let mesh_bvh = HandTemplate::mesh_bvh(templates, &refs)?;
         let theta = Tensor::from_slice(&flat).view([meshes.len() as i64, 25]).to_device(device);
-        Ok(HandsFrame { meshes, roots, theta, grid })
+        Ok(HandsFrame { meshes, roots, theta, grid, mesh_bvh })
     }
 }
 
@@ -148,7 +192,7 @@ pub struct StudentInputs {
 impl StudentInputs {
     pub fn new(frame: &HandsFrame, res: usize) -> Result<StudentInputs> {
         let refs: Vec<&TriMesh> = frame.meshes.iter().collect();
-        Ok(StudentInputs { uv: StudentUv::new(&refs, res, DEFAULT_OFFSET)? })
+        Ok(StudentInputs { uv: StudentUv::with_bvh(&refs, res, DEFAULT_OFFSET, frame.mesh_bvh.clone())? })
     }
 
     /// Visibility of the lights' directions from every texel.

@@ -39,7 +39,7 @@ use rh_nets::plan::TensorPlan;
 use rh_stage::Capture;
 use rh_volume::features::{POSE_DIM, teacher_features};
 use rh_volume::march::Marcher;
-use rh_volume::{DeepShadow, GridConfig, PrimitiveGrid, RenderPlan};
+use rh_volume::{DeepShadow, HandTemplate, PrimitiveGrid, RenderPlan};
 use tch::{Device, Kind, Tensor};
 
 use crate::error::{Result, TrainError};
@@ -128,12 +128,12 @@ impl LightEntry {
 /// Samples of one capture, at one scale, with the cache.
 pub struct SampleSource {
     pub capture: Capture,
-    w: usize,
-    s: usize,
     shadow_resolution: usize,
     min_weight: f32,
     device: Device,
     models: HashMap<Side, HandModel>,
+    /// Each model's primitives at its bind pose ([`crate::infer::hand_template`]).
+    templates: HashMap<Side, HandTemplate>,
     frames: HashMap<(usize, usize), Rc<FrameEntry>>,
     views: HashMap<(usize, usize, usize), Rc<ViewEntry>>,
     lights: HashMap<(usize, usize, usize), Rc<LightEntry>>,
@@ -189,18 +189,21 @@ impl SampleSource {
                 }
             }
         }
+        let templates = models
+            .iter()
+            .map(|(&side, m)| Ok((side, crate::infer::hand_template(m, w, s)?)))
+            .collect::<Result<HashMap<_, _>>>()?;
         let shadow_pool = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
             .build()
             .map_err(|e| TrainError::invalid("deep-shadow thread pool", e.to_string()))?;
         Ok(SampleSource {
             capture,
-            w,
-            s,
             shadow_resolution,
             min_weight,
             device,
             models,
+            templates,
             frames: HashMap::new(),
             views: HashMap::new(),
             lights: HashMap::new(),
@@ -244,6 +247,14 @@ impl SampleSource {
         } else {
             false
         }
+    }
+
+    /// The primitive templates of hands of `sides`, in order.
+    pub fn templates(&self, sides: &[Side]) -> Result<Vec<&HandTemplate>> {
+        sides
+            .iter()
+            .map(|s| self.templates.get(s).ok_or_else(|| TrainError::invalid("hand", format!("no {s:?} hand model"))))
+            .collect()
     }
 
     /// Posed meshes of a frame (one per hand).
@@ -299,7 +310,8 @@ impl SampleSource {
         let hands = entry.hands.len() as i64;
         let meshes = self.meshes(seq, frame)?;
         let refs: Vec<&TriMesh> = meshes.iter().collect();
-        let grid = PrimitiveGrid::build(&refs, self.w, self.s, &GridConfig::default())?;
+        let sides: Vec<Side> = entry.hands.iter().map(|h| h.side).collect();
+        let grid = HandTemplate::place(&self.templates(&sides)?, &refs)?;
         let f = Rc::new(FrameEntry { grid, theta: to_tensor(&theta, &[hands, POSE_DIM as i64], self.device) });
         self.frames.insert((seq, frame), f.clone());
         self.times.grid += t0.elapsed();

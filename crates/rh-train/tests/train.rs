@@ -483,7 +483,9 @@ fn student_features_rotate_with_the_scene() {
     };
     let meshes: Vec<_> = frame.meshes.iter().map(rotate).collect();
     let thetas = vec![vec![0.0; 25]; meshes.len()];
-    let rotated = HandsFrame::new(meshes, &thetas, frame.roots.clone(), &cfg, tch::Device::Cpu).unwrap();
+    let sides: Vec<_> = frame.roots.iter().map(|r| r.0).collect();
+    let templates = source.templates(&sides).unwrap();
+    let rotated = HandsFrame::new(meshes, &thetas, frame.roots.clone(), &templates, &cfg, tch::Device::Cpu).unwrap();
     let feats = |f: &HandsFrame, map: &rh_light::EnvMap, origin| {
         let lights = rh_train::envset::lights(map, 8, 16).unwrap();
         let inputs = StudentInputs::new(f, 8).unwrap();

@@ -61,6 +61,34 @@ impl BoxBvh {
         BoxBvh { nodes, order, boxes }
     }
 
+    /// Calls `f(i)` exactly for every box whose AABB contains `p` (boundary included).
+    pub fn for_each_containing(&self, p: Vec3, mut f: impl FnMut(u32)) {
+        if self.order.is_empty() {
+            return;
+        }
+        let inside = |b: &Aabb| p.cmpge(b.min).all() && p.cmple(b.max).all();
+        let mut stack = [0u32; 64];
+        let mut sp = 1usize;
+        while sp > 0 {
+            sp -= 1;
+            let node = &self.nodes[stack[sp] as usize];
+            if !inside(&node.bounds) {
+                continue;
+            }
+            if node.count > 0 {
+                for j in node.first as usize..(node.first + node.count) as usize {
+                    if inside(&self.boxes[j]) {
+                        f(self.order[j]);
+                    }
+                }
+            } else if sp + 2 <= stack.len() {
+                stack[sp] = node.first;
+                stack[sp + 1] = node.first + 1;
+                sp += 2;
+            }
+        }
+    }
+
     /// Calls `f(i)` exactly for every box whose AABB the ray `origin + t·dir`, `t ∈ [t_min, t_max]`, meets.
     pub fn for_each_hit(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32, mut f: impl FnMut(u32)) {
         if self.order.is_empty() {
@@ -116,6 +144,18 @@ mod tests {
             got.sort_unstable();
             let want: Vec<u32> = (0..boxes.len() as u32)
                 .filter(|&i| boxes[i as usize].intersect(o, d.recip(), 0.0, 10.0).is_some())
+                .collect();
+            assert_eq!(got, want);
+        }
+        // Point queries, including points on a box's face (a zero-length ray is not one).
+        let mut points: Vec<Vec3> = (0..200).map(|_| Vec3::new(rnd(), rnd(), rnd())).collect();
+        points.extend(boxes.iter().take(50).map(|b| Vec3::new(b.min.x, b.center().y, b.max.z)));
+        for p in points {
+            let mut got = Vec::new();
+            bvh.for_each_containing(p, |i| got.push(i));
+            got.sort_unstable();
+            let want: Vec<u32> = (0..boxes.len() as u32)
+                .filter(|&i| p.cmpge(boxes[i as usize].min).all() && p.cmple(boxes[i as usize].max).all())
                 .collect();
             assert_eq!(got, want);
         }

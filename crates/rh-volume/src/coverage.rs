@@ -28,7 +28,7 @@ const PASSES: usize = 3;
 /// Summed alpha fade of the boxes containing `x`.
 pub fn coverage(primitives: &[Primitive], bvh: &BoxBvh, x: Vec3) -> f32 {
     let mut c = 0.0;
-    bvh.for_each_hit(x, Vec3::X, 0.0, 0.0, |k| {
+    bvh.for_each_containing(x, |k| {
         let y = primitives[k as usize].local(x);
         if y.abs().max_element() < 1.0 {
             c += fade(y);

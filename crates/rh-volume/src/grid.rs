@@ -46,8 +46,8 @@ use rh_core::{Aabb, TriMesh};
 
 use crate::bvh::BoxBvh;
 use crate::march::fade;
-use crate::sdf::SurfaceDistance;
-use crate::uvmap::{UvLocator, tangent_frame};
+use crate::sdf::{SurfaceDistance, closest_among, connected_within};
+use crate::uvmap::{SurfacePoint, UvLocator, tangent_frame};
 use crate::{Result, SlabLayout, VolumeError};
 
 /// Knobs of the primitive construction (defaults documented on each field).
@@ -145,8 +145,45 @@ impl Primitive {
     }
 }
 
+/// Where a primitive sits on its mesh: the triangle and barycentrics of its centre, and its
+/// half-size before [`crate::coverage`] grew it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Anchor {
+    pub triangle: u32,
+    pub bary: [f32; 3],
+    pub half_size: Vec3,
+}
+
+/// Which triangles of a hand may shape one another's primitives: each triangle's part (the
+/// joint that moves it most) and which parts are related: the same joint, parent and child, or
+/// two children of the root (a hand's metacarpals, which together make the palm).
+/// Built from the skinning weights by the caller ([`crate::template`] knows no rig).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SurfaceParts {
+    /// Part per triangle.
+    pub label: Vec<u16>,
+    /// Parent part per part (`None` for the root).
+    pub parent: Vec<Option<u16>>,
+}
+
+impl SurfaceParts {
+    /// Whether triangles `a` and `b` belong to related parts (see the type's docs).
+    pub fn related(&self, a: u32, b: u32) -> bool {
+        let (la, lb) = (self.label[a as usize], self.label[b as usize]);
+        let (pa, pb) = (self.parent[la as usize], self.parent[lb as usize]);
+        let root_child = |p: Option<u16>| p.is_some_and(|p| self.parent[p as usize].is_none());
+        la == lb || pa == Some(lb) || pb == Some(la) || (pa == pb && root_child(pa))
+    }
+}
+
 /// Per primitive: opacity, signed distance, hand and UV of its voxels, and the sampled field.
-type VoxelColumns = (Vec<f32>, Vec<f32>, Vec<u16>, Vec<Vec2>, Vec<f32>);
+/// Per primitive: opacity, signed distance, hand and UV of its voxels, the sampled field, the
+/// triangles of its own surface (local mode) and each voxel's closest point on them.
+type VoxelColumns = (Vec<f32>, Vec<f32>, Vec<u16>, Vec<Vec2>, Vec<f32>, Option<Vec<u32>>, Vec<VoxelAnchor>);
+
+/// A voxel's closest point on its primitive's own surface at the bind pose: triangle (u32::MAX
+/// for none) and barycentrics.
+pub(crate) type VoxelAnchor = (u32, [f32; 3]);
 
 /// The opacity profile `occ(d)` (before × density) at shifted signed distance `d`: 1 on
 /// `[−shell, −ramp]`, smoothstep ramps of width `ramp` on either side, 0 outside `(−shell − ramp, 0)`.
@@ -193,6 +230,22 @@ pub struct PrimitiveGrid {
 impl PrimitiveGrid {
     /// Builds `w × w` primitives of `s³` voxels per mesh; mesh `h` is hand `h` of the slab.
     pub fn build(meshes: &[&TriMesh], w: usize, s: usize, config: &GridConfig) -> Result<PrimitiveGrid> {
+        Ok(Self::build_anchored(meshes, w, s, config, None)?.0)
+    }
+
+    /// [`PrimitiveGrid::build`], also returning each primitive's anchor on its mesh (for
+    /// [`crate::template`]). With `local`, a voxel's signed distance is to the primitive's own
+    /// stretch of surface only (the triangles connected to its anchor near the box,
+    /// [`connected_within`]) instead of to every mesh: a template's primitives then describe
+    /// their own skin and not a neighbouring finger that the bind pose puts close by.
+    pub(crate) fn build_anchored(
+        meshes: &[&TriMesh],
+        w: usize,
+        s: usize,
+        config: &GridConfig,
+        parts: Option<&SurfaceParts>,
+    ) -> Result<(PrimitiveGrid, Vec<Anchor>, Vec<VoxelAnchor>)> {
+        let local = parts.is_some();
         let layout = SlabLayout::new(meshes.len(), w, s)?;
         if !(config.overlap > 0.0 && config.saturation > 0.0 && config.step_voxels > 0.0 && config.shell_voxels > 0.0) {
             return Err(VolumeError::invalid(
@@ -202,43 +255,23 @@ impl PrimitiveGrid {
         }
         let mut valid = vec![false; layout.primitive_slots()];
         let mut primitives = Vec::new();
+        let mut anchors = Vec::new();
         for (h, mesh) in meshes.iter().enumerate() {
             let loc = UvLocator::new(mesh).map_err(|e| VolumeError::invalid(format!("meshes[{h}]"), e.to_string()))?;
-            let found: Vec<Option<Primitive>> = (0..w * w)
+            let found: Vec<Option<(Primitive, Anchor)>> = (0..w * w)
                 .into_par_iter()
                 .map(|ij| {
                     let (i, j) = (ij % w, ij / w);
                     let uv = Vec2::new((i as f32 + 0.5) / w as f32, (j as f32 + 0.5) / w as f32);
                     let sp = loc.locate(mesh, uv, config.snap_texels / w as f32)?;
-                    let [t, b, n] = tangent_frame(&sp);
-                    let texel = 1.0 / w as f32;
-                    let (jt, jb) =
-                        (Vec2::new(sp.dpdu.dot(t), sp.dpdv.dot(t)), Vec2::new(sp.dpdu.dot(b), sp.dpdv.dot(b)));
-                    let ht = (0.5 * config.overlap * texel * (jt.x.abs() + jt.y.abs())).min(config.max_half_size);
-                    let hb = (0.5 * config.overlap * texel * (jb.x.abs() + jb.y.abs())).min(config.max_half_size);
-                    if !(ht > 1e-7 && hb > 1e-7) {
-                        return None;
-                    }
-                    let aspect = config.max_aspect.max(1.0);
-                    let (ht, hb) = (ht.max(hb / aspect), hb.max(ht / aspect));
-                    let hn = (config.thickness_ratio * ht.max(hb))
-                        .clamp(config.min_half_thickness, config.max_half_thickness.max(config.min_half_thickness));
-                    let jac = Mat2::from_cols(Vec2::new(jt.x, jb.x), Vec2::new(jt.y, jb.y));
-                    let uv_per_metre = if jac.determinant().abs() > 1e-12 { jac.inverse() } else { Mat2::ZERO };
-                    Some(Primitive {
-                        slot: layout.primitive_index(h, i, j) as u32,
-                        hand: h as u16,
-                        center: sp.position,
-                        rotation: Mat3::from_cols(t, b, n),
-                        half_size: Vec3::new(ht, hb, hn),
-                        uv: sp.uv,
-                        uv_per_metre,
-                    })
+                    let p = primitive_at(&sp, layout.primitive_index(h, i, j) as u32, h as u16, w, config)?;
+                    Some((p, Anchor { triangle: sp.triangle, bary: sp.bary, half_size: p.half_size }))
                 })
                 .collect();
-            for p in found.into_iter().flatten() {
+            for (p, a) in found.into_iter().flatten() {
                 valid[p.slot as usize] = true;
                 primitives.push(p);
+                anchors.push(a);
             }
         }
         if primitives.is_empty() {
@@ -257,21 +290,54 @@ impl PrimitiveGrid {
         let sdf = SurfaceDistance::new(meshes, radius);
         // Voxels farther than `radius` from every surface only need the sign of their distance.
         let wide = config.interpolate_sdf.then(|| SurfaceDistance::new(meshes, 8.0 * radius));
+        let vertex_tris: Vec<Vec<Vec<u32>>> =
+            if local { meshes.iter().map(|m| crate::sdf::vertex_triangles(m)).collect() } else { Vec::new() };
         let s3 = s * s * s;
         let per_prim: Vec<VoxelColumns> = primitives
             .par_iter()
-            .map(|p| {
-                let (mut a, mut d, mut hs, mut uvs, mut f) = (
+            .zip(&anchors)
+            .map(|(p, anchor)| {
+                // With `local`, the primitive's own stretch of surface: the triangles connected to
+                // its anchor within the ball around the box that the query radius reaches.
+                let own = local.then(|| {
+                    let h = p.hand as usize;
+                    let reach = p.half_size.length() + radius;
+                    let parts = parts.expect("local mode has parts");
+                    let keep = |t: u32| parts.related(anchor.triangle, t);
+                    (h, connected_within(meshes[h], &vertex_tris[h], anchor.triangle, p.center, reach, &keep))
+                });
+                // Per voxel: the closest surface point within the radius, whether a farther voxel
+                // is inside, and (local mode) the closest point of the own surface at any distance.
+                let lookup = |x: Vec3| match &own {
+                    None => {
+                        let c = sdf.query(x);
+                        let inside =
+                            c.is_none() && wide.as_ref().is_some_and(|w| w.query(x).is_some_and(|c| c.distance < 0.0));
+                        (c, inside, None)
+                    }
+                    Some((h, tris)) => {
+                        let c = closest_among(meshes[*h], *h as u16, tris, x);
+                        let anchor = c.map(|c| (c.triangle, c.bary));
+                        let inside = c.is_some_and(|c| c.distance < 0.0);
+                        (c.filter(|c| c.distance.abs() <= radius), inside, anchor)
+                    }
+                };
+                let (mut a, mut d, mut hs, mut uvs, mut f, mut va) = (
                     Vec::with_capacity(s3),
                     Vec::with_capacity(s3),
                     Vec::with_capacity(s3),
                     Vec::with_capacity(s3),
                     Vec::new(),
+                    Vec::new(),
                 );
                 for l in 0..s3 {
                     let y = voxel_local(l, s);
                     let x = p.world(y);
-                    match sdf.query(x) {
+                    let (near, inside, anchor) = lookup(x);
+                    if local {
+                        va.push(anchor.unwrap_or((u32::MAX, [0.0; 3])));
+                    }
+                    match near {
                         Some(c) => {
                             let dist = c.distance;
                             let dd = dist + offset;
@@ -285,8 +351,7 @@ impl PrimitiveGrid {
                         }
                         None => {
                             a.push(0.0);
-                            if let Some(wide) = &wide {
-                                let inside = wide.query(x).is_some_and(|c| c.distance < 0.0);
+                            if wide.is_some() {
                                 f.push(if inside { -radius } else { radius });
                             }
                             d.push(f32::NAN);
@@ -295,7 +360,11 @@ impl PrimitiveGrid {
                         }
                     }
                 }
-                (a, d, hs, uvs, f)
+                let mut own = own.map(|(_, t)| t);
+                if let Some(t) = &mut own {
+                    t.sort_unstable();
+                }
+                (a, d, hs, uvs, f, own, va)
             })
             .collect();
         let mut grid = PrimitiveGrid {
@@ -313,21 +382,33 @@ impl PrimitiveGrid {
             field: Vec::new(),
             norm: Vec::new(),
         };
-        for (a, d, h, u, f) in per_prim {
+        let mut owns = Vec::new();
+        let mut voxel_anchors = Vec::new();
+        for (a, d, h, u, f, own, va) in per_prim {
+            owns.extend(own);
+            voxel_anchors.extend(va);
             grid.opacity.extend(a);
             grid.voxel_sdf.extend(d);
             grid.voxel_hand.extend(h);
             grid.voxel_uv.extend(u);
             grid.field.extend(f);
         }
-        grid.normalise_overlap();
-        Ok(grid)
+        if local {
+            // A box only overlaps a voxel of the same stretch of surface: boxes of another finger
+            // that the bind pose puts close by move away with it.
+            let related = |j: usize, k: usize| j == k || owns[j].binary_search(&anchors[k].triangle).is_ok();
+            grid.normalise_overlap(&related);
+        } else {
+            grid.normalise_overlap(&|_, _| true);
+        }
+        Ok((grid, anchors, voxel_anchors))
     }
 
     /// Divides each voxel's α by the summed alpha fade of all boxes containing its centre (when
     /// above 1), so that where boxes overlap the summed density stays `density · occ(d)` instead of
     /// growing with the overlap count.
-    fn normalise_overlap(&mut self) {
+    /// `related(j, k)`: whether box `k` counts at the voxels of primitive `j`.
+    fn normalise_overlap(&mut self, related: &(dyn Fn(usize, usize) -> bool + Sync)) {
         let boxes: Vec<_> = self.primitives.iter().map(|p| p.aabb()).collect();
         let bvh = BoxBvh::build(&boxes);
         let s3 = self.s().pow(3);
@@ -342,9 +423,9 @@ impl PrimitiveGrid {
                 }
                 let x = self.voxel_position(i / s3, i % s3);
                 let mut coverage = 0.0;
-                bvh.for_each_hit(x, Vec3::X, 0.0, 0.0, |k| {
+                bvh.for_each_containing(x, |k| {
                     let y = self.primitives[k as usize].local(x);
-                    if y.abs().max_element() <= 1.0 {
+                    if y.abs().max_element() <= 1.0 && related(i / s3, k as usize) {
                         coverage += fade(y);
                     }
                 });
@@ -403,6 +484,41 @@ impl PrimitiveGrid {
     pub fn voxel_position(&self, k: usize, l: usize) -> Vec3 {
         self.primitives[k].world(voxel_local(l, self.layout.s))
     }
+}
+
+/// The primitive of slot `slot` (hand `hand`) at surface point `sp` of a `w × w` grid, before
+/// [`crate::coverage`] grows it (`None` where the texel's footprint degenerates). See the module
+/// docs for the frame and the half-sizes.
+pub(crate) fn primitive_at(
+    sp: &SurfacePoint,
+    slot: u32,
+    hand: u16,
+    w: usize,
+    config: &GridConfig,
+) -> Option<Primitive> {
+    let [t, b, n] = tangent_frame(sp);
+    let texel = 1.0 / w as f32;
+    let (jt, jb) = (Vec2::new(sp.dpdu.dot(t), sp.dpdv.dot(t)), Vec2::new(sp.dpdu.dot(b), sp.dpdv.dot(b)));
+    let ht = (0.5 * config.overlap * texel * (jt.x.abs() + jt.y.abs())).min(config.max_half_size);
+    let hb = (0.5 * config.overlap * texel * (jb.x.abs() + jb.y.abs())).min(config.max_half_size);
+    if !(ht > 1e-7 && hb > 1e-7) {
+        return None;
+    }
+    let aspect = config.max_aspect.max(1.0);
+    let (ht, hb) = (ht.max(hb / aspect), hb.max(ht / aspect));
+    let hn = (config.thickness_ratio * ht.max(hb))
+        .clamp(config.min_half_thickness, config.max_half_thickness.max(config.min_half_thickness));
+    let jac = Mat2::from_cols(Vec2::new(jt.x, jb.x), Vec2::new(jt.y, jb.y));
+    let uv_per_metre = if jac.determinant().abs() > 1e-12 { jac.inverse() } else { Mat2::ZERO };
+    Some(Primitive {
+        slot,
+        hand,
+        center: sp.position,
+        rotation: Mat3::from_cols(t, b, n),
+        half_size: Vec3::new(ht, hb, hn),
+        uv: sp.uv,
+        uv_per_metre,
+    })
 }
 
 /// Local coordinates of the centre of voxel `l = (iz·S + iy)·S + ix` (corners of the box at ±1).

@@ -20,12 +20,14 @@ pub mod reference;
 pub mod sdf;
 pub mod shadow;
 pub mod slab;
+pub mod template;
 pub mod uvfeatures;
 pub mod uvmap;
 
 pub use error::{Result, VolumeError};
-pub use grid::{GridConfig, Primitive, PrimitiveGrid};
+pub use grid::{GridConfig, Primitive, PrimitiveGrid, SurfaceParts};
 pub use plan::RenderPlan;
 pub use preset::Preset;
 pub use shadow::DeepShadow;
 pub use slab::SlabLayout;
+pub use template::HandTemplate;

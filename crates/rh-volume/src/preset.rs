@@ -3,7 +3,7 @@
 //! | preset | w | S | slab | student UV | image |
 //! | --- | --- | --- | --- | --- | --- |
 //! | `tiny` | 8 | 4 | 32² | 8² | 32² |
-//! | `cpu` (default) | 16 | 8 | 128² | 32² | 128² |
+//! | `cpu` (default) | 32 | 4 | 128² | 32² | 128² |
 //! | `paper` | 64 | 8 | 512² | 128² | 512² |
 //!
 //! The slab side is `w·S` for one hand (two hands sit side by side, see [`crate::SlabLayout`]).
@@ -42,7 +42,7 @@ impl Preset {
         Preset { name: "tiny".into(), w: 8, s: 4, slab: 32, student_uv: 8, image: 32 }
     }
     pub fn cpu() -> Preset {
-        Preset { name: "cpu".into(), w: 16, s: 8, slab: 128, student_uv: 32, image: 128 }
+        Preset { name: "cpu".into(), w: 32, s: 4, slab: 128, student_uv: 32, image: 128 }
     }
     pub fn paper() -> Preset {
         Preset { name: "paper".into(), w: 64, s: 8, slab: 512, student_uv: 128, image: 512 }

@@ -18,6 +18,8 @@ pub struct Closest {
     /// Which mesh (hand) and triangle.
     pub mesh: u16,
     pub triangle: u32,
+    /// Barycentric weights of the closest point in the triangle.
+    pub bary: [f32; 3],
     /// Closest point, its interpolated unit normal and UV (zero when the mesh has no UVs).
     pub point: Vec3,
     pub normal: Vec3,
@@ -144,21 +146,87 @@ impl<'a> SurfaceDistance<'a> {
         }
         let (t, w) = best?;
         let (m, tri) = self.owner[t];
-        let mesh = self.meshes[m as usize];
-        let [a, b, cc] = self.corners[t];
-        let point = a * w[0] + b * w[1] + cc * w[2];
-        let vi = mesh.triangles[tri as usize];
-        let n: Vec3 = (0..3).map(|k| mesh.normals[vi[k] as usize] * w[k]).sum();
-        let normal = n.try_normalize().unwrap_or_else(|| (b - a).cross(cc - a).normalize_or(Vec3::Z));
-        let uv = if mesh.uv_triangles.len() == mesh.triangles.len() {
-            let [u0, u1, u2] = mesh.uv_corners(tri as usize);
-            u0 * w[0] + u1 * w[1] + u2 * w[2]
-        } else {
-            Vec2::ZERO
-        };
-        let sign = if (p - point).dot(normal) >= 0.0 { 1.0 } else { -1.0 };
-        Some(Closest { distance: sign * best2.sqrt(), mesh: m, triangle: tri, point, normal, uv })
+        Some(closest_point(self.meshes[m as usize], m, tri, w, p, best2))
     }
+}
+
+/// The [`Closest`] record of triangle `tri` of `mesh` (mesh index `m`) at barycentrics `w`, for
+/// query `p` at squared distance `d2`: sign from the interpolated normal.
+fn closest_point(mesh: &TriMesh, m: u16, tri: u32, w: [f32; 3], p: Vec3, d2: f32) -> Closest {
+    let [a, b, cc] = mesh.corners(tri as usize);
+    let point = a * w[0] + b * w[1] + cc * w[2];
+    let vi = mesh.triangles[tri as usize];
+    let n: Vec3 = (0..3).map(|k| mesh.normals[vi[k] as usize] * w[k]).sum();
+    let normal = n.try_normalize().unwrap_or_else(|| (b - a).cross(cc - a).normalize_or(Vec3::Z));
+    let uv = if mesh.uv_triangles.len() == mesh.triangles.len() {
+        let [u0, u1, u2] = mesh.uv_corners(tri as usize);
+        u0 * w[0] + u1 * w[1] + u2 * w[2]
+    } else {
+        Vec2::ZERO
+    };
+    let sign = if (p - point).dot(normal) >= 0.0 { 1.0 } else { -1.0 };
+    Closest { distance: sign * d2.sqrt(), mesh: m, triangle: tri, bary: w, point, normal, uv }
+}
+
+/// The closest point to `p` among triangles `tris` of `mesh` (mesh index `m`), brute force, at
+/// any distance (`None` only for an empty set).
+pub fn closest_among(mesh: &TriMesh, m: u16, tris: &[u32], p: Vec3) -> Option<Closest> {
+    let mut best: Option<(f32, u32, [f32; 3])> = None;
+    for &t in tris {
+        let [a, b, c] = mesh.corners(t as usize);
+        let w = closest_on_triangle(p, a, b, c);
+        let d2 = (a * w[0] + b * w[1] + c * w[2] - p).length_squared();
+        if best.is_none_or(|(bd, _, _)| d2 < bd) {
+            best = Some((d2, t, w));
+        }
+    }
+    best.map(|(d2, t, w)| closest_point(mesh, m, t, w, p, d2))
+}
+
+/// The triangles of `mesh` reachable from `start` through triangles sharing a vertex without
+/// leaving the ball `(centre, radius)` (a triangle is in when its closest point to the centre is):
+/// the surface a primitive at `start` may describe, without a neighbouring finger that only
+/// happens to lie close in the bind pose. Only triangles with `keep` are entered.
+/// `vertex_tris` lists each vertex's triangles.
+pub fn connected_within(
+    mesh: &TriMesh,
+    vertex_tris: &[Vec<u32>],
+    start: u32,
+    centre: Vec3,
+    radius: f32,
+    keep: &dyn Fn(u32) -> bool,
+) -> Vec<u32> {
+    let inside = |t: u32| {
+        let [a, b, c] = mesh.corners(t as usize);
+        let w = closest_on_triangle(centre, a, b, c);
+        (a * w[0] + b * w[1] + c * w[2] - centre).length_squared() <= radius * radius
+    };
+    let mut seen = std::collections::HashSet::from([start]);
+    let mut out = vec![start];
+    let mut i = 0;
+    while i < out.len() {
+        let t = out[i];
+        i += 1;
+        for &v in &mesh.triangles[t as usize] {
+            for &n in &vertex_tris[v as usize] {
+                if seen.insert(n) && keep(n) && inside(n) {
+                    out.push(n);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Each vertex's triangles.
+pub fn vertex_triangles(mesh: &TriMesh) -> Vec<Vec<u32>> {
+    let mut vt = vec![Vec::new(); mesh.positions.len()];
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        for &v in tri {
+            vt[v as usize].push(t as u32);
+        }
+    }
+    vt
 }
 
 #[cfg(test)]

@@ -57,20 +57,33 @@ impl Visibility {
 impl StudentUv {
     /// Locates every texel centre of every hand's atlas at `res × res` and builds the BVH.
     pub fn new(meshes: &[&TriMesh], res: usize, offset: f32) -> Result<StudentUv> {
+        let mut all = TriMesh::default();
+        meshes.iter().for_each(|m| all.append(m));
+        StudentUv::with_bvh(meshes, res, offset, TriangleBvh::new(&all))
+    }
+
+    /// As [`StudentUv::new`] with a BVH already over the meshes' triangles in order (e.g. a bind
+    /// pose's tree refitted to the posed meshes, [`TriangleBvh::refit`]).
+    pub fn with_bvh(meshes: &[&TriMesh], res: usize, offset: f32, bvh: TriangleBvh) -> Result<StudentUv> {
         if res == 0 || meshes.is_empty() {
             return Err(VolumeError::invalid("student UV", "needs res ≥ 1 and at least one mesh"));
         }
+        let triangles: usize = meshes.iter().map(|m| m.triangles.len()).sum();
+        if bvh.triangle_count() != triangles {
+            return Err(VolumeError::invalid(
+                "student UV",
+                format!("the BVH holds {} triangles, the meshes {triangles}", bvh.triangle_count()),
+            ));
+        }
         let mut points = Vec::with_capacity(meshes.len() * res * res);
-        let mut all = TriMesh::default();
         for (h, m) in meshes.iter().enumerate() {
             let loc = UvLocator::new(m).map_err(|e| VolumeError::invalid(format!("meshes[{h}]"), e.to_string()))?;
             points.par_extend((0..res * res).into_par_iter().map(|t| {
                 let uv = Vec2::new(((t % res) as f32 + 0.5) / res as f32, ((t / res) as f32 + 0.5) / res as f32);
                 loc.locate(m, uv, 0.5 / res as f32).map(|sp| (sp.position, sp.normal))
             }));
-            all.append(m);
         }
-        Ok(StudentUv { res, hands: meshes.len(), points, offset, bvh: TriangleBvh::new(&all) })
+        Ok(StudentUv { res, hands: meshes.len(), points, offset, bvh })
     }
 
     /// Visibility of every light direction (unit, toward the light) from every texel.

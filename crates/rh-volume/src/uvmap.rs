@@ -160,23 +160,29 @@ impl UvLocator {
     }
 
     fn point(&self, mesh: &TriMesh, t: u32, w: [f32; 3]) -> SurfacePoint {
-        let tri = mesh.triangles[t as usize];
-        let [p0, p1, p2] = mesh.corners(t as usize);
-        let [u0, u1, u2] = mesh.uv_corners(t as usize);
-        let position = p0 * w[0] + p1 * w[1] + p2 * w[2];
-        let face = (p1 - p0).cross(p2 - p0).normalize_or(Vec3::Z);
-        let n = tri.iter().zip(w).map(|(&v, wk)| mesh.normals[v as usize] * wk).sum::<Vec3>();
-        let normal = if n.length_squared() > 1e-12 { n.normalize() } else { face };
-        let (e1, e2) = (p1 - p0, p2 - p0);
-        let (d1, d2) = (u1 - u0, u2 - u0);
-        let det = d1.perp_dot(d2);
-        let (dpdu, dpdv) = if det.abs() > 1e-14 {
-            ((e1 * d2.y - e2 * d1.y) / det, (e2 * d1.x - e1 * d2.x) / det)
-        } else {
-            (Vec3::ZERO, Vec3::ZERO)
-        };
-        SurfacePoint { triangle: t, bary: w, uv: u0 * w[0] + u1 * w[1] + u2 * w[2], position, normal, dpdu, dpdv }
+        surface_point(mesh, t, w)
     }
+}
+
+/// The surface point of triangle `t` at barycentrics `w` (position, normal, UV and the UV
+/// Jacobian). Indices must be in range (the caller's mesh has the triangle).
+pub fn surface_point(mesh: &TriMesh, t: u32, w: [f32; 3]) -> SurfacePoint {
+    let tri = mesh.triangles[t as usize];
+    let [p0, p1, p2] = mesh.corners(t as usize);
+    let [u0, u1, u2] = mesh.uv_corners(t as usize);
+    let position = p0 * w[0] + p1 * w[1] + p2 * w[2];
+    let face = (p1 - p0).cross(p2 - p0).normalize_or(Vec3::Z);
+    let n = tri.iter().zip(w).map(|(&v, wk)| mesh.normals[v as usize] * wk).sum::<Vec3>();
+    let normal = if n.length_squared() > 1e-12 { n.normalize() } else { face };
+    let (e1, e2) = (p1 - p0, p2 - p0);
+    let (d1, d2) = (u1 - u0, u2 - u0);
+    let det = d1.perp_dot(d2);
+    let (dpdu, dpdv) = if det.abs() > 1e-14 {
+        ((e1 * d2.y - e2 * d1.y) / det, (e2 * d1.x - e1 * d2.x) / det)
+    } else {
+        (Vec3::ZERO, Vec3::ZERO)
+    };
+    SurfacePoint { triangle: t, bary: w, uv: u0 * w[0] + u1 * w[1] + u2 * w[2], position, normal, dpdu, dpdv }
 }
 
 /// An orthonormal frame `(t, b, n)` at a surface point: `n` the normal, `t` the u direction made

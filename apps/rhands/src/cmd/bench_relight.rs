@@ -39,7 +39,7 @@ use rh_train::config::{Method, TrainConfig};
 use rh_train::envset;
 use rh_train::infer::{self, HandsFrame, InferTimes, Lighting, Renderer, StudentInputs};
 use rh_train::model::{Model, join_hands, render_slab, split_hands};
-use rh_volume::{GridConfig, PrimitiveGrid};
+use rh_volume::{GridConfig, HandTemplate, PrimitiveGrid};
 use serde_json::{Map, Value, json};
 use tch::{Device, Kind, Tensor, nn};
 
@@ -184,6 +184,8 @@ impl Net {
 /// Hand models, frames and cameras of one case (one or two hands).
 struct Scene {
     models: Vec<(Side, HandModel)>,
+    /// Each model's primitives at its bind pose (built once, like the models).
+    templates: Vec<HandTemplate>,
     frames: Vec<rh_hand::Frame>,
     cameras: Vec<Camera>,
 }
@@ -196,15 +198,34 @@ struct Posed {
 }
 
 impl Scene {
-    fn new(kind: SequenceKind, count: usize, capture: &CaptureConfig, seed: u64) -> Result<Scene> {
+    fn new(
+        kind: SequenceKind,
+        count: usize,
+        capture: &CaptureConfig,
+        seed: u64,
+        (w, s): (usize, usize),
+    ) -> Result<Scene> {
         let sides = if kind == SequenceKind::Both { vec![Side::Right, Side::Left] } else { vec![Side::Right] };
         let models =
             sides.iter().map(|&s| Ok((s, HandModel::load(&capture.subject, s)?))).collect::<Result<Vec<_>>>()?;
+        let templates = models.iter().map(|(_, m)| Ok(infer::hand_template(m, w, s)?)).collect::<Result<Vec<_>>>()?;
         // Every 7th frame of the motion: distinct poses, still plausible.
         let frames = rh_hand::sequence(kind, 7 * count, seed).into_iter().step_by(7).collect();
         let cameras =
             camera_rig(capture.cameras, capture.camera_distance, capture.fov_x_deg, capture.width, capture.height)?;
-        Ok(Scene { models, frames, cameras })
+        Ok(Scene { models, templates, frames, cameras })
+    }
+
+    /// The templates of a posed frame's hands, in order.
+    fn templates(&self, posed: &Posed) -> Result<Vec<&HandTemplate>> {
+        posed
+            .roots
+            .iter()
+            .map(|(side, _)| {
+                let i = self.models.iter().position(|(s, _)| s == side).context("no hand model for this side")?;
+                Ok(&self.templates[i])
+            })
+            .collect()
     }
 
     fn hands(&self) -> usize {
@@ -264,7 +285,8 @@ fn student_frame(
     let mut clock = Clock(start);
     let posed = scene.pose(i)?;
     t[0] = clock.lap();
-    let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, cfg, device)?;
+    let templates = scene.templates(&posed)?;
+    let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, &templates, cfg, device)?;
     t[1] = clock.lap();
     let _guard = tch::no_grad_guard();
     let hands = frame.theta.size()[0];
@@ -304,7 +326,8 @@ fn renderer_frame(net: &Net, rt: &Runtime, scene: &Scene, i: usize, map: &EnvMap
     let mut clock = Clock(start);
     let posed = scene.pose(i)?;
     let pose = clock.lap();
-    let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, &net.cfg, rt.device)?;
+    let templates = scene.templates(&posed)?;
+    let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, &templates, &net.cfg, rt.device)?;
     let grid = clock.lap();
     let mut times = InferTimes::default();
     let r = Renderer { model: &net.model, rt, cfg: &net.cfg };
@@ -463,7 +486,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
     let mut cases = Vec::new();
     let mut decoder_variants = None;
     for (name, kind) in kinds {
-        let scene = Scene::new(kind, count, &capture, seed)?;
+        let scene = Scene::new(kind, count, &capture, seed, (student.cfg.w, student.cfg.s))?;
         tracing::info!("student, {name}: {} warm-up + {} frames", a.warmup, a.frames);
         let mut runs = Vec::new();
         for i in 0..a.warmup + a.frames {

@@ -52,8 +52,8 @@ impl DemoPlan {
             DemoPlan {
                 preset: preset.into(),
                 subjects,
-                teacher_steps: 1500,
-                ggx_steps: 1500,
+                teacher_steps: 1200,
+                ggx_steps: 1200,
                 student_steps: 1500,
                 dram_steps: 1500,
                 env_draws: 4,

@@ -35,8 +35,9 @@ use rh_hand::{Pose, Side};
 use rh_light::{EnvMap, Light};
 use rh_stage::{CaptureConfig, Scene, SceneLight};
 use rh_train::eval::{LoadedRun, load_run};
-use rh_train::infer::{HandsFrame, InferTimes, Lighting, Renderer, tensor_image};
+use rh_train::infer::{self, HandsFrame, InferTimes, Lighting, Renderer, tensor_image};
 use rh_train::{EnvConfig, TrainConfig};
+use rh_volume::HandTemplate;
 use serde_json::json;
 
 /// Relight a scene file, or a hand under an environment map, with a trained run.
@@ -326,6 +327,7 @@ fn job_from_scene(scene: &Scene, run: &LoadedRun) -> Result<Job> {
     let mut meshes = Vec::new();
     let mut thetas = Vec::new();
     let mut roots = Vec::new();
+    let mut templates = Vec::new();
     for (i, o) in scene.objects.iter().enumerate() {
         let Some(h) = &o.hand else {
             let kind = o.name.split_once(" (").map_or("not a hand", |(_, k)| k.trim_end_matches(')'));
@@ -334,6 +336,10 @@ fn job_from_scene(scene: &Scene, run: &LoadedRun) -> Result<Job> {
         meshes.push(o.mesh.clone());
         thetas.push(h.pose.theta.to_vec());
         roots.push((h.model.side(), h.root.rotation));
+        templates.push(
+            infer::hand_template(&h.model, run.cfg.w, run.cfg.s)
+                .with_context(|| format!("{file}: objects[{i}]: the hand's primitives"))?,
+        );
     }
     match meshes.len() {
         0 => bail!("{file}: objects: no hand to relight"),
@@ -367,7 +373,8 @@ fn job_from_scene(scene: &Scene, run: &LoadedRun) -> Result<Job> {
     if !run.model.is_olat() && envs.len() != 1 {
         bail!("{file}: lights: a {} run relights exactly one env light, got {}", run.cfg.method.name(), envs.len());
     }
-    let frame = HandsFrame::new(meshes, &thetas, roots, &run.cfg, run.rt.device)
+    let templates: Vec<&HandTemplate> = templates.iter().collect();
+    let frame = HandsFrame::new(meshes, &thetas, roots, &templates, &run.cfg, run.rt.device)
         .with_context(|| format!("{file}: building the hands' primitives"))?;
     Ok(Job { what: file.to_string(), camera: scene.camera, frame, lights, envs })
 }
