@@ -138,10 +138,12 @@ pub struct EnvConfig {
     /// 16×32). Also DRAM's environment input resolution.
     pub rows: u32,
     pub cols: u32,
-    /// (map, rotation) draws of the distillation set.
+    /// (map, rotation) draws of the training maps the student and DRAM see (any number: a draw's
+    /// target is a weighted sum of the frame's per-light teacher images, [`crate::distill`]).
     pub draws: usize,
-    /// Cameras per (frame, draw) in the distillation set.
-    pub cameras_per_draw: usize,
+    /// Cameras per training frame whose per-light teacher images are rendered (the capture's
+    /// cameras in turn; each costs one U-Net pass per light).
+    pub cameras_per_frame: usize,
     /// Deep-shadow rays per side for the environment's directional lights.
     pub shadow_resolution: usize,
     /// Lights per teacher batch when summing OLATs.
@@ -158,17 +160,16 @@ impl EnvConfig {
     /// The environment-map defaults of preset `name` (`tiny`, `cpu`, anything else = `paper`).
     ///
     /// Lights: 4×8 at `tiny`, 8×16 at `cpu` (128 lights: a quarter of the paper's 512, which keeps
-    /// the teacher's distillation renders at ≈ 1–2 s per image on 2 cores and the student's
-    /// visibility tracing under 10 ms; 22.5° cells still resolve the maps' suns and windows as
-    /// distinct lights), 16×32 at `paper`. Draws per training frame: 2 / 4 / 64 (each (frame,
-    /// draw) costs the teacher one deep shadow and one U-Net pass per light and camera: about 5 s
-    /// for two cameras at `cpu` on 2 cores).
+    /// the teacher's per-light images at ≈ 2 s per (frame, camera) on 2 cores and the student's
+    /// visibility tracing under 20 ms; 22.5° cells still resolve the maps' suns and windows as
+    /// distinct lights), 16×32 at `paper`. Cameras per training frame 1 / 6 / 8 (the teacher's
+    /// cost); map draws 8 / 64 / 256 (nearly free: a weighted sum of per-light images).
     pub fn preset(name: &str, teacher: std::path::PathBuf, envmaps: std::path::PathBuf) -> EnvConfig {
         let p = rh_volume::Preset::named(name).unwrap_or_else(|_| rh_volume::Preset::paper());
         let (rows, draws, cams, shadow, chunk) = match name {
-            "tiny" => (4, 2, 1, 32, 8),
-            "cpu" => (8, 4, 2, 64, 8),
-            _ => (16, 64, 4, 256, 16),
+            "tiny" => (4, 8, 1, 32, 8),
+            "cpu" => (8, 64, 6, 64, 8),
+            _ => (16, 256, 8, 256, 16),
         };
         EnvConfig {
             teacher,
@@ -177,7 +178,7 @@ impl EnvConfig {
             rows,
             cols: 2 * rows,
             draws,
-            cameras_per_draw: cams,
+            cameras_per_frame: cams,
             shadow_resolution: shadow,
             light_chunk: chunk,
         }
@@ -299,8 +300,8 @@ impl TrainConfig {
                 if e.rows == 0 || e.cols == 0 {
                     return bad("env.rows", "the light grid needs rows, cols ≥ 1");
                 }
-                if e.draws == 0 || e.cameras_per_draw == 0 || e.shadow_resolution == 0 || e.light_chunk == 0 {
-                    return bad("env", "draws, cameras_per_draw, shadow_resolution and light_chunk must be ≥ 1");
+                if e.draws == 0 || e.cameras_per_frame == 0 || e.shadow_resolution == 0 || e.light_chunk == 0 {
+                    return bad("env", "draws, cameras_per_frame, shadow_resolution and light_chunk must be ≥ 1");
                 }
             }
             (None, false) => {}

@@ -2,19 +2,27 @@
 //! environment draw) of the capture's training frames, with the **teacher's** render under the
 //! draw's map as the target.
 //!
-//! - **Keys**: training frames of every sequence × the run's `draws` training-map draws
-//!   ([`crate::envset`]) × `cameras_per_draw` of the capture's cameras per (frame, draw),
-//!   cycling through the cameras (`SampleKey::light` holds the draw index).
-//! - **Targets**: the teacher under the map = Σ over the map's `rows × cols` directional lights of
-//!   its OLAT outputs ([`crate::infer::olat_sum`], chunked; deep shadows at the env config's
-//!   resolution), rendered through the frame's plan, divided by the map's `Ē / π` (the
-//!   normalisation of [`crate::envset`]): linear radiance of the hand under the map scaled to
-//!   unit mean irradiance. Written once, atomically, as EXR under
-//!   `TEACHER/distill/<set>/<seq>/<frame>_<cam>_draw<NNN>.exr` ([`distill_dir`]: the set is
-//!   shared by the student and DRAM runs of a teacher with the same settings) with
-//!   `distill.json` naming the teacher run, its checkpoint step and the draws; a rerun (or
-//!   `--resume`) reuses every file whose manifest matches and regenerates the set when the teacher
-//!   or the draws changed.
+//! The teacher is linear in the lights (its env-map render is the sum of its OLAT outputs), and a
+//! map's `rows × cols` directional lights sit at fixed cell centres. So the set stores, per
+//! (training frame, camera), the teacher's image under **each** cell's light at unit irradiance
+//! (the frame's *basis*), and the target of any draw is the weighted sum `Σ_l E_l ⊙ basis_l`:
+//! the teacher pays one deep shadow per light and frame and one U-Net pass per light and camera,
+//! however many map draws the student sees.
+//!
+//! - **Draws**: `draws` seeded (training map, rotation) draws ([`crate::envset`]); rotations
+//!   snap to multiples of `360° / cols` so that the rotated map's cells land on the basis cells
+//!   (each draw's lights are matched to the basis by direction).
+//! - **Keys**: training frames of every sequence × `cameras_per_frame` of the capture's cameras
+//!   (in turn) × draws (`SampleKey::light` holds the draw index).
+//! - **Basis**: [`crate::infer::olat_images`] (chunked; deep shadows at the env config's
+//!   resolution), written once, atomically, as raw little-endian IEEE half floats `[L, 3, H, W]`
+//!   (0–255 scale) under `TEACHER/distill/<set>/<seq>/<frame>_<cam>.f16` ([`distill_dir`]: shared
+//!   by the student and DRAM runs of a teacher with the same settings) with `distill.json` naming
+//!   the teacher run, its checkpoint step, the light grid and the shape; a rerun (or `--resume`)
+//!   reuses every file whose manifest matches and regenerates the set when the teacher changed.
+//! - **Targets**: `Σ_l E_l ⊙ basis_l` divided by the draw's `Ē / π` (the normalisation of
+//!   [`crate::envset`]): the hand under the map scaled to unit mean irradiance, on the 0–255
+//!   scale.
 //! - **Inputs**: the student's UV features (visibility per (frame, draw), features per camera) or
 //!   DRAM's hand-local map, cached in memory; plans and masks come from the [`SampleSource`].
 //! - The sample's light factor is 1 (the prediction and the target are both normalised), so the
@@ -25,7 +33,7 @@ use std::path::PathBuf;
 use std::rc::Rc;
 
 use glam::{Quat, Vec3};
-use rh_core::{RgbImage, io};
+use rh_core::io;
 use rh_light::{DirectionalLight, Light};
 use rh_stage::Capture;
 use rh_volume::uvfeatures::Visibility;
@@ -36,8 +44,7 @@ use crate::envset::{self, EnvDraw, EnvSet, EnvSplit};
 use crate::error::{Result, TrainError};
 use crate::eval::load_run;
 use crate::infer::{self, HandsFrame, InferTimes, StudentInputs};
-use crate::model::render_slab;
-use crate::sample::{Sample, SampleKey, SampleSource, image_tensor};
+use crate::sample::{Sample, SampleKey, SampleSource};
 
 /// `RUN/distill/distill.json`.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -47,7 +54,8 @@ pub struct Manifest {
     pub rows: u32,
     pub cols: u32,
     pub shadow_resolution: usize,
-    pub draws: Vec<EnvDraw>,
+    /// Shape of every basis file: lights, 3, image height, width.
+    pub shape: [usize; 4],
 }
 
 /// The hands of a capture frame as the networks see them (meshes, θ, roots, grid) at the
@@ -67,13 +75,11 @@ pub fn capture_frame(
     HandsFrame::new(meshes, &thetas, roots, &source.templates(&sides)?, cfg, source.device())
 }
 
-/// Where the distillation set of `cfg` lives: `TEACHER/distill/<rows>x<cols>_s<shadow>_d<draws>_c<cameras>_seed<seed>`,
-/// shared by every student and DRAM run of the teacher with the same settings.
-pub fn distill_dir(cfg: &EnvConfig, seed: u64) -> PathBuf {
-    cfg.teacher.join("distill").join(format!(
-        "{}x{}_s{}_d{}_c{}_seed{seed}",
-        cfg.rows, cfg.cols, cfg.shadow_resolution, cfg.draws, cfg.cameras_per_draw
-    ))
+/// Where the distillation basis of `cfg` lives: `TEACHER/distill/basis_<rows>x<cols>_s<shadow>`,
+/// shared by every student and DRAM run of the teacher with the same light grid (a run with more
+/// cameras per frame adds files).
+pub fn distill_dir(cfg: &EnvConfig) -> PathBuf {
+    cfg.teacher.join("distill").join(format!("basis_{}x{}_s{}", cfg.rows, cfg.cols, cfg.shadow_resolution))
 }
 
 /// Distillation samples of one student or DRAM run.
@@ -84,11 +90,14 @@ pub struct EnvSource {
     pub draws: Vec<EnvDraw>,
     pub dir: PathBuf,
     lights: Vec<Vec<DirectionalLight>>,
+    /// Per draw: the weight `E_l / (Ē/π)` (per channel) of each basis light, `[L, 3, 1]`.
+    weights: Vec<Tensor>,
+    /// Basis images per (seq, frame, camera), `[L, 3, H·W]` (0–255 scale).
+    bases: HashMap<(usize, usize, usize), Tensor>,
     frames: HashMap<(usize, usize), Rc<HandsFrame>>,
     student: HashMap<(usize, usize), Rc<StudentInputs>>,
     vis: HashMap<(usize, usize, usize), Rc<Visibility>>,
     inputs: HashMap<SampleKey, Tensor>,
-    targets: HashMap<SampleKey, Tensor>,
     prepared: bool,
     /// Where the teacher renders' time went.
     pub prepare_times: InferTimes,
@@ -98,60 +107,74 @@ impl EnvSource {
     /// The source of a run with `cfg` (draws seeded by `seed`).
     pub fn new(cfg: &EnvConfig, method: Method, seed: u64) -> Result<EnvSource> {
         let envs = EnvSet::open(&cfg.envmaps)?;
-        let draws = envs.draws(EnvSplit::Train, cfg.draws, seed)?;
+        let cell = 360.0 / cfg.cols as f32;
+        let draws: Vec<EnvDraw> = envs
+            .draws(EnvSplit::Train, cfg.draws, seed)?
+            .into_iter()
+            .map(|d| EnvDraw { rotation_deg: ((d.rotation_deg / cell).round() * cell) % 360.0, ..d })
+            .collect();
         let lights =
             draws.iter().map(|d| envset::lights(&envs.map(d)?, cfg.rows, cfg.cols)).collect::<Result<Vec<_>>>()?;
+        let basis = basis_lights(&envs, cfg)?;
+        let weights = draws
+            .iter()
+            .zip(&lights)
+            .map(|(d, l)| basis_weights(&basis, l).map_err(|e| TrainError::invalid(format!("env draw {}", d.name), e)))
+            .collect::<Result<Vec<_>>>()?;
         Ok(EnvSource {
             cfg: cfg.clone(),
             method,
             envs,
             draws,
-            dir: distill_dir(cfg, seed),
+            dir: distill_dir(cfg),
             lights,
+            weights,
+            bases: HashMap::new(),
             frames: HashMap::new(),
             student: HashMap::new(),
             vis: HashMap::new(),
             inputs: HashMap::new(),
-            targets: HashMap::new(),
             prepared: false,
             prepare_times: InferTimes::default(),
         })
     }
 
-    /// Training keys: train frames × draws × `cameras_per_draw` cameras (see the module doc).
+    /// Training keys: train frames × `cameras_per_frame` cameras × draws (see the module doc).
     pub fn keys(&self, capture: &Capture) -> Vec<SampleKey> {
         let cams = capture.cameras.len();
-        let per = self.cfg.cameras_per_draw.min(cams);
+        let per = self.cfg.cameras_per_frame.min(cams);
         let mut keys = Vec::new();
         let mut next = 0usize;
         for (si, seq) in capture.frames.sequences.iter().enumerate() {
             for &frame in capture.splits.train_frames.get(&seq.name).map(|v| v.as_slice()).unwrap_or(&[]) {
-                for d in 0..self.draws.len() {
-                    for j in 0..per {
+                for j in 0..per {
+                    for d in 0..self.draws.len() {
                         keys.push(SampleKey { seq: si, frame, cam: (next + j) % cams, light: d });
                     }
-                    next += per;
                 }
+                next += per;
             }
         }
         keys
     }
 
-    /// The target file of a key.
-    pub fn target_path(&self, capture: &Capture, key: SampleKey) -> PathBuf {
-        let seq = &capture.frames.sequences[key.seq];
-        self.dir.join(&seq.name).join(format!(
-            "{}_{}_draw{:03}.exr",
-            seq.frames[key.frame].name, capture.calibration.cameras[key.cam].name, key.light
-        ))
+    /// Number of (frame, camera) bases behind `keys` (what [`EnvSource::prepare`] renders).
+    pub fn basis_count(keys: &[SampleKey]) -> usize {
+        keys.iter().map(|k| (k.seq, k.frame, k.cam)).collect::<std::collections::HashSet<_>>().len()
+    }
+
+    /// The basis file of a (sequence, frame, camera).
+    pub fn basis_path(&self, capture: &Capture, seq: usize, frame: usize, cam: usize) -> PathBuf {
+        let s = &capture.frames.sequences[seq];
+        self.dir.join(&s.name).join(format!("{}_{}.f16", s.frames[frame].name, capture.calibration.cameras[cam].name))
     }
 
     fn manifest_path(&self) -> PathBuf {
         self.dir.join("distill.json")
     }
 
-    /// Renders the teacher targets of `keys` that are not on disk yet (see the module doc),
-    /// calling `progress(n)` per finished image.
+    /// Renders the bases of `keys` that are not on disk yet (see the module doc), calling
+    /// `progress(n)` per finished (frame, camera).
     pub fn prepare(&mut self, source: &mut SampleSource, keys: &[SampleKey], progress: &dyn Fn(u64)) -> Result<()> {
         if self.prepared {
             return Ok(());
@@ -163,13 +186,14 @@ impl EnvSource {
                 format!("method is {:?}: the student and DRAM distil a teacher run", teacher.cfg.method.name()),
             ));
         }
+        let c = &source.capture.calibration.cameras[0];
         let manifest = Manifest {
             teacher: self.cfg.teacher.clone(),
             teacher_step: teacher.step,
             rows: self.cfg.rows,
             cols: self.cfg.cols,
             shadow_resolution: self.cfg.shadow_resolution,
-            draws: self.draws.clone(),
+            shape: [(self.cfg.rows * self.cfg.cols) as usize, 3, c.height as usize, c.width as usize],
         };
         let mpath = self.manifest_path();
         let same = std::fs::read_to_string(&mpath)
@@ -183,60 +207,88 @@ impl EnvSource {
         let json =
             serde_json::to_string_pretty(&manifest).map_err(|e| TrainError::invalid("distill.json", e.to_string()))?;
         io::write_atomic(&mpath, json.as_bytes())?;
-        // Group the missing targets by (seq, frame, draw): shadows and light features are shared
-        // by the cameras of a group.
-        let mut groups: BTreeMap<(usize, usize, usize), Vec<usize>> = BTreeMap::new();
+        // The missing bases by (seq, frame): shadows and light features are shared by its cameras.
+        let mut groups: BTreeMap<(usize, usize), std::collections::BTreeSet<usize>> = BTreeMap::new();
+        let mut seen = std::collections::HashSet::new();
         for k in keys {
-            if self.target_path(&source.capture, *k).exists() {
+            if !seen.insert((k.seq, k.frame, k.cam)) {
+                continue;
+            }
+            if self.basis_path(&source.capture, k.seq, k.frame, k.cam).exists() {
                 progress(1);
             } else {
-                groups.entry((k.seq, k.frame, k.light)).or_default().push(k.cam);
+                groups.entry((k.seq, k.frame)).or_default().insert(k.cam);
             }
         }
-        let renderer_rt = teacher.rt;
+        let basis: Vec<Light> = basis_lights(&self.envs, &self.cfg)?.into_iter().map(Light::Directional).collect();
         let mut times = InferTimes::default();
-        for ((seq, frame, draw), cams) in groups {
+        for ((seq, frame), cams) in groups {
             let hands = capture_frame(source, seq, frame, &teacher.cfg)?;
-            let lights = &self.lights[draw];
-            let olat: Vec<Light> =
-                lights.iter().filter(|l| l.irradiance.max_element() > 0.0).map(|l| Light::Directional(*l)).collect();
             let mut views = Vec::new();
-            let mut plans = Vec::new();
             for &cam in &cams {
                 let (plan, v, _) = source.view_parts(seq, frame, cam)?;
-                views.push(v);
-                plans.push(plan);
+                views.push((v, plan));
             }
-            let slabs = infer::olat_sum(
+            let images = infer::olat_images(
                 &teacher.model,
-                &renderer_rt,
+                &teacher.rt,
                 &hands,
                 &views,
-                &olat,
+                &basis,
                 self.cfg.shadow_resolution,
                 self.cfg.light_chunk,
                 &mut times,
             )?;
-            let unit = envset::mean_irradiance(lights) / crate::sample::REFERENCE_IRRADIANCE;
-            let inv = Vec3::select(unit.cmpgt(Vec3::ZERO), unit.recip(), Vec3::ZERO);
-            for ((slab, plan), &cam) in slabs.iter().zip(&plans).zip(&cams) {
-                let img = tch::no_grad(|| render_slab(slab, plan));
-                let mut img = infer::tensor_image(&img)?;
-                for p in &mut img.data {
-                    *p *= inv;
+            for (img, &cam) in images.iter().zip(&cams) {
+                let v: Vec<f32> = Vec::try_from(img.to_kind(Kind::Float).to_device(tch::Device::Cpu).flatten(0, -1))
+                    .map_err(|e: tch::TchError| TrainError::invalid("teacher basis", e.to_string()))?;
+                if v.len() != manifest.shape.iter().product::<usize>() || v.iter().any(|x| !x.is_finite()) {
+                    return Err(TrainError::invalid("teacher basis", "wrong size or not finite"));
                 }
-                let path = self.target_path(&source.capture, SampleKey { seq, frame, cam, light: draw });
-                if let Some(parent) = path.parent() {
-                    std::fs::create_dir_all(parent)
-                        .map_err(|source| TrainError::Io { path: parent.to_path_buf(), source })?;
-                }
-                io::write_rgb(&path, &img)?;
+                let bytes: Vec<u8> = v.iter().flat_map(|&x| half::f16::from_f32(x).to_le_bytes()).collect();
+                io::write_atomic(&self.basis_path(&source.capture, seq, frame, cam), &bytes)?;
                 progress(1);
             }
         }
         self.prepare_times = times;
         self.prepared = true;
         Ok(())
+    }
+
+    /// Basis `[L, 3, H·W]` of a (sequence, frame, camera), read once.
+    fn basis(
+        &mut self,
+        capture: &Capture,
+        seq: usize,
+        frame: usize,
+        cam: usize,
+        device: tch::Device,
+    ) -> Result<Tensor> {
+        if let Some(t) = self.bases.get(&(seq, frame, cam)) {
+            return Ok(t.shallow_clone());
+        }
+        let path = self.basis_path(capture, seq, frame, cam);
+        let bytes = std::fs::read(&path).map_err(|source| TrainError::Io { path: path.clone(), source })?;
+        let c = &capture.calibration.cameras[cam];
+        let l = (self.cfg.rows * self.cfg.cols) as usize;
+        let (h, w) = (c.height as usize, c.width as usize);
+        if bytes.len() != 2 * l * 3 * h * w {
+            return Err(TrainError::config(
+                path,
+                format!(
+                    "{} bytes, expected {} ({l} lights × 3 × {h} × {w} halves): stale set? delete it",
+                    bytes.len(),
+                    2 * l * 3 * h * w
+                ),
+            ));
+        }
+        let v: Vec<f32> = bytes.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect();
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(TrainError::config(path, "contains NaN or infinite values"));
+        }
+        let t = Tensor::from_slice(&v).view([l as i64, 3, (h * w) as i64]).to_device(device);
+        self.bases.insert((seq, frame, cam), t.shallow_clone());
+        Ok(t)
     }
 
     fn frame(
@@ -290,18 +342,13 @@ impl EnvSource {
         Ok(t)
     }
 
+    /// The target of `key`: the draw's weighted sum of the frame's basis `[1, 3, H, W]`.
     fn target(&mut self, capture: &Capture, key: SampleKey, device: tch::Device) -> Result<Tensor> {
-        if let Some(t) = self.targets.get(&key) {
-            return Ok(t.shallow_clone());
-        }
-        let path = self.target_path(capture, key);
-        let img: RgbImage = io::read_rgb(&path)?;
-        if img.first_non_finite().is_some() {
-            return Err(TrainError::config(path, "contains NaN or infinite values"));
-        }
-        let t = image_tensor(&img, 255.0, device);
-        self.targets.insert(key, t.shallow_clone());
-        Ok(t)
+        let basis = self.basis(capture, key.seq, key.frame, key.cam, device)?;
+        let w = self.weights.get(key.light).ok_or_else(|| TrainError::invalid("env draw", "out of range"))?;
+        let c = &capture.calibration.cameras[key.cam];
+        let t = tch::no_grad(|| (basis * w.to_device(device)).sum_dim_intlist([0i64].as_slice(), false, Kind::Float));
+        Ok(t.view([1, 3, c.height as i64, c.width as i64]))
     }
 
     /// The sample of `key` (the targets must have been prepared).
@@ -313,8 +360,8 @@ impl EnvSource {
         let target = self.target(&source.capture, key, device)?;
         if target.size()[2..] != mask.size()[2..] {
             return Err(TrainError::config(
-                self.target_path(&source.capture, key),
-                "image size differs from the capture's (stale distillation set? delete RUN/distill)",
+                self.basis_path(&source.capture, key.seq, key.frame, key.cam),
+                "image size differs from the capture's (stale distillation set? delete TEACHER/distill)",
             ));
         }
         Ok(Sample {
@@ -328,4 +375,44 @@ impl EnvSource {
             mask,
         })
     }
+}
+
+/// The basis lights of `cfg`'s grid: each cell's direction at unit irradiance (the cells of the
+/// first training map at rotation 0; directions do not depend on the map's content).
+pub fn basis_lights(envs: &EnvSet, cfg: &EnvConfig) -> Result<Vec<DirectionalLight>> {
+    let first = *envs.train.first().ok_or_else(|| TrainError::config(&envs.dir, "no training environment maps"))?;
+    let map = envs.map(&EnvDraw { map: first, name: envs.names[first].clone(), rotation_deg: 0.0 })?;
+    Ok(envset::lights(&map, cfg.rows, cfg.cols)?
+        .into_iter()
+        .map(|l| DirectionalLight { direction: l.direction, irradiance: Vec3::ONE })
+        .collect())
+}
+
+/// Per basis light, the weight `E / (Ē/π)` of the draw's light at its direction, `[L, 3, 1]`;
+/// fails when a light lies off every basis direction (a rotation off the cell grid, or a map
+/// whose width the grid's columns do not divide).
+pub fn basis_weights(basis: &[DirectionalLight], lights: &[DirectionalLight]) -> std::result::Result<Tensor, String> {
+    let unit = envset::mean_irradiance(lights) / crate::sample::REFERENCE_IRRADIANCE;
+    let inv = Vec3::select(unit.cmpgt(Vec3::ZERO), unit.recip(), Vec3::ZERO);
+    let mut w = vec![0.0f32; 3 * basis.len()];
+    for l in lights {
+        let (j, dot) = basis
+            .iter()
+            .enumerate()
+            .map(|(j, b)| (j, b.direction.dot(l.direction)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .ok_or("no basis lights")?;
+        if dot < 0.9999 {
+            return Err(format!(
+                "a light at {} is {:.2}° off the nearest basis cell",
+                l.direction,
+                dot.clamp(-1.0, 1.0).acos().to_degrees()
+            ));
+        }
+        let e = l.irradiance * inv;
+        for c in 0..3 {
+            w[3 * j + c] += e[c];
+        }
+    }
+    Ok(Tensor::from_slice(&w).view([basis.len() as i64, 3, 1]))
 }

@@ -383,22 +383,41 @@ fn env_config(method: Method, steps: u64) -> TrainConfig {
     c
 }
 
-/// The student and DRAM learn the teacher's env-map renders: the distillation set is the
-/// teacher's OLAT sum (checked against a plain per-light sum), the loss falls, and a rerun reuses
-/// the cached targets.
+/// The student and DRAM learn the teacher's env-map renders: a target (a weighted sum of the
+/// frame's per-light teacher images) equals the teacher's render under the draw's map, the loss
+/// falls, and the basis files are on disk for a rerun.
 fn env_loss_falls(method: Method, steps: u64, factor: f64) {
     let dir = run_dir(&format!("env-{}", method.name()));
     let mut t = Trainer::new(env_config(method, steps), capture(), &dir).unwrap();
     let env = t.env.as_ref().unwrap();
-    assert_eq!(env.draws.len(), 2);
-    assert_eq!(t.keys.len(), 3 * 2, "3 sequences × 1 training frame × 2 draws × 1 camera");
+    assert_eq!(env.draws.len(), 8);
+    assert!(env.draws.iter().all(|d| (d.rotation_deg / 45.0 - (d.rotation_deg / 45.0).round()).abs() < 1e-4));
+    assert_eq!(t.keys.len(), 3 * 8, "3 sequences × 1 training frame × 1 camera × 8 draws");
     t.prepare(&|_| {}).unwrap();
     let keys = t.keys.clone();
     for k in &keys {
-        assert!(t.env.as_ref().unwrap().target_path(&t.source.capture, *k).exists());
+        assert!(t.env.as_ref().unwrap().basis_path(&t.source.capture, k.seq, k.frame, k.cam).exists());
     }
-    let sample = t.sample(keys[4]).unwrap();
+    let sample = t.sample(keys[20]).unwrap();
     assert_eq!(sample.theta.size(), vec![2, 25], "the two-hand frame");
+    if method == Method::Student {
+        use rh_train::infer::{InferTimes, Lighting, Renderer};
+        let teacher = rh_train::eval::load_run(tiny_teacher()).unwrap();
+        let r = Renderer { model: &teacher.model, rt: &teacher.rt, cfg: &teacher.cfg };
+        for &k in [keys[3], keys[20]].iter() {
+            let frame = rh_train::distill::capture_frame(&mut t.source, k.seq, k.frame, &teacher.cfg).unwrap();
+            let env = t.env.as_ref().unwrap();
+            let map = env.envs.map(&env.draws[k.light]).unwrap();
+            let camera = t.source.capture.cameras[k.cam];
+            let (img, _) = r.render(&frame, &camera, &Lighting::Env(&map), &mut InferTimes::default()).unwrap();
+            let lights = rh_train::envset::lights(&map, 4, 8).unwrap();
+            let unit = rh_train::envset::mean_irradiance(&lights) / rh_train::sample::REFERENCE_IRRADIANCE;
+            let want = img / tch::Tensor::from_slice(&unit.to_array()).view([1, 3, 1, 1]);
+            let got = t.sample(k).unwrap().target;
+            let rel = ((&got - &want).abs().max() / want.abs().max()).double_value(&[]);
+            assert!(rel < 4e-3, "key {k:?}: target vs the teacher's env render: relative difference {rel}");
+        }
+    }
     let before = t.mean_loss(&keys, false).unwrap().0;
     t.train(|_, _| {}).unwrap();
     let after = t.mean_loss(&keys, false).unwrap().0;

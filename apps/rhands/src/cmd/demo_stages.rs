@@ -23,7 +23,7 @@ pub struct DemoPlan {
     pub ggx_steps: u64,
     pub student_steps: u64,
     pub dram_steps: u64,
-    /// Training-map draws of the distillation set.
+    /// Training-map draws the student and DRAM see (targets are sums of per-light teacher images).
     pub env_draws: usize,
     /// Held-out map draws and cameras per (frame, draw) of the env-map evaluation.
     pub eval_draws: usize,
@@ -42,7 +42,7 @@ impl DemoPlan {
                 ggx_steps: 60,
                 student_steps: 40,
                 dram_steps: 40,
-                env_draws: 2,
+                env_draws: 4,
                 eval_draws: 1,
                 eval_cameras: 1,
                 turntable_frames: 8,
@@ -56,7 +56,7 @@ impl DemoPlan {
                 ggx_steps: 1200,
                 student_steps: 1500,
                 dram_steps: 1500,
-                env_draws: 4,
+                env_draws: 64,
                 eval_draws: 3,
                 eval_cameras: 2,
                 turntable_frames: 24,
@@ -115,7 +115,7 @@ pub fn train(run: &Path, capture: &Path, mut cfg: TrainConfig, steps: u64) -> Re
         Trainer::new(cfg, capture, run)?
     };
     if t.env.is_some() {
-        let n = t.keys.len() as u64;
+        let n = rh_train::distill::EnvSource::basis_count(&t.keys) as u64;
         let bar = super::progress(n, &format!("distil {}", t.cfg.method.name()));
         t.prepare(&|k| bar.inc(k))?;
         bar.finish_and_clear();

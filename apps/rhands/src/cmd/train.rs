@@ -123,12 +123,13 @@ pub fn run(a: Args) -> Result<()> {
             format!("starting a {} run in {} on {}", a.method.name(), a.out.display(), capture.display())
         })?;
         if let Some(env) = &t.env {
-            let n = t.keys.len() as u64;
+            let n = rh_train::distill::EnvSource::basis_count(&t.keys) as u64;
             tracing::info!(
-                "distillation set: {n} teacher renders ({} draws of {} training maps, {} lights each) in {}",
+                "distillation set: {n} (frame, camera) bases of {} lights each; {} samples ({} draws of {} training maps) in {}",
+                env.cfg.rows * env.cfg.cols,
+                t.keys.len(),
                 env.draws.len(),
                 env.envs.train.len(),
-                env.cfg.rows * env.cfg.cols,
                 env.dir.display()
             );
             let bar = super::progress(n, "distil");
