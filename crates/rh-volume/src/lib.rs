@@ -1,5 +1,6 @@
 //! rh-volume: the geometry half of RelightableHands. A mixture of volumetric primitives on the
-//! posed mesh's UV atlas ([`PrimitiveGrid`]), a BVH over their boxes, the MVP ray marcher
+//! posed mesh's UV atlas ([`PrimitiveGrid`]; built once per hand at its bind pose and re-placed on
+//! every posed mesh by [`HandTemplate`], or built exactly from a posed mesh as the reference), a BVH over their boxes, the MVP ray marcher
 //! written out as a sparse linear [`RenderPlan`] (`image = W · slab`, opacity frozen), deep shadow
 //! maps ([`DeepShadow`]), per-voxel teacher features and the student's UV features.
 //!

@@ -203,7 +203,8 @@ fn differences(plan: &DemoPlan) -> String {
         "- Data: a synthetic light stage (a procedural hand with Christensen–Burley subsurface scattering, GGX specular and ray-traced shadows) instead of real light-stage captures of people; errors are lower in absolute terms where the synthetic skin is simpler than real skin, and the two-hand sequences have less contact than real interactions.
 - Sizes: preset `{}` on a 2-core CPU (primitives, voxels, images and steps far below the paper's 64×64 primitives, 512² slabs and 100k+ GPU steps), so absolute numbers are not comparable with the paper's; the comparison that carries over is the ranking and the ratios (teacher ≈ 3× better than GGX; student close to the teacher and better than DRAM).
 - Loss: SSIM on tone-mapped renders stands in for the VGG perceptual term (no pretrained weights offline).
-- Environment maps: {} training-map draws for distillation; {}×{} directional lights per map (the paper's code: 16×32).
+- Primitives: the paper's MVP decodes each frame's primitives with a network; ours are built once per hand at the bind pose from the mesh (opacity from the signed distance to each primitive's own stretch of skin) and re-placed on every posed mesh, each voxel's distance re-evaluated at its bind-pose closest point (a few ms per frame instead of an exact per-pose rebuild).
+- Environment maps: {} training-map draws for distillation (rotations on the light grid), each a weighted sum of the teacher's per-light images of a frame and camera (the teacher is linear in the lights); {}×{} directional lights per map (the paper's code: 16×32).
 - Metrics: MSE and SSIM on images tone-mapped with srgb(clamp(x, 0, 1)) within the foreground mask; the paper's exact tone map and masks are not published.",
         plan.preset,
         plan.env_draws,

@@ -52,8 +52,12 @@ impl DemoPlan {
             DemoPlan {
                 preset: preset.into(),
                 subjects,
-                teacher_steps: 1200,
-                ggx_steps: 1200,
+                // Fewer GGX steps than teacher steps, to fit the 45-minute budget: measured on
+                // subject 0, GGX at 800 steps is ~10 % worse than at 1200 (held-out MSE right
+                // 20.6 vs 18.2 ×10⁻³); with equal steps (3000 each) the teacher's MSE was
+                // 0.14–0.20 of GGX's.
+                teacher_steps: 2000,
+                ggx_steps: 800,
                 student_steps: 1500,
                 dram_steps: 1500,
                 env_draws: 64,
