@@ -90,6 +90,8 @@ pub struct EnvSource {
     pub draws: Vec<EnvDraw>,
     pub dir: PathBuf,
     lights: Vec<Vec<DirectionalLight>>,
+    /// The grid's lights at unit irradiance ([`basis_lights`]).
+    basis: Vec<DirectionalLight>,
     /// Per draw: the weight `E_l / (Ē/π)` (per channel) of each basis light, `[L, 3, 1]`.
     weights: Vec<Tensor>,
     /// Basis images per (seq, frame, camera), `[L, 3, H·W]` (0–255 scale).
@@ -128,6 +130,7 @@ impl EnvSource {
             draws,
             dir: distill_dir(cfg),
             lights,
+            basis,
             weights,
             bases: HashMap::new(),
             frames: HashMap::new(),
@@ -220,7 +223,7 @@ impl EnvSource {
                 groups.entry((k.seq, k.frame)).or_default().insert(k.cam);
             }
         }
-        let basis: Vec<Light> = basis_lights(&self.envs, &self.cfg)?.into_iter().map(Light::Directional).collect();
+        let basis: Vec<Light> = self.basis.iter().copied().map(Light::Directional).collect();
         let mut times = InferTimes::default();
         for ((seq, frame), cams) in groups {
             let hands = capture_frame(source, seq, frame, &teacher.cfg)?;

@@ -299,10 +299,9 @@ impl PrimitiveGrid {
             .map(|(p, anchor)| {
                 // With `local`, the primitive's own stretch of surface: the triangles connected to
                 // its anchor within the ball around the box that the query radius reaches.
-                let own = local.then(|| {
+                let own = parts.map(|parts| {
                     let h = p.hand as usize;
                     let reach = p.half_size.length() + radius;
-                    let parts = parts.expect("local mode has parts");
                     let keep = |t: u32| parts.related(anchor.triangle, t);
                     (h, connected_within(meshes[h], &vertex_tris[h], anchor.triangle, p.center, reach, &keep))
                 });

@@ -12,6 +12,7 @@ pub mod pose;
 pub mod relight;
 pub mod report;
 pub mod report_curves;
+pub mod report_doc;
 pub mod stage;
 pub mod train;
 pub mod volume;

@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use rh_train::run::MetricsLine;
 
-use super::report::esc;
+use super::report_doc::esc;
 
 // ---------------------------------------------------------------------------------------------
 // Training curves.
