@@ -80,5 +80,56 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
     ] {
         assert!(err2.contains(&format!("{stage}: already done, reused")), "{stage} was redone:\n{err2}");
     }
+    // An evaluation that finds the ground truth cached scores exactly as the first one did.
+    let again = out.join("eval_again");
+    let gt = subject.join("eval/env/gt");
+    copy_dir(&gt, &again.join("env/gt"));
+    let (student, capture) = (subject.join("student"), subject.join("capture"));
+    let args = [
+        "--quiet",
+        "eval",
+        "--run",
+        student.to_str().unwrap(),
+        "--capture",
+        capture.to_str().unwrap(),
+        "--envmaps",
+        envmaps,
+        "--out",
+        again.to_str().unwrap(),
+        "--env-draws",
+        "1",
+        "--env-cameras",
+        "1",
+    ];
+    let third = rhands(&args);
+    assert!(third.status.success(), "{}", String::from_utf8_lossy(&third.stderr));
+    let metrics = |p: &std::path::Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(p.join("env/metrics.json")).unwrap()).unwrap()
+    };
+    let (first_m, again_m) = (metrics(&subject.join("eval")), metrics(&again));
+    for seq in ["right", "left", "both"] {
+        for field in ["mse_e3", "ssim"] {
+            let (a, b) = (&first_m["methods"]["student"][seq][field], &again_m["methods"]["student"][seq][field]);
+            let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
+            // The same images up to the last bits of a bf16 reduction; a changed mask moves MSE
+            // by whole percents.
+            assert!(
+                (a - b).abs() <= 1e-4 * a.abs().max(1e-3),
+                "{seq} {field}: {a} first, {b} from the cached ground truth"
+            );
+        }
+    }
     std::fs::remove_dir_all(&out).ok();
+}
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &to.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
 }

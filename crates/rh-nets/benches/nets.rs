@@ -35,7 +35,7 @@ fn main() {
     println!("| --- | ---: | ---: | ---: |");
     let vs = nn::VarStore::new(Device::Cpu);
     let teacher = OlatTeacher::new(&(vs.root() / "teacher"), 8, 128);
-    let student = Student::new(&(vs.root() / "student"), 8, 32, 128);
+    let student = Student::new(&(vs.root() / "student"), 8, 32, 128, true);
     let theta = Tensor::randn([1, 25], (Kind::Float, Device::Cpu)) * 0.3;
     let xt = Tensor::randn([1, 56, 128, 128], (Kind::Float, Device::Cpu));
     let xs = Tensor::randn([1, 12, 32, 32], (Kind::Float, Device::Cpu));

@@ -19,7 +19,7 @@
 //! - **Decoder.** The code is tiled over `U × U` and concatenated with the joint feature
 //!   (256 + 64 = 320 channels), then the student's decoder ([`crate::student::decoder`]): channels
 //!   (320, 256, 256, 128, 128, 64, 64, 32, 3S), bilinear ×2 before layers 2 and 4 as `wS / U`
-//!   is 1, 2 or 4. Colour `C = ReLU(λs·T + λb)` ([`Student::colour`]).
+//!   is 1, 2 or 4. Colour `C = ReLU(λs·T + λb)` ([`crate::student::plain_colour`]).
 //!
 //! So DRAM and the student share the pose path and the decoder and differ only in how lighting
 //! enters, which is the comparison the paper makes.
@@ -37,7 +37,7 @@ use tch::{Kind, Tensor};
 
 use crate::joint_encoder::{JOINT_FEATURES, JointEncoder};
 use crate::layers::{WnConv2d, leaky_relu};
-use crate::student::{Student, decode, decoder};
+use crate::student::{decode, decoder};
 use crate::teacher::resize;
 
 /// Widths of the environment encoder's convolutions.
@@ -86,7 +86,7 @@ impl Dram {
         let last = ENV_WIDTHS.len() - 1;
         let flat = ENV_WIDTHS[last] * (env_rows >> last) * (env_cols >> last);
         let env_fc = nn::linear(&env / "fc", flat, ENV_CODE, Default::default());
-        let (layers, upsample_before) = decoder(path, ENV_CODE + JOINT_FEATURES, s, uv, slab);
+        let (layers, upsample_before) = decoder(path, ENV_CODE + JOINT_FEATURES, 3 * s, uv, slab);
         Dram {
             env_convs,
             env_fc,
@@ -142,7 +142,7 @@ impl Dram {
 
     /// Voxel colour on the 0–255 scale (the student's `ReLU(λs·T + λb)`).
     pub fn colour(raw: &Tensor) -> Tensor {
-        Student::colour(raw)
+        crate::student::plain_colour(raw)
     }
 
     /// Convenience: a zero (black) env batch of the network's size.

@@ -8,6 +8,21 @@
 //! (DESIGN §3 writes `ReLU(λs·T) + λb`; with λb = 100 that floor would keep the student from
 //! rendering anything darker than 100/255 of the reference white, i.e. from rendering shadows,
 //! so the bias goes inside the ReLU as in the teacher: the output starts at 100 and can reach 0).
+//!
+//! **Transfer head** (`transfer = true`, our default; the plain head above is the paper's): the
+//! last layer has 6S channels, `T_a` and `T_r`, and
+//!
+//! `C = ReLU( ReLU(λs·T_a + λb) ⊙ 4·↑d + λs·T_r )`,
+//!
+//! `d` the diffuse feature (visibility-aware `Σ V cos E / Σ E` per channel) upsampled bilinearly
+//! to the slab and repeated over the S slices. `4d = 1` on an unshadowed surface under a uniform
+//! map, so `ReLU(λs·T_a + λb)` is the voxel's colour under uniform light (an effective albedo,
+//! 100/255 at the start) and the light's colour and shadows reach the output multiplicatively,
+//! as they do in the teacher (whose OLAT colour is multiplied by the light's); `T_r` adds what
+//! is not proportional to the diffuse irradiance (highlights, light bled from elsewhere). With
+//! the plain head the network must carry a map's colour through its nonlinearities and, trained
+//! on a few captured maps, learns their colour balance instead: under held-out maps its images
+//! were tinted (measured in the session-4 note).
 
 use tch::Tensor;
 use tch::nn::{self, Module};
@@ -32,35 +47,56 @@ pub struct Student {
     pub uv: i64,
     /// Layers preceded by a ×2 upsampling (a prefix of [`UPSAMPLE_BEFORE`]).
     pub upsample_before: Vec<usize>,
+    /// Whether the head is the transfer head (see the module doc).
+    pub transfer: bool,
 }
+
+/// `4d = 1` on an unshadowed surface under a uniform map (see the module doc).
+pub const DIFFUSE_GAIN: f64 = 4.0;
 
 impl Student {
     /// `uv` = U, the student feature resolution; `slab` = wS must be U, 2U or 4U (every preset's
-    /// is; configs are validated before networks are built).
-    pub fn new(path: &nn::Path, s: i64, uv: i64, slab: i64) -> Student {
+    /// is; configs are validated before networks are built); `transfer` picks the head.
+    pub fn new(path: &nn::Path, s: i64, uv: i64, slab: i64, transfer: bool) -> Student {
+        let out = if transfer { 6 * s } else { 3 * s };
         let (layers, upsample_before) =
-            decoder(path, LIGHT_FEATURES + crate::joint_encoder::JOINT_FEATURES, s, uv, slab);
-        Student { joint: JointEncoder::new(&(path / "joint"), uv), layers, s, uv, upsample_before }
+            decoder(path, LIGHT_FEATURES + crate::joint_encoder::JOINT_FEATURES, out, uv, slab);
+        Student { joint: JointEncoder::new(&(path / "joint"), uv), layers, s, uv, upsample_before, transfer }
     }
 
-    /// Raw output `T` `[B, 3S, 4U, 4U]` from lighting features `[B, 12, U, U]` and θ `[B, 25]`.
+    /// Raw output `T` `[B, 3S, 4U, 4U]` (`[B, 6S, ..]` with the transfer head: `T_a` then `T_r`)
+    /// from lighting features `[B, 12, U, U]` and θ `[B, 25]`.
     pub fn forward_raw(&self, light_features: &Tensor, theta: &Tensor) -> Tensor {
         let j = self.joint.forward_theta(theta).to_kind(light_features.kind());
         decode(&self.layers, &self.upsample_before, Tensor::cat(&[light_features.shallow_clone(), j], 1))
     }
 
-    /// Voxel colour on the 0–255 scale.
-    pub fn colour(raw: &Tensor) -> Tensor {
-        (raw * LAMBDA_S + LAMBDA_B).relu()
+    /// Voxel colour `[B, 3S, wS, wS]` on the 0–255 scale from the raw output and the lighting
+    /// features it was computed from.
+    pub fn colour(&self, raw: &Tensor, light_features: &Tensor) -> Tensor {
+        if !self.transfer {
+            return plain_colour(raw);
+        }
+        let n = 3 * self.s;
+        let (t_a, t_r) = (raw.narrow(1, 0, n), raw.narrow(1, n, n));
+        let sz = raw.size();
+        let d = light_features.narrow(1, 0, 3).to_kind(raw.kind());
+        let d = d.upsample_bilinear2d([sz[2], sz[3]], false, None, None).repeat([1, self.s, 1, 1]);
+        ((t_a * LAMBDA_S + LAMBDA_B).relu() * d * DIFFUSE_GAIN + t_r * LAMBDA_S).relu()
     }
+}
+
+/// The plain head's colour `ReLU(λs·T + λb)` (the paper's student; DRAM's).
+pub fn plain_colour(raw: &Tensor) -> Tensor {
+    (raw * LAMBDA_S + LAMBDA_B).relu()
 }
 
 /// The student's texture decoder, shared with the DRAM baseline ([`crate::dram`]): 3×3
 /// weight-normalised convolutions named `conv0..conv7` under `path`, with channels
-/// (`c_in`, [`WIDTHS`], 3S) and a bilinear ×2 before the layers of a prefix of
+/// (`c_in`, [`WIDTHS`], `c_out`) and a bilinear ×2 before the layers of a prefix of
 /// [`UPSAMPLE_BEFORE`] (none, one or both for `slab / uv` = 1, 2 or 4). Returns the layers and
 /// the indices of the layers preceded by an upsampling.
-pub fn decoder(path: &nn::Path, c_in: i64, s: i64, uv: i64, slab: i64) -> (Vec<WnConv2d>, Vec<usize>) {
+pub fn decoder(path: &nn::Path, c_in: i64, c_out: i64, uv: i64, slab: i64) -> (Vec<WnConv2d>, Vec<usize>) {
     assert_eq!(slab % uv, 0, "student slab {slab} must be a multiple of the UV resolution {uv}");
     let ups = match slab / uv {
         1 => 0,
@@ -71,7 +107,7 @@ pub fn decoder(path: &nn::Path, c_in: i64, s: i64, uv: i64, slab: i64) -> (Vec<W
     let upsample_before = UPSAMPLE_BEFORE[..ups].to_vec();
     let mut chans = vec![c_in];
     chans.extend_from_slice(&WIDTHS);
-    chans.push(3 * s);
+    chans.push(c_out);
     let mut res = uv;
     let mut layers = Vec::new();
     for i in 0..chans.len() - 1 {
@@ -106,7 +142,7 @@ mod tests {
     #[test]
     fn paper_preset_shapes_and_parameter_count() {
         let vs = VarStore::new(Device::Cpu);
-        let _ = Student::new(&vs.root(), 8, 128, 512);
+        let _ = Student::new(&vs.root(), 8, 128, 512, false);
         let conv = |ci: i64, co: i64, hw: i64| co * ci * 9 + co + co * hw * hw;
         let chans = [76, 256, 256, 128, 128, 64, 64, 32, 24];
         let res = [128, 128, 256, 256, 512, 512, 512, 512];
@@ -117,15 +153,49 @@ mod tests {
         };
         assert_eq!(crate::layers::parameter_count(&vs), layers + jb(25, 16) + jb(16, 64));
         let vs = VarStore::new(Device::Cpu);
-        let tiny = Student::new(&vs.root(), 4, 8, 16);
+        let tiny = Student::new(&vs.root(), 4, 8, 16, false);
         let out = tiny.forward_raw(
             &Tensor::zeros([1, 12, 8, 8], (Kind::Float, Device::Cpu)),
             &Tensor::zeros([1, 25], (Kind::Float, Device::Cpu)),
         );
         assert_eq!(out.size(), vec![1, 12, 16, 16]);
-        let c = Student::colour(&out);
+        let f = Tensor::zeros([1, 12, 8, 8], (Kind::Float, Device::Cpu));
+        let c = tiny.colour(&out, &f);
         assert!(c.min().double_value(&[]) >= 0.0);
-        assert_eq!(Student::colour(&(out.ones_like() * -5.0)).max().double_value(&[]), 0.0, "can render black");
-        assert_eq!(Student::colour(&out.zeros_like()).min().double_value(&[]), LAMBDA_B);
+        assert_eq!(tiny.colour(&(out.ones_like() * -5.0), &f).max().double_value(&[]), 0.0, "can render black");
+        assert_eq!(tiny.colour(&out.zeros_like(), &f).min().double_value(&[]), LAMBDA_B);
+    }
+
+    #[test]
+    fn transfer_head_carries_the_diffuse_light_multiplicatively() {
+        let vs = VarStore::new(Device::Cpu);
+        let st = Student::new(&vs.root(), 4, 8, 16, true);
+        let cpu = (Kind::Float, Device::Cpu);
+        let out = st.forward_raw(&Tensor::zeros([2, 12, 8, 8], cpu), &Tensor::zeros([2, 25], cpu));
+        assert_eq!(out.size(), vec![2, 24, 16, 16], "T_a and T_r: 2 × 3S channels");
+        // Uniform unshadowed light: 4d = 1, so zero raw output is the colour λb in every channel.
+        let mut f = Tensor::zeros([2, 12, 8, 8], cpu);
+        let _ = f.narrow(1, 0, 3).fill_(0.25);
+        let zero = out.zeros_like();
+        let c = st.colour(&zero, &f);
+        assert_eq!(c.size(), vec![2, 12, 16, 16]);
+        assert!((c - LAMBDA_B).abs().max().double_value(&[]) < 1e-4);
+        // With T_r = 0 the colour is linear in each channel's diffuse light: a red-only light
+        // (slice-major channels 3z + c) lights only the red channels, in proportion.
+        let raw = out.detach();
+        let n = 12;
+        let t_r_zero = Tensor::cat(&[raw.narrow(1, 0, n), raw.narrow(1, n, n).zeros_like()], 1);
+        let mut red = Tensor::zeros([2, 12, 8, 8], cpu);
+        let _ = red.narrow(1, 0, 1).fill_(0.3);
+        let c1 = st.colour(&t_r_zero, &red);
+        let c2 = st.colour(&t_r_zero, &(&red * 2.0));
+        assert!((&c2 - &c1 * 2.0).abs().max().double_value(&[]) < 1e-3, "proportional to the light");
+        for z in 0..4 {
+            assert_eq!(c1.narrow(1, 3 * z + 1, 2).abs().max().double_value(&[]), 0.0, "green and blue stay dark");
+        }
+        assert!(c1.narrow(1, 0, 1).min().double_value(&[]) > 0.0);
+        // Shadowed (d = 0): only the residual lights it, and it can render black.
+        let dark = st.colour(&(raw.ones_like() * -5.0), &f);
+        assert_eq!(dark.max().double_value(&[]), 0.0);
     }
 }

@@ -80,6 +80,12 @@ pub struct TrainConfig {
     pub threads: usize,
     /// AdamW learning rate (Goliath: 5e-4).
     pub lr: f64,
+    /// Learning rate at the last step as a fraction of `lr`: the rate follows a half cosine from
+    /// `lr` at step 1 to `lr · lr_final` at `steps` (1 = constant; absent in runs written before
+    /// the schedule existed, which were constant). With `--resume --steps N` the schedule is
+    /// stretched to the new total from the resumed step on.
+    #[serde(default = "default_lr_final")]
+    pub lr_final: f64,
     /// AdamW β1.
     pub beta1: f64,
     /// AdamW β2.
@@ -144,6 +150,16 @@ pub struct EnvConfig {
     /// Cameras per training frame whose per-light teacher images are rendered (the capture's
     /// cameras in turn; each costs one U-Net pass per light).
     pub cameras_per_frame: usize,
+    /// Procedural training maps ([`crate::envset::procedural_map`]), one draw each, on top of the
+    /// `draws` of the captured maps: lighting augmentation at no teacher cost (their targets are
+    /// weighted sums of the same basis). 0 in runs written before they existed.
+    #[serde(default)]
+    pub procedural: usize,
+    /// The student's transfer head (`rh_nets::student`: colour = effective albedo × diffuse
+    /// light + residual) instead of the paper's plain head. False in runs written before it
+    /// existed (their checkpoints are plain students).
+    #[serde(default)]
+    pub transfer: bool,
     /// Deep-shadow rays per side for the environment's directional lights.
     pub shadow_resolution: usize,
     /// Lights per teacher batch when summing OLATs.
@@ -166,10 +182,10 @@ impl EnvConfig {
     /// cost); map draws 8 / 64 / 256 (nearly free: a weighted sum of per-light images).
     pub fn preset(name: &str, teacher: std::path::PathBuf, envmaps: std::path::PathBuf) -> EnvConfig {
         let p = rh_volume::Preset::named(name).unwrap_or_else(|_| rh_volume::Preset::paper());
-        let (rows, draws, cams, shadow, chunk) = match name {
-            "tiny" => (4, 8, 1, 32, 8),
-            "cpu" => (8, 64, 6, 64, 8),
-            _ => (16, 256, 8, 256, 16),
+        let (rows, draws, procedural, cams, shadow, chunk) = match name {
+            "tiny" => (4, 8, 4, 1, 32, 8),
+            "cpu" => (8, 64, 64, 6, 64, 8),
+            _ => (16, 256, 256, 8, 256, 16),
         };
         EnvConfig {
             teacher,
@@ -179,10 +195,16 @@ impl EnvConfig {
             cols: 2 * rows,
             draws,
             cameras_per_frame: cams,
+            procedural,
+            transfer: true,
             shadow_resolution: shadow,
             light_chunk: chunk,
         }
     }
+}
+
+fn default_lr_final() -> f64 {
+    1.0
 }
 
 fn default_explode_patience() -> u64 {
@@ -209,6 +231,9 @@ impl TrainConfig {
             };
         }
         let adam = AdamWConfig::default();
+        // Constant: annealing to 0.05·lr made both the cpu teacher (2000 steps) and the student
+        // (1500) worse on held-out data (session-4 note).
+        let lr_final = 1.0;
         Ok(TrainConfig {
             method,
             preset: p.name.clone(),
@@ -219,6 +244,7 @@ impl TrainConfig {
             precision: Precision::Auto,
             threads: 0,
             lr: adam.lr,
+            lr_final,
             beta1: adam.beta1,
             beta2: adam.beta2,
             eps: adam.eps,
@@ -250,6 +276,14 @@ impl TrainConfig {
         }
     }
 
+    /// The learning rate of the update that ends step `step + 1` (`step` = steps done):
+    /// `lr · (f + (1 − f) · ½(1 + cos(π · step / (steps − 1))))`, `f = lr_final`.
+    pub fn lr_at(&self, step: u64) -> f64 {
+        let t = if self.steps > 1 { (step as f64 / (self.steps - 1) as f64).min(1.0) } else { 1.0 };
+        let f = self.lr_final;
+        self.lr * (f + (1.0 - f) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
+    }
+
     /// Slab side `w·S`.
     pub fn slab(&self) -> usize {
         self.w * self.s
@@ -275,6 +309,9 @@ impl TrainConfig {
         }
         if self.shadow_resolution == 0 {
             return bad("shadow_resolution", "must be ≥ 1");
+        }
+        if !(self.lr_final.is_finite() && (0.0..=1.0).contains(&self.lr_final)) {
+            return bad("lr_final", "must be in [0, 1] (a fraction of lr)");
         }
         for (f, v) in [("lr", self.lr), ("lambda_ssim", self.lambda_ssim), ("lambda_neg", self.lambda_neg)] {
             if !(v.is_finite() && v >= 0.0) {
@@ -340,11 +377,24 @@ mod tests {
         std::fs::write(&p, format!("{text}\nlearning_rate = 1.0\n")).unwrap();
         let e = TrainConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("config.toml") && e.contains("learning_rate"), "{e}");
-        // A field added later (explode_patience) defaults when absent.
-        let old: String =
-            text.lines().filter(|l| !l.starts_with("explode_patience")).map(|l| format!("{l}\n")).collect();
+        // Fields added later (explode_patience, lr_final) default when absent.
+        let old: String = text
+            .lines()
+            .filter(|l| !l.starts_with("explode_patience") && !l.starts_with("lr_final"))
+            .map(|l| format!("{l}\n"))
+            .collect();
         std::fs::write(&p, &old).unwrap();
         assert_eq!(TrainConfig::load(&p).unwrap(), c);
+        std::fs::write(&p, text.replace("lr_final = 1.0", "lr_final = 1.5")).unwrap();
+        let e = TrainConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("lr_final"), "{e}");
+        // A student's [env] written before procedural maps existed loads with none.
+        let st = TrainConfig::preset(Method::Student, "tiny").unwrap();
+        let st_text = st.to_toml().unwrap();
+        assert!(st_text.contains("procedural = 4"), "{st_text}");
+        let old: String = st_text.lines().filter(|l| !l.starts_with("procedural")).map(|l| format!("{l}\n")).collect();
+        std::fs::write(&p, &old).unwrap();
+        assert_eq!(TrainConfig::load(&p).unwrap().env.unwrap().procedural, 0);
         std::fs::write(&p, text.replace("steps = 60", "steps = 0")).unwrap();
         let e = TrainConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("steps"), "{e}");
@@ -356,5 +406,20 @@ mod tests {
         );
         assert_eq!((a.lr, a.lambda_ssim, a.lambda_neg), (b.lr, b.lambda_ssim, b.lambda_neg));
         assert_eq!((b.w, b.s, b.warmup_steps), (64, 8, 1000));
+    }
+
+    #[test]
+    fn learning_rate_follows_a_half_cosine_from_lr_to_lr_final() {
+        let mut c = TrainConfig::preset(Method::Student, "tiny").unwrap();
+        (c.steps, c.lr, c.lr_final) = (101, 1e-3, 0.1);
+        assert!((c.lr_at(0) - 1e-3).abs() < 1e-15);
+        assert!((c.lr_at(50) - 0.55e-3).abs() < 1e-12, "half way: the mean of both ends");
+        assert!((c.lr_at(100) - 1e-4).abs() < 1e-15);
+        assert!((c.lr_at(500) - 1e-4).abs() < 1e-15, "past the end it stays at the floor");
+        assert!((1..=100).all(|s| c.lr_at(s) < c.lr_at(s - 1)), "decreasing");
+        // Symmetric about the middle: lr(s) + lr(N−1−s) = lr·(1 + f).
+        assert!((0..=100).all(|s| (c.lr_at(s) + c.lr_at(100 - s) - 1.1e-3).abs() < 1e-12));
+        c.lr_final = 1.0;
+        assert!((0..=100).all(|s| c.lr_at(s) == 1e-3), "constant");
     }
 }

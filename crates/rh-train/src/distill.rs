@@ -11,7 +11,11 @@
 //!
 //! - **Draws**: `draws` seeded (training map, rotation) draws ([`crate::envset`]); rotations
 //!   snap to multiples of `360° / cols` so that the rotated map's cells land on the basis cells
-//!   (each draw's lights are matched to the basis by direction).
+//!   (each draw's lights are matched to the basis by direction). Then `procedural` draws of
+//!   seeded procedural maps ([`envset::procedural_map`]: sky, ground and one to three lobes of
+//!   random colour, size and power), whose cells are the basis cells by construction: the
+//!   captured maps are few (7 training maps), and a student that sees only them learns their
+//!   colour balance instead of reading it from its lighting features.
 //! - **Keys**: training frames of every sequence × `cameras_per_frame` of the capture's cameras
 //!   (in turn) × draws (`SampleKey::light` holds the draw index).
 //! - **Basis**: [`crate::infer::olat_images`] (chunked; deep shadows at the env config's
@@ -108,13 +112,23 @@ pub struct EnvSource {
 impl EnvSource {
     /// The source of a run with `cfg` (draws seeded by `seed`).
     pub fn new(cfg: &EnvConfig, method: Method, seed: u64) -> Result<EnvSource> {
-        let envs = EnvSet::open(&cfg.envmaps)?;
+        let mut envs = EnvSet::open(&cfg.envmaps)?;
         let cell = 360.0 / cfg.cols as f32;
-        let draws: Vec<EnvDraw> = envs
+        let mut draws: Vec<EnvDraw> = envs
             .draws(EnvSplit::Train, cfg.draws, seed)?
             .into_iter()
             .map(|d| EnvDraw { rotation_deg: ((d.rotation_deg / cell).round() * cell) % 360.0, ..d })
             .collect();
+        for i in 0..cfg.procedural {
+            let name = format!("procedural_{i:03}");
+            envs.maps.push(envset::procedural_map(
+                seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                cfg.rows,
+                cfg.cols,
+            )?);
+            envs.names.push(name.clone());
+            draws.push(EnvDraw { map: envs.maps.len() - 1, name, rotation_deg: 0.0 });
+        }
         let lights =
             draws.iter().map(|d| envset::lights(&envs.map(d)?, cfg.rows, cfg.cols)).collect::<Result<Vec<_>>>()?;
         let basis = basis_lights(&envs, cfg)?;

@@ -138,6 +138,52 @@ impl EnvSet {
     }
 }
 
+/// A seeded procedural lat-long map for lighting augmentation, `8·rows × 8·cols` texels (so its
+/// cells line up with a `rows × cols` light grid): a sky colour above and a ground colour below
+/// a soft horizon, plus one to three lobes `L_k · exp(κ_k (cos ∠(d, μ_k) − 1))` of random
+/// direction (uniform on the sphere), angular radius 3°–35° (`κ = 1/r²`), tint and power
+/// (log-uniform 0.3–20 × the sky and ground's): from overcast to a hard sun, in colours the
+/// captured maps do not cover.
+pub fn procedural_map(seed: u64, rows: u32, cols: u32) -> Result<EnvMap> {
+    let mut rng = SplitMix64::stream(seed, 0x9E0C_ED00);
+    let tint = |rng: &mut SplitMix64, sat: f32| {
+        let c = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - Vec3::ONE;
+        let c = (Vec3::ONE + c * sat).max(Vec3::splat(0.05));
+        c / luminance(c)
+    };
+    let sky = tint(&mut rng, 0.6) * rng.uniform(0.2, 1.0);
+    let ground = tint(&mut rng, 0.4) * rng.uniform(0.05, 0.5);
+    let base_power = std::f32::consts::TAU * (luminance(sky) + luminance(ground));
+    let lobes: Vec<(Vec3, f32, Vec3)> = (0..1 + rng.below(3))
+        .map(|_| {
+            let mu = Vec3::new(rng.normal(), rng.normal(), rng.normal()).normalize_or(Vec3::Y);
+            let r = rng.uniform(3.0, 35.0).to_radians();
+            let kappa = 1.0 / (r * r);
+            let power = base_power * (rng.uniform(0.3f32.ln(), 20.0f32.ln())).exp();
+            // ∫ exp(κ(cos − 1)) dω = 2π(1 − e^{−2κ})/κ.
+            let peak = power * kappa / (std::f32::consts::TAU * (1.0 - (-2.0 * kappa).exp()));
+            (mu, kappa, tint(&mut rng, 0.8) * peak)
+        })
+        .collect();
+    let (w, h) = (8 * cols, 8 * rows);
+    let mut data = Vec::with_capacity((w * h) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            let d =
+                rh_light::envmap::uv_to_direction(Vec2::new((x as f32 + 0.5) / w as f32, (y as f32 + 0.5) / h as f32));
+            let t = (0.5 + d.y / 0.2).clamp(0.0, 1.0);
+            let mut c = ground.lerp(sky, t * t * (3.0 - 2.0 * t));
+            for &(mu, kappa, l) in &lobes {
+                c += l * (kappa * (d.dot(mu) - 1.0)).exp();
+            }
+            data.push(c);
+        }
+    }
+    let img =
+        rh_core::RgbImage::from_data(w, h, data).map_err(|e| TrainError::invalid("procedural map", e.to_string()))?;
+    EnvMap::from_image(img).map_err(|e| TrainError::invalid("procedural map", e.to_string()))
+}
+
 /// The `rows × cols` directional lights of a map (see the module doc).
 pub fn lights(map: &EnvMap, rows: u32, cols: u32) -> Result<Vec<DirectionalLight>> {
     map.to_directional_lights(rows, cols).map_err(|e| TrainError::invalid("environment lights", e.to_string()))
@@ -206,6 +252,34 @@ mod tests {
         assert!(v.iter().all(|x| (x - want).abs() < 0.35 * want), "{v:?}");
         let mean = v.iter().sum::<f32>() / v.len() as f32;
         assert!((mean - want).abs() < 0.05 * want, "{mean}");
+    }
+
+    #[test]
+    fn procedural_maps_are_seeded_finite_and_fall_on_the_light_grid() {
+        let a = procedural_map(3, 8, 16).unwrap();
+        assert_eq!((a.image().width, a.image().height), (128, 64));
+        assert_eq!(a.image().data, procedural_map(3, 8, 16).unwrap().image().data, "seeded");
+        assert_ne!(a.image().data, procedural_map(4, 8, 16).unwrap().image().data);
+        let set = EnvSet::open(&shared()).unwrap();
+        let cfg = crate::config::EnvConfig::preset("cpu", PathBuf::new(), shared());
+        let basis = crate::distill::basis_lights(&set, &cfg).unwrap();
+        let mut ratios = Vec::new();
+        for seed in 0..16 {
+            let m = procedural_map(seed, 8, 16).unwrap();
+            assert!(m.image().data.iter().all(|c| c.is_finite() && c.min_element() >= 0.0));
+            let l = lights(&m, 8, 16).unwrap();
+            // Every light sits on a basis cell, and the normalised weights sum to Σ E / (Ē/π) = 4π
+            // per channel.
+            let w = crate::distill::basis_weights(&basis, &l).unwrap();
+            let total = w.sum(tch::Kind::Double).double_value(&[]);
+            let want = 3.0 * 4.0 * std::f64::consts::PI;
+            assert!((total - want).abs() < 1e-3 * want, "{total} vs {want}");
+            let e: Vec<f32> = l.iter().map(|l| luminance(l.irradiance)).collect();
+            ratios.push(e.iter().cloned().fold(0.0, f32::max) / (e.iter().sum::<f32>() / e.len() as f32));
+        }
+        // From nearly uniform to a dominant sun.
+        ratios.sort_by(f32::total_cmp);
+        assert!(ratios[0] < 6.0 && ratios[15] > 20.0, "peak / mean cell irradiance {ratios:?}");
     }
 
     #[test]

@@ -13,7 +13,8 @@
 //!   method and sequence; MSE × 10⁻³.
 //! - **Outputs** under `EVAL/env/`: `metrics.json`, `table.md`, the PNGs
 //!   `images/<seq>/<frame>_<cam>_<map>_r<deg>_{pred_<method>,gt,mask}.png`, the ground truth as
-//!   linear EXR under `gt/` (reused by later runs of the same evaluation), and the grid
+//!   linear EXR under `gt/` with its binary mask (reused by later runs of the same evaluation,
+//!   which therefore score exactly as the first did), and the grid
 //!   `grids/env.png` (one row per map draw: the map's thumbnail, then for two frames the ground
 //!   truth followed by each method in the order of `--run`), described in `grids/README.md`.
 
@@ -67,6 +68,12 @@ pub fn stage_geometry(capture: &Capture, seq: usize, frame: usize) -> Result<Sta
         });
     }
     Ok(StageGeometry::new(objects)?)
+}
+
+/// The pixels that count: coverage > 0.5, as 0/1.
+fn inside_mask(coverage: &GrayImage) -> Result<GrayImage> {
+    let binary = coverage.data.iter().map(|&m| if m > 0.5 { 1.0 } else { 0.0 }).collect();
+    Ok(GrayImage::from_data(coverage.width, coverage.height, binary)?)
 }
 
 fn mkdir(p: &Path) -> Result<()> {
@@ -150,13 +157,15 @@ pub fn evaluate_env(
         };
         let model_lights = envset::lights(&map, 16, 32)?;
         let exposure = envset::exposure(&model_lights);
-        // Ground truth (cached as EXR).
+        // Ground truth (cached as EXR) and its mask, binarised before it is cached: an 8-bit
+        // coverage PNG cannot tell 0.5 from just above it, so a cached coverage mask would admit
+        // the half-covered silhouette pixels a fresh one excludes.
         let mut gts = Vec::new();
         let mut lit: Option<(StageGeometry, Vec<Light>)> = None;
         for &cam in &cam_list {
             let (gp, mp) = (
                 gt_dir.join(&seq_name).join(format!("{}.exr", stem_of(cam))),
-                gt_dir.join(&seq_name).join(format!("{}_mask.png", stem_of(cam))),
+                gt_dir.join(&seq_name).join(format!("{}_inside.png", stem_of(cam))),
             );
             let cached = match (io::read_rgb(&gp), io::read_gray(&mp)) {
                 (Ok(i), Ok(m)) if i.width == capture.info.width && i.height == capture.info.height => Some((i, m)),
@@ -172,15 +181,14 @@ pub fn evaluate_env(
                     }
                     let (geom, l) = lit.as_ref().ok_or_else(|| TrainError::invalid("ground truth", "no scene"))?;
                     let r = LitScene::prepare(geom, l).render(&capture.cameras[cam], spp, opts.seed);
+                    let inside = inside_mask(&r.mask)?;
                     mkdir(&gt_dir.join(&seq_name))?;
                     io::write_rgb(&gp, &r.image)?;
-                    io::write_gray_png(&mp, &r.mask)?;
-                    (r.image, r.mask)
+                    io::write_gray_png(&mp, &inside)?;
+                    (r.image, inside)
                 }
             };
-            let binary: Vec<f32> = mask.data.iter().map(|&m| if m > 0.5 { 1.0 } else { 0.0 }).collect();
-            let mask = GrayImage::from_data(mask.width, mask.height, binary)?;
-            gts.push((tonemap::tonemap(&img, exposure), mask));
+            gts.push((tonemap::tonemap(&img, exposure), inside_mask(&mask)?));
         }
         let dir = images.join(&seq_name);
         mkdir(&dir)?;

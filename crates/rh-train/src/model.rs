@@ -42,7 +42,7 @@ impl Model {
         match cfg.method {
             Method::Teacher => Model::Teacher(Box::new(OlatTeacher::new(&vs.root(), s, slab))),
             Method::Ggx => Model::Ggx(Box::new(GgxBaseline::new(&vs.root(), s, slab))),
-            Method::Student => Model::Student(Box::new(Student::new(&vs.root(), s, env.uv as i64, slab))),
+            Method::Student => Model::Student(Box::new(Student::new(&vs.root(), s, env.uv as i64, slab, env.transfer))),
             Method::Dram => {
                 Model::Dram(Box::new(Dram::new(&vs.root(), s, env.uv as i64, slab, env.rows as i64, env.cols as i64)))
             }
@@ -67,8 +67,8 @@ impl Model {
         let c = match self {
             Model::Teacher(t) => t.colour(&t.forward_raw(&x, &th), transmittance),
             Model::Ggx(g) => g.colour(&x, &th, transmittance),
-            Model::Student(s) => Student::colour(&s.forward_raw(&x, &th)),
-            Model::Dram(d) => Student::colour(&d.forward_raw(&x, &th)),
+            Model::Student(s) => s.colour(&s.forward_raw(&x, &th), &x),
+            Model::Dram(d) => rh_nets::student::plain_colour(&d.forward_raw(&x, &th)),
         };
         join_hands(&c.to_kind(Kind::Float), hands)
     }

@@ -300,6 +300,7 @@ impl Trainer {
         self.opt.zero_grad();
         total.backward();
         let t3 = Instant::now();
+        self.opt.config.lr = self.cfg.lr_at(self.step);
         self.opt.step();
         let t4 = Instant::now();
         self.step = step;

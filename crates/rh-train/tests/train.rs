@@ -390,21 +390,24 @@ fn env_loss_falls(method: Method, steps: u64, factor: f64) {
     let dir = run_dir(&format!("env-{}", method.name()));
     let mut t = Trainer::new(env_config(method, steps), capture(), &dir).unwrap();
     let env = t.env.as_ref().unwrap();
-    assert_eq!(env.draws.len(), 8);
+    assert_eq!(env.draws.len(), 8 + 4, "8 captured-map draws, 4 procedural maps");
+    assert!(env.draws[8..].iter().all(|d| d.name.starts_with("procedural_")));
     assert!(env.draws.iter().all(|d| (d.rotation_deg / 45.0 - (d.rotation_deg / 45.0).round()).abs() < 1e-4));
-    assert_eq!(t.keys.len(), 3 * 8, "3 sequences × 1 training frame × 1 camera × 8 draws");
+    assert_eq!(t.keys.len(), 3 * 12, "3 sequences × 1 training frame × 1 camera × 12 draws");
     t.prepare(&|_| {}).unwrap();
     let keys = t.keys.clone();
     for k in &keys {
         assert!(t.env.as_ref().unwrap().basis_path(&t.source.capture, k.seq, k.frame, k.cam).exists());
     }
-    let sample = t.sample(keys[20]).unwrap();
+    let sample = t.sample(keys[32]).unwrap();
     assert_eq!(sample.theta.size(), vec![2, 25], "the two-hand frame");
     if method == Method::Student {
         use rh_train::infer::{InferTimes, Lighting, Renderer};
         let teacher = rh_train::eval::load_run(tiny_teacher()).unwrap();
         let r = Renderer { model: &teacher.model, rt: &teacher.rt, cfg: &teacher.cfg };
-        for &k in [keys[3], keys[20]].iter() {
+        // keys[32]: the two-hand sequence under the first procedural map.
+        assert!(t.env.as_ref().unwrap().draws[keys[32].light].name.starts_with("procedural_"));
+        for &k in [keys[3], keys[32]].iter() {
             let frame = rh_train::distill::capture_frame(&mut t.source, k.seq, k.frame, &teacher.cfg).unwrap();
             let env = t.env.as_ref().unwrap();
             let map = env.envs.map(&env.draws[k.light]).unwrap();

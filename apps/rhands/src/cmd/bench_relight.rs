@@ -305,8 +305,8 @@ fn student_frame(
         x = channels_last(&x);
     }
     let j = j.to_kind(x.kind());
-    let raw = decode(&s.layers, &s.upsample_before, Tensor::cat(&[x, j], 1));
-    let lit = join_hands(&Student::colour(&raw).to_kind(Kind::Float), hands) * infer::env_factor(lights, cfg.s, device);
+    let raw = decode(&s.layers, &s.upsample_before, Tensor::cat(&[x.shallow_clone(), j], 1));
+    let lit = join_hands(&s.colour(&raw, &x).to_kind(Kind::Float), hands) * infer::env_factor(lights, cfg.s, device);
     sync(&lit);
     t[6] = clock.lap();
     let plan = infer::tensor_plan(&frame.grid, camera, cfg.min_weight, device);

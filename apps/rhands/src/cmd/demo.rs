@@ -199,17 +199,20 @@ pub fn run(args: Args) -> Result<()> {
 
 /// The report's section on how our setting differs from the paper's.
 fn differences(plan: &DemoPlan) -> String {
+    let env = rh_train::EnvConfig::preset(&plan.preset, PathBuf::new(), PathBuf::new());
     format!(
         "- Data: a synthetic light stage (a procedural hand with Christensen–Burley subsurface scattering, GGX specular and ray-traced shadows) instead of real light-stage captures of people; errors are lower in absolute terms where the synthetic skin is simpler than real skin, and the two-hand sequences have less contact than real interactions.
 - Sizes: preset `{}` on a 2-core CPU (primitives, voxels, images and steps far below the paper's 64×64 primitives, 512² slabs and 100k+ GPU steps), so absolute numbers are not comparable with the paper's; the comparison that carries over is the ranking and the ratios (teacher ≈ 3× better than GGX; student close to the teacher and better than DRAM).
 - Loss: SSIM on tone-mapped renders stands in for the VGG perceptual term (no pretrained weights offline).
 - Primitives: the paper's MVP decodes each frame's primitives with a network; ours are built once per hand at the bind pose from the mesh (opacity from the signed distance to each primitive's own stretch of skin) and re-placed on every posed mesh, each voxel's distance re-evaluated at its bind-pose closest point (a few ms per frame instead of an exact per-pose rebuild).
-- Environment maps: {} training-map draws for distillation (rotations on the light grid), each a weighted sum of the teacher's per-light images of a frame and camera (the teacher is linear in the lights); {}×{} directional lights per map (the paper's code: 16×32).
+- Environment maps: {} training-map draws for distillation (rotations on the light grid) plus {} procedural maps (sky, ground and coloured lobes: lighting augmentation, since only 7 captured maps train), each a weighted sum of the teacher's per-light images of a frame and camera (the teacher is linear in the lights); {}×{} directional lights per map (the paper's code: 16×32).
+- Student head: the paper's student regresses colour directly; ours predicts an effective albedo that multiplies its visibility-aware diffuse feature, plus a residual, so a held-out map's colour and shadows reach the image multiplicatively (with the direct head and 7 training maps the student's held-out images were tinted toward the training maps' colour balance, about 2× the teacher's error).
 - Metrics: MSE and SSIM on images tone-mapped with srgb(clamp(x, 0, 1)) within the foreground mask; the paper's exact tone map and masks are not published.",
         plan.preset,
         plan.env_draws,
-        rh_train::EnvConfig::preset(&plan.preset, PathBuf::new(), PathBuf::new()).rows,
-        rh_train::EnvConfig::preset(&plan.preset, PathBuf::new(), PathBuf::new()).cols,
+        env.procedural,
+        env.rows,
+        env.cols,
     )
 }
 
