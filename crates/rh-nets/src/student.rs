@@ -174,7 +174,7 @@ mod tests {
         let out = st.forward_raw(&Tensor::zeros([2, 12, 8, 8], cpu), &Tensor::zeros([2, 25], cpu));
         assert_eq!(out.size(), vec![2, 24, 16, 16], "T_a and T_r: 2 × 3S channels");
         // Uniform unshadowed light: 4d = 1, so zero raw output is the colour λb in every channel.
-        let mut f = Tensor::zeros([2, 12, 8, 8], cpu);
+        let f = Tensor::zeros([2, 12, 8, 8], cpu);
         let _ = f.narrow(1, 0, 3).fill_(0.25);
         let zero = out.zeros_like();
         let c = st.colour(&zero, &f);
@@ -185,7 +185,7 @@ mod tests {
         let raw = out.detach();
         let n = 12;
         let t_r_zero = Tensor::cat(&[raw.narrow(1, 0, n), raw.narrow(1, n, n).zeros_like()], 1);
-        let mut red = Tensor::zeros([2, 12, 8, 8], cpu);
+        let red = Tensor::zeros([2, 12, 8, 8], cpu);
         let _ = red.narrow(1, 0, 1).fill_(0.3);
         let c1 = st.colour(&t_r_zero, &red);
         let c2 = st.colour(&t_r_zero, &(&red * 2.0));
@@ -197,5 +197,42 @@ mod tests {
         // Shadowed (d = 0): only the residual lights it, and it can render black.
         let dark = st.colour(&(raw.ones_like() * -5.0), &f);
         assert_eq!(dark.max().double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn transfer_head_gradients_match_finite_differences() {
+        // d/d(raw) and d/d(features) of Σ w ⊙ colour, in f64, away from the ReLU kinks.
+        let vs = VarStore::new(Device::Cpu);
+        let st = Student::new(&vs.root(), 2, 4, 8, true);
+        let f64c = (Kind::Double, Device::Cpu);
+        tch::manual_seed(5);
+        let raw = (Tensor::randn([1, 12, 8, 8], f64c) * 0.5).set_requires_grad(true);
+        let feat = (Tensor::rand([1, 12, 4, 4], f64c) * 0.5 + 0.05).set_requires_grad(true);
+        let w = Tensor::randn([1, 6, 8, 8], f64c);
+        let loss = |r: &Tensor, f: &Tensor| (st.colour(r, f) * &w).sum(Kind::Double);
+        let l = loss(&raw, &feat);
+        l.backward();
+        let (g_raw, g_feat) = (raw.grad(), feat.grad());
+        let h = 1e-6;
+        let fd = |x: &Tensor, idx: &[i64], other: &Tensor, first: bool| {
+            let e = x.zeros_like();
+            let _ = e.get(idx[0]).get(idx[1]).get(idx[2]).get(idx[3]).fill_(h);
+            let (p, m) = (x.detach() + &e, x.detach() - &e);
+            let (lp, lm) = if first { (loss(&p, other), loss(&m, other)) } else { (loss(other, &p), loss(other, &m)) };
+            (lp - lm).double_value(&[]) / (2.0 * h)
+        };
+        for idx in [[0, 0, 1, 2], [0, 3, 4, 5], [0, 7, 6, 1], [0, 10, 2, 7], [0, 11, 7, 7]] {
+            let a = g_raw.double_value(&idx);
+            let n = fd(&raw, &idx, &feat.detach(), true);
+            assert!((a - n).abs() < 1e-5 * (1.0 + a.abs()), "raw {idx:?}: autograd {a} vs fd {n}");
+        }
+        for idx in [[0, 0, 1, 1], [0, 1, 2, 3], [0, 2, 3, 0]] {
+            let a = g_feat.double_value(&idx);
+            let n = fd(&feat, &idx, &raw.detach(), false);
+            assert!((a - n).abs() < 1e-5 * (1.0 + a.abs()), "features {idx:?}: autograd {a} vs fd {n}");
+            assert!(a.abs() > 0.0, "the diffuse feature reaches the colour");
+        }
+        // The specular features do not enter the head (only through the CNN).
+        assert_eq!(g_feat.narrow(1, 3, 9).abs().max().double_value(&[]), 0.0);
     }
 }
