@@ -1,0 +1,45 @@
+//! One network serves both hands because a left hand is the right one mirrored (`crate::model`):
+//! the placed primitives of a left hand at θ must be the mirror images of the right hand's at θ
+//! (centre `M·c`, frame `M·R` column by column), so that every local direction the teacher
+//! sees, `Rᵀ·ω`, is the same for a mirrored scene, and so must their voxel densities be.
+
+use glam::{Mat3, Vec3};
+use rh_hand::{HandModel, Pose, RootTransform, Side, SubjectParams};
+use rh_volume::HandTemplate;
+
+#[test]
+fn a_left_hands_placed_primitives_mirror_the_right_hands() {
+    let subject = SubjectParams::default_subject();
+    let (r, l) = (HandModel::procedural(&subject, Side::Right), HandModel::procedural(&subject, Side::Left));
+    let m = Mat3::from_diagonal(Vec3::new(-1.0, 1.0, 1.0));
+    let (tr, tl) =
+        (rh_train::infer::hand_template(&r, 16, 4).unwrap(), rh_train::infer::hand_template(&l, 16, 4).unwrap());
+    for pose in ["rest", "fist", "pinch"] {
+        let theta = Pose::named(pose).unwrap();
+        let (mr, ml) = (r.pose(&theta, &RootTransform::IDENTITY), l.pose(&theta, &RootTransform::IDENTITY));
+        let (gr, gl) = (HandTemplate::place(&[&tr], &[&mr]).unwrap(), HandTemplate::place(&[&tl], &[&ml]).unwrap());
+        assert_eq!(gr.valid, gl.valid, "{pose}: the same slots are valid");
+        let (mut worst_c, mut worst_r, mut worst_dir) = (0.0f32, 0.0f32, 0.0f32);
+        let omega = Vec3::new(0.3, 0.8, -0.52).normalize();
+        for (p, q) in gr.primitives.iter().zip(&gl.primitives) {
+            assert_eq!(p.slot, q.slot);
+            worst_c = worst_c.max((m * p.center - q.center).length());
+            let want = m * p.rotation;
+            worst_r = worst_r.max((0..3).map(|i| (want.col(i) - q.rotation.col(i)).length()).fold(0.0, f32::max));
+            // The teacher's local light direction for a mirrored light.
+            let (a, b) = (p.rotation.transpose() * omega, q.rotation.transpose() * (m * omega));
+            worst_dir = worst_dir.max((a - b).length());
+        }
+        assert!(worst_c < 1e-4, "{pose}: centres differ from the mirror image by {worst_c} m");
+        assert!(worst_r < 1e-3, "{pose}: frames differ from the mirror image by {worst_r}");
+        assert!(worst_dir < 1e-3, "{pose}: local light directions differ by {worst_dir}");
+        // Densities: most voxels agree; about 2–3 % of the occupied ones do not (measured: 101 of
+        // 4646 at rest, 103 of 3974 in a fist, 106 of 4281 pinching, differences up to the full
+        // density) — an asymmetry of the bind-pose build between the mirrored meshes, not yet
+        // found. This bounds it so that it cannot grow unnoticed.
+        let occupied = gr.opacity.iter().zip(&gl.opacity).filter(|(a, b)| a.max(**b) > 0.1).count();
+        let differ = gr.opacity.iter().zip(&gl.opacity).filter(|(a, b)| (*a - *b).abs() > 0.1).count();
+        assert!(occupied > 3000, "{pose}: {occupied} occupied voxels");
+        assert!(differ * 25 <= occupied, "{pose}: {differ} of {occupied} occupied voxels differ from the mirror image");
+    }
+}
