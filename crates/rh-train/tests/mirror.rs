@@ -33,13 +33,19 @@ fn a_left_hands_placed_primitives_mirror_the_right_hands() {
         assert!(worst_c < 1e-4, "{pose}: centres differ from the mirror image by {worst_c} m");
         assert!(worst_r < 1e-3, "{pose}: frames differ from the mirror image by {worst_r}");
         assert!(worst_dir < 1e-3, "{pose}: local light directions differ by {worst_dir}");
-        // Densities: most voxels agree; about 2–3 % of the occupied ones do not (measured: 101 of
-        // 4646 at rest, 103 of 3974 in a fist, 106 of 4281 pinching, differences up to the full
-        // density) — an asymmetry of the bind-pose build between the mirrored meshes, not yet
-        // found. This bounds it so that it cannot grow unnoticed.
-        let occupied = gr.opacity.iter().zip(&gl.opacity).filter(|(a, b)| a.max(**b) > 0.1).count();
-        let differ = gr.opacity.iter().zip(&gl.opacity).filter(|(a, b)| (*a - *b).abs() > 0.1).count();
-        assert!(occupied > 3000, "{pose}: {occupied} occupied voxels");
-        assert!(differ * 25 <= occupied, "{pose}: {differ} of {occupied} occupied voxels differ from the mirror image");
+        // Densities (σ, up to thousands per metre): the same up to float rounding, which a few
+        // voxels on steep ramps of a bent pose amplify (measured: none at rest, 3 of 16384 more
+        // than 1 % apart in a fist, mean |Δσ| / mean σ 3e-5).
+        let rel = |(a, b): (&f32, &f32)| (a - b).abs() / (1.0 + a.abs().max(b.abs()));
+        let apart = gr.opacity.iter().zip(&gl.opacity).filter(|&p| rel(p) > 0.01).count();
+        let mean = gr.opacity.iter().zip(&gl.opacity).map(|(a, b)| (a - b).abs()).sum::<f32>()
+            / gr.opacity.iter().map(|a| a.abs()).sum::<f32>();
+        assert!(gr.opacity.iter().filter(|a| **a > 1.0).count() > 3000, "{pose}: the hand is occupied");
+        assert!(apart <= gr.opacity.len() / 1000, "{pose}: {apart} voxels more than 1 % apart");
+        assert!(mean < 1e-4, "{pose}: densities differ from the mirror image by {mean} on average");
+        if pose == "rest" {
+            let worst = gr.opacity.iter().zip(&gl.opacity).map(rel).fold(0.0, f32::max);
+            assert!(worst < 1e-3, "rest: densities differ by {worst} (relative)");
+        }
     }
 }
