@@ -103,6 +103,13 @@ pub struct TrainConfig {
     pub exposure: f64,
     /// For steps below this, the physical deep-shadow transmittance replaces σ(shadow logit).
     pub warmup_steps: u64,
+    /// Teacher and GGX: weight of `mean((σ(shadow logit) − T)²)` over the slab's voxels during
+    /// the warm-up, so that the learned shadow takes over from the physical transmittance `T`
+    /// where `T` left off instead of from an untrained branch (without it the GGX baseline's
+    /// error jumped when its warm-up ended and often never recovered). Absent in runs written
+    /// before it existed: 0 (no supervision, the old behaviour).
+    #[serde(default)]
+    pub lambda_shadow: f64,
     /// Write a checkpoint every this many steps (and at the end).
     pub checkpoint_every: u64,
     /// Keep this many newest checkpoints (older ones are deleted after a successful save).
@@ -111,6 +118,15 @@ pub struct TrainConfig {
     pub shadow_resolution: usize,
     /// Render-plan weights below this are dropped.
     pub min_weight: f32,
+    /// Render-plan rays per pixel side at silhouette pixels: one ray through every pixel centre,
+    /// and `plan_rays²` rays through a regular grid of sub-pixel strata, averaged (the pixel's box
+    /// filter, as the light stage's camera integrates its pixels), where the centre-ray alphas
+    /// around a pixel differ ([`rh_volume::RenderPlan::build_silhouette`]). Teacher and GGX: 2
+    /// (offline renders); student and DRAM: 1 (their real-time path rebuilds the plan every frame
+    /// and the 2 × 2 silhouette costs 5–9 ms of a 66 ms budget). Absent in runs written before it
+    /// existed: 1, one ray per pixel everywhere.
+    #[serde(default = "default_plan_rays")]
+    pub plan_rays: u32,
     /// Memory budget of the sample cache (plans, features, shadows, targets) in MiB.
     pub cache_mib: usize,
     /// Stop when the loss is not finite, or exceeds this multiple of its running mean for
@@ -207,6 +223,10 @@ fn default_lr_final() -> f64 {
     1.0
 }
 
+fn default_plan_rays() -> u32 {
+    1
+}
+
 fn default_explode_patience() -> u64 {
     3
 }
@@ -253,10 +273,12 @@ impl TrainConfig {
             lambda_neg: 0.01,
             exposure: 1.0,
             warmup_steps: warmup,
+            lambda_shadow: if method.is_env() { 0.0 } else { 1.0 },
             checkpoint_every: every,
             keep_checkpoints: 2,
             shadow_resolution: p.image,
             min_weight: rh_volume::plan::DEFAULT_MIN_WEIGHT,
+            plan_rays: if method.is_env() { 1 } else { 2 },
             cache_mib: 4096,
             explode_factor: 100.0,
             explode_patience: default_explode_patience(),
@@ -310,10 +332,18 @@ impl TrainConfig {
         if self.shadow_resolution == 0 {
             return bad("shadow_resolution", "must be ≥ 1");
         }
+        if !(1..=8).contains(&self.plan_rays) {
+            return bad("plan_rays", "must be in 1..=8 (rays per pixel side)");
+        }
         if !(self.lr_final.is_finite() && (0.0..=1.0).contains(&self.lr_final)) {
             return bad("lr_final", "must be in [0, 1] (a fraction of lr)");
         }
-        for (f, v) in [("lr", self.lr), ("lambda_ssim", self.lambda_ssim), ("lambda_neg", self.lambda_neg)] {
+        for (f, v) in [
+            ("lr", self.lr),
+            ("lambda_ssim", self.lambda_ssim),
+            ("lambda_neg", self.lambda_neg),
+            ("lambda_shadow", self.lambda_shadow),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(f, "must be finite and ≥ 0");
             }
@@ -388,6 +418,23 @@ mod tests {
         std::fs::write(&p, text.replace("lr_final = 1.0", "lr_final = 1.5")).unwrap();
         let e = TrainConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("lr_final"), "{e}");
+        // GGX renders 2 × 2 rays at silhouette pixels, a student one ray per pixel; a run written
+        // before `plan_rays` existed rendered one ray per pixel, and still does.
+        assert_eq!(c.plan_rays, 2);
+        assert_eq!(TrainConfig::preset(Method::Student, "cpu").unwrap().plan_rays, 1);
+        let old: String = text.lines().filter(|l| !l.starts_with("plan_rays")).map(|l| format!("{l}\n")).collect();
+        std::fs::write(&p, &old).unwrap();
+        assert_eq!(TrainConfig::load(&p).unwrap().plan_rays, 1);
+        // So does the warm-up's shadow supervision (absent: none).
+        assert_eq!(c.lambda_shadow, 1.0);
+        let old: String = text.lines().filter(|l| !l.starts_with("lambda_shadow")).map(|l| format!("{l}\n")).collect();
+        std::fs::write(&p, &old).unwrap();
+        assert_eq!(TrainConfig::load(&p).unwrap().lambda_shadow, 0.0);
+        for bad in ["plan_rays = 0", "plan_rays = 9"] {
+            std::fs::write(&p, text.replace("plan_rays = 2", bad)).unwrap();
+            let e = TrainConfig::load(&p).unwrap_err().to_string();
+            assert!(e.contains("plan_rays"), "{e}");
+        }
         // A student's [env] written before procedural maps existed loads with none.
         let st = TrainConfig::preset(Method::Student, "tiny").unwrap();
         let st_text = st.to_toml().unwrap();

@@ -118,12 +118,10 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
     for run in &loaded {
         let name = run.cfg.method.name().to_string();
         report.runs.insert(name.clone(), (run.dir.display().to_string(), run.step));
-        let mut source = SampleSource::new(
+        let mut source = SampleSource::for_config(
             capture.clone(),
-            run.cfg.w,
-            run.cfg.s,
+            &run.cfg,
             run.cfg.shadow_resolution,
-            run.cfg.min_weight,
             run.cfg.cache_mib << 20,
             run.rt.device,
         )?;

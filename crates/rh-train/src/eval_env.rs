@@ -137,7 +137,7 @@ pub fn evaluate_env(
     }
     let mut sources: Vec<SampleSource> = loaded
         .iter()
-        .map(|r| SampleSource::new(capture.clone(), r.cfg.w, r.cfg.s, 1, r.cfg.min_weight, 0, r.rt.device))
+        .map(|r| SampleSource::for_config(capture.clone(), &r.cfg, 1, 0, r.rt.device))
         .collect::<Result<_>>()?;
     let mut sums: BTreeMap<(String, String), (f64, f64, usize, f64)> = BTreeMap::new();
     let mut grid_rows: HashMap<usize, Vec<RgbImage>> = HashMap::new();

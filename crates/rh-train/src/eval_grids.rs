@@ -39,7 +39,7 @@ pub fn olat_grids(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result<(
     let (mut directional, mut near) = (Vec::new(), Vec::new());
     let mut sources: Vec<SampleSource> = runs
         .iter()
-        .map(|r| SampleSource::new(capture.clone(), r.cfg.w, r.cfg.s, 1, r.cfg.min_weight, 0, r.rt.device))
+        .map(|r| SampleSource::for_config(capture.clone(), &r.cfg, 1, 0, r.rt.device))
         .collect::<Result<_>>()?;
     let mut names = Vec::new();
     for (si, seq) in capture.frames.sequences.iter().enumerate() {

@@ -128,9 +128,10 @@ pub struct InferTimes {
     pub march: Duration,
 }
 
-/// The render plan of a camera as a tensor plan.
-pub fn tensor_plan(grid: &PrimitiveGrid, camera: &Camera, min_weight: f32, device: Device) -> TensorPlan {
-    let plan = RenderPlan::build(&Marcher::new(grid), camera, min_weight);
+/// The render plan of a camera as a tensor plan, `rays × rays` rays at silhouette pixels
+/// ([`RenderPlan::build_silhouette`]).
+pub fn tensor_plan(grid: &PrimitiveGrid, camera: &Camera, min_weight: f32, rays: u32, device: Device) -> TensorPlan {
+    let plan = RenderPlan::build_silhouette(&Marcher::new(grid), camera, min_weight, rays);
     TensorPlan::from_csr(&plan.row_ptr, &plan.voxel, &plan.weight, &plan.alpha, plan.width, plan.height, device)
 }
 
@@ -314,7 +315,7 @@ impl Renderer<'_> {
     ) -> Result<(Tensor, Tensor)> {
         let device = self.rt.device;
         let t0 = Instant::now();
-        let plan = tensor_plan(&frame.grid, camera, self.cfg.min_weight, device);
+        let plan = tensor_plan(&frame.grid, camera, self.cfg.min_weight, self.cfg.plan_rays, device);
         times.plan += t0.elapsed();
         let env = self.env_config();
         let env_lights = |map: &EnvMap| envset::lights(map, env.rows, env.cols);

@@ -54,6 +54,20 @@ impl Model {
     /// `[hands, 25]`; the result is `[B, 3S, H, hands·W]`. `transmittance` (teacher and GGX only)
     /// replaces σ(shadow) during the warm-up.
     pub fn colour(&self, rt: &Runtime, features: &Tensor, theta: &Tensor, transmittance: Option<&Tensor>) -> Tensor {
+        self.colour_and_shadow(rt, features, theta, transmittance, false).0
+    }
+
+    /// [`Model::colour`] and, with `want_shadow`, the learned shadow visibility σ(shadow logit)
+    /// `[B, S, H, hands·W]` in fp32 of a teacher or GGX (`None` for the student and DRAM, which
+    /// have no shadow branch), also while `transmittance` replaces it in the colour.
+    pub fn colour_and_shadow(
+        &self,
+        rt: &Runtime,
+        features: &Tensor,
+        theta: &Tensor,
+        transmittance: Option<&Tensor>,
+        want_shadow: bool,
+    ) -> (Tensor, Option<Tensor>) {
         let hands = theta.size()[0];
         let batch = features.size()[0];
         let features = split_hands(features, hands);
@@ -64,13 +78,22 @@ impl Model {
             x = channels_last(&x);
         }
         let th = if batch == 1 { theta.shallow_clone() } else { theta.repeat([batch, 1]) }.to_kind(rt.kind);
-        let c = match self {
-            Model::Teacher(t) => t.colour(&t.forward_raw(&x, &th), transmittance),
-            Model::Ggx(g) => g.colour(&x, &th, transmittance),
-            Model::Student(s) => s.colour(&s.forward_raw(&x, &th), &x),
-            Model::Dram(d) => rh_nets::student::plain_colour(&d.forward_raw(&x, &th)),
+        let (c, shadow) = match self {
+            Model::Teacher(t) => {
+                let raw = t.forward_raw(&x, &th);
+                let shadow = want_shadow.then(|| t.split(&raw).0.sigmoid());
+                (t.colour(&raw, transmittance), shadow)
+            }
+            Model::Ggx(g) => {
+                let shadow = want_shadow.then(|| g.shadow.forward(&x, &th).sigmoid());
+                // Without a replacement the colour's own σ(shadow) is this one: run it once.
+                let vis = transmittance.or(shadow.as_ref());
+                (g.colour(&x, &th, vis), shadow)
+            }
+            Model::Student(s) => (s.colour(&s.forward_raw(&x, &th), &x), None),
+            Model::Dram(d) => (rh_nets::student::plain_colour(&d.forward_raw(&x, &th)), None),
         };
-        join_hands(&c.to_kind(Kind::Float), hands)
+        (join_hands(&c.to_kind(Kind::Float), hands), shadow.map(|v| join_hands(&v.to_kind(Kind::Float), hands)))
     }
 
     /// Whether the model relights from one OLAT at a time (teacher, GGX) rather than from a whole

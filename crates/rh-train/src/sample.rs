@@ -130,6 +130,8 @@ pub struct SampleSource {
     pub capture: Capture,
     shadow_resolution: usize,
     min_weight: f32,
+    /// Render-plan rays per pixel side ([`TrainConfig::plan_rays`]).
+    plan_rays: u32,
     device: Device,
     models: HashMap<Side, HandModel>,
     /// Each model's primitives at its bind pose ([`crate::infer::hand_template`]).
@@ -169,7 +171,23 @@ pub fn mask_tensor(mask: &GrayImage, device: Device) -> Tensor {
 }
 
 impl SampleSource {
-    /// A source over `capture` at `w` primitives per side and `s` voxels per side.
+    /// A source over `capture` at the scale and render plan of a run's configuration (`w`, `s`,
+    /// `min_weight`, `plan_rays`), deep shadows at `shadow_resolution` rays per side.
+    pub fn for_config(
+        capture: Capture,
+        cfg: &crate::TrainConfig,
+        shadow_resolution: usize,
+        budget_bytes: usize,
+        device: Device,
+    ) -> Result<SampleSource> {
+        let mut source =
+            SampleSource::new(capture, cfg.w, cfg.s, shadow_resolution, cfg.min_weight, budget_bytes, device)?;
+        source.plan_rays = cfg.plan_rays.max(1);
+        Ok(source)
+    }
+
+    /// A source over `capture` at `w` primitives per side and `s` voxels per side, one plan ray
+    /// per pixel.
     pub fn new(
         capture: Capture,
         w: usize,
@@ -201,6 +219,7 @@ impl SampleSource {
             capture,
             shadow_resolution,
             min_weight,
+            plan_rays: 1,
             device,
             models,
             templates,
@@ -330,7 +349,7 @@ impl SampleSource {
             .ok_or_else(|| TrainError::invalid("camera", format!("{cam} out of range")))?;
         let marcher = Marcher::new(&f.grid);
         let t0 = Instant::now();
-        let plan = RenderPlan::build(&marcher, &camera, self.min_weight);
+        let plan = RenderPlan::build_silhouette(&marcher, &camera, self.min_weight, self.plan_rays);
         let tplan = TensorPlan::from_csr(
             &plan.row_ptr,
             &plan.voxel,

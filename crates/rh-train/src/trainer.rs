@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 
 use rh_nets::Runtime;
 use rh_stage::Capture;
-use tch::{Tensor, nn};
+use tch::{Kind, Tensor, nn};
 
 use crate::adamw::AdamW;
 use crate::checkpoint::{Checkpoint, TrainState};
@@ -130,6 +130,12 @@ pub fn losses(cfg: &TrainConfig, pred: &Tensor, colour: &Tensor, sample: &Sample
     (total, l2, ssim, neg)
 }
 
+/// The warm-up's shadow supervision: mean squared difference between the learned visibility
+/// σ(shadow logit) and the physical transmittance, both `[B, S, H, W]`, over all voxels.
+pub fn shadow_loss(visibility: &Tensor, transmittance: &Tensor) -> Tensor {
+    (visibility - transmittance.to_kind(visibility.kind())).square().mean(Kind::Float)
+}
+
 impl Trainer {
     /// Starts a new run in `run_dir` (which must not hold checkpoints).
     pub fn new(cfg: TrainConfig, capture_dir: &Path, run_dir: &Path) -> Result<Trainer> {
@@ -192,15 +198,7 @@ impl Trainer {
                 format!("images are {w}×{h}; SSIM needs at least 11×11"),
             ));
         }
-        let source = SampleSource::new(
-            capture,
-            cfg.w,
-            cfg.s,
-            cfg.shadow_resolution,
-            cfg.min_weight,
-            cfg.cache_mib << 20,
-            rt.device,
-        )?;
+        let source = SampleSource::for_config(capture, &cfg, cfg.shadow_resolution, cfg.cache_mib << 20, rt.device)?;
         let (vs, model) = {
             // The guard only serialises initialisation; a poisoned lock still serialises.
             let _g = INIT.lock().unwrap_or_else(|p| p.into_inner());
@@ -259,10 +257,22 @@ impl Trainer {
 
     /// Predicted voxel colour `[1, 3S, H, W]` (unit irradiance) and the render `[1, 3, H, W]`.
     pub fn predict(&self, sample: &Sample, physical_shadow: bool) -> (Tensor, Tensor) {
-        let t = physical_shadow.then_some(&sample.transmittance);
-        let colour = self.model.colour(&self.rt, &sample.features, &sample.theta, t);
-        let pred = render(&colour, sample);
+        let (colour, pred, _) = self.predict_with_shadow(sample, physical_shadow, false);
         (colour, pred)
+    }
+
+    /// [`Trainer::predict`] and, with `want_shadow`, the learned shadow visibility of a teacher or
+    /// GGX ([`Model::colour_and_shadow`]).
+    pub fn predict_with_shadow(
+        &self,
+        sample: &Sample,
+        physical_shadow: bool,
+        want_shadow: bool,
+    ) -> (Tensor, Tensor, Option<Tensor>) {
+        let t = physical_shadow.then_some(&sample.transmittance);
+        let (colour, shadow) = self.model.colour_and_shadow(&self.rt, &sample.features, &sample.theta, t, want_shadow);
+        let pred = render(&colour, sample);
+        (colour, pred, shadow)
     }
 
     fn last_good(&self) -> String {
@@ -276,8 +286,12 @@ impl Trainer {
         let sample = self.sample(key)?;
         let t1 = Instant::now();
         let warmup = self.step < self.cfg.warmup_steps;
-        let (colour, pred) = self.predict(&sample, warmup);
-        let (total, l2, ssim, neg) = losses(&self.cfg, &pred, &colour, &sample);
+        let supervise = warmup && self.cfg.lambda_shadow > 0.0 && self.model.is_olat();
+        let (colour, pred, shadow) = self.predict_with_shadow(&sample, warmup, supervise);
+        let (mut total, l2, ssim, neg) = losses(&self.cfg, &pred, &colour, &sample);
+        if let Some(vis) = shadow {
+            total += shadow_loss(&vis, &sample.transmittance) * self.cfg.lambda_shadow;
+        }
         let loss = total.double_value(&[]);
         let t2 = Instant::now();
         let step = self.step + 1;

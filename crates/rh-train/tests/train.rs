@@ -94,6 +94,49 @@ fn ggx_loss_falls() {
     loss_falls(Method::Ggx, 60, 0.9);
 }
 
+/// With `lambda_shadow` the warm-up fits the learned shadow σ(shadow logit) to the physical
+/// transmittance T that replaces it in the colour, so the learned shadow takes over where T left
+/// off; without it, nothing pulls the shadow branch towards T.
+#[test]
+fn warmup_fits_the_learned_shadow_to_the_transmittance() {
+    for method in [Method::Teacher, Method::Ggx] {
+        let mut after = Vec::new();
+        for lambda in [0.0, 1.0] {
+            let dir = run_dir(&format!("shadow-{}-{lambda}", method.name()));
+            let mut cfg = config(method, 40);
+            (cfg.warmup_steps, cfg.lambda_shadow) = (40, lambda);
+            let mut t = Trainer::new(cfg, capture(), &dir).unwrap();
+            t.keys = vec![t.keys[0], t.keys[14], t.keys[28]];
+            let samples: Vec<_> = t.keys.clone().into_iter().map(|k| t.sample(k).unwrap()).collect();
+            let err = |t: &Trainer| {
+                samples
+                    .iter()
+                    .map(|s| {
+                        let (_, _, vis) = tch::no_grad(|| t.predict_with_shadow(s, true, true));
+                        rh_train::trainer::shadow_loss(&vis.unwrap(), &s.transmittance).double_value(&[])
+                    })
+                    .sum::<f64>()
+                    / samples.len() as f64
+            };
+            let before = err(&t);
+            t.train(|_, _| {}).unwrap();
+            after.push(err(&t));
+            eprintln!("{} λ {lambda}: mean (σ − T)² {before:.4} → {:.4}", method.name(), after.last().unwrap());
+            if lambda > 0.0 {
+                assert!(after[1] < 0.75 * before, "{}: (σ − T)² {before:.4} → {:.4}", method.name(), after[1]);
+            }
+            std::fs::remove_dir_all(dir).ok();
+        }
+        assert!(
+            after[1] < 0.75 * after[0],
+            "{}: supervised {:.4}, unsupervised {:.4}",
+            method.name(),
+            after[1],
+            after[0]
+        );
+    }
+}
+
 #[test]
 fn resume_continues_exactly() {
     let mut cfg = config(Method::Teacher, 12);
@@ -231,7 +274,7 @@ fn render_matches_the_plain_plan_and_gradients_reach_the_teacher() {
     assert_eq!(pred.size(), sample.target.size());
     assert_eq!(pred.size(), vec![1, 3, 32, 32]);
     let lit: Vec<f32> = Vec::try_from((&colour * &sample.light_factor).detach().flatten(0, -1)).unwrap();
-    let plan = RenderPlan::build(&Marcher::new(&grid), &camera, t.cfg.min_weight);
+    let plan = RenderPlan::build_silhouette(&Marcher::new(&grid), &camera, t.cfg.min_weight, t.cfg.plan_rays);
     let reference = plan.apply(&lit).unwrap();
     let peak = reference.data.iter().map(|p| p.max_element()).fold(0.0f32, f32::max);
     assert!(peak > 1.0, "the hand is in view");
@@ -404,7 +447,9 @@ fn env_loss_falls(method: Method, steps: u64, factor: f64) {
     if method == Method::Student {
         use rh_train::infer::{InferTimes, Lighting, Renderer};
         let teacher = rh_train::eval::load_run(tiny_teacher()).unwrap();
-        let r = Renderer { model: &teacher.model, rt: &teacher.rt, cfg: &teacher.cfg };
+        // Distillation targets are the teacher's colours through the student's render plan.
+        let cfg = rh_train::TrainConfig { plan_rays: t.cfg.plan_rays, ..teacher.cfg.clone() };
+        let r = Renderer { model: &teacher.model, rt: &teacher.rt, cfg: &cfg };
         // keys[32]: the two-hand sequence under the first procedural map.
         assert!(t.env.as_ref().unwrap().draws[keys[32].light].name.starts_with("procedural_"));
         for &k in [keys[3], keys[32]].iter() {

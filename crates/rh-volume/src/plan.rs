@@ -26,6 +26,17 @@ type PlanRow = (Vec<u32>, Vec<u32>, Vec<f32>, Vec<f32>);
 /// Weights below this are dropped by default.
 pub const DEFAULT_MIN_WEIGHT: f32 = 1e-7;
 
+/// [`RenderPlan::build_silhouette`] supersamples a pixel when the centre-ray alphas of the pixel
+/// and its 4-neighbours span more than this.
+pub const SILHOUETTE_ALPHA_RANGE: f32 = 0.02;
+
+/// The 4-neighbours of pixel `(x, y)` inside a `w × h` image.
+pub fn silhouette_neighbours(x: usize, y: usize, w: usize, h: usize) -> impl Iterator<Item = (usize, usize)> {
+    [(x.wrapping_sub(1), y), (x + 1, y), (x, y.wrapping_sub(1)), (x, y + 1)]
+        .into_iter()
+        .filter(move |&(a, b)| a < w && b < h)
+}
+
 /// The sparse linear map from an RGB slab to an image, plus the alpha image.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RenderPlan {
@@ -45,6 +56,52 @@ pub struct RenderPlan {
 impl RenderPlan {
     /// Marches one ray per pixel centre of `camera` and records the weights.
     pub fn build(marcher: &Marcher, camera: &Camera, min_weight: f32) -> RenderPlan {
+        RenderPlan::build_rays(marcher, camera, min_weight, 1)
+    }
+
+    /// Marches `rays × rays` rays per pixel, at the centres of a regular grid of sub-pixel
+    /// strata, and averages them: the pixel's box filter, as the light stage's camera integrates
+    /// its pixels (stratified samples). Weights of a voxel seen by several rays of a pixel are
+    /// merged, so a plan has fewer than `rays²` times the entries of a one-ray plan. `rays = 1`
+    /// is [`RenderPlan::build`] (one ray through the pixel centre); 0 is taken as 1.
+    pub fn build_rays(marcher: &Marcher, camera: &Camera, min_weight: f32, rays: u32) -> RenderPlan {
+        let rays = rays.max(1);
+        RenderPlan::build_with(marcher, camera, min_weight, &|_, _| rays, None)
+    }
+
+    /// [`RenderPlan::build_rays`] where it matters: one ray through the pixel centre, and
+    /// `rays × rays` rays only at **silhouette pixels**, those where the centre-ray alphas of the
+    /// pixel and its 4-neighbours span more than [`SILHOUETTE_ALPHA_RANGE`] (the pixel or a
+    /// neighbour partly covered, or covered next to uncovered). Away from the silhouette every ray of a
+    /// pixel sees the same opaque surface and the box filter changes little; at the silhouette it
+    /// is what turns a stair-stepped edge into the camera's partial coverage. Costs one one-ray
+    /// plan plus `rays²` rays per silhouette pixel.
+    pub fn build_silhouette(marcher: &Marcher, camera: &Camera, min_weight: f32, rays: u32) -> RenderPlan {
+        let centre = RenderPlan::build(marcher, camera, min_weight);
+        if rays <= 1 {
+            return centre;
+        }
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let a = &centre.alpha;
+        let edge = |x: usize, y: usize| {
+            let (mut lo, mut hi) = (a[y * w + x], a[y * w + x]);
+            for (xx, yy) in silhouette_neighbours(x, y, w, h) {
+                lo = lo.min(a[yy * w + xx]);
+                hi = hi.max(a[yy * w + xx]);
+            }
+            hi - lo > SILHOUETTE_ALPHA_RANGE
+        };
+        RenderPlan::build_with(marcher, camera, min_weight, &|x, y| if edge(x, y) { rays } else { 0 }, Some(&centre))
+    }
+
+    /// The plan with `rays_at(x, y)²` rays at pixel `(x, y)`; 0 copies the pixel from `coarse`.
+    fn build_with(
+        marcher: &Marcher,
+        camera: &Camera,
+        min_weight: f32,
+        rays_at: &(dyn Fn(usize, usize) -> u32 + Sync),
+        coarse: Option<&RenderPlan>,
+    ) -> RenderPlan {
         let grid = marcher.grid;
         let layout = grid.layout;
         let s = layout.s;
@@ -54,33 +111,60 @@ impl RenderPlan {
         let base: Vec<usize> = (0..grid.len()).map(|k| grid.slab_voxel(k, 0)).collect();
         let local_offset: Vec<u32> =
             (0..s * s * s).map(|l| ((l / (s * s)) * hw + ((l / s) % s) * ww + l % s) as u32).collect();
+        let strata = |rays: u32| -> Vec<(f32, f32)> {
+            (0..rays * rays)
+                .map(|k| (((k % rays) as f32 + 0.5) / rays as f32, ((k / rays) as f32 + 0.5) / rays as f32))
+                .collect()
+        };
         let rows: Vec<PlanRow> = (0..h)
             .into_par_iter()
             .map_init(
-                || (Scratch::default(), Vec::<(u32, f32)>::new()),
-                |(scratch, entries), y| {
+                || (Scratch::default(), Vec::<(u32, f32)>::new(), (0u32, Vec::new())),
+                |(scratch, entries, offsets), y| {
                     let (mut counts, mut vox, mut wts, mut alpha) =
                         (Vec::with_capacity(w), Vec::new(), Vec::new(), Vec::with_capacity(w));
                     for x in 0..w {
-                        let ray = camera.ray(x as f32 + 0.5, y as f32 + 0.5);
+                        let rays = rays_at(x, y);
+                        if let (0, Some(c)) = (rays, coarse) {
+                            let p = y * w + x;
+                            let (b, e) = (c.row_ptr[p] as usize, c.row_ptr[p + 1] as usize);
+                            vox.extend_from_slice(&c.voxel[b..e]);
+                            wts.extend_from_slice(&c.weight[b..e]);
+                            counts.push((e - b) as u32);
+                            alpha.push(c.alpha[p]);
+                            continue;
+                        }
+                        let rays = rays.max(1);
+                        if offsets.0 != rays {
+                            *offsets = (rays, strata(rays));
+                        }
+                        let inv = 1.0 / (rays * rays) as f32;
                         entries.clear();
-                        let a = marcher.march(&ray, 0.0, f32::INFINITY, scratch, |st| {
-                            if st.contrib <= 0.0 || st.alpha <= 0.0 {
-                                return;
-                            }
-                            for ps in st.samples {
-                                if ps.alpha <= 0.0 {
-                                    continue;
-                                }
-                                let share = st.contrib * ps.alpha / st.alpha;
-                                let b = base[ps.k as usize];
-                                for (c, wt) in ps.corners.iter().zip(ps.weights) {
-                                    if wt > 0.0 {
-                                        entries.push(((b + local_offset[*c as usize] as usize) as u32, share * wt));
+                        let mut a = 0.0;
+                        for &(ox, oy) in &offsets.1 {
+                            let ray = camera.ray(x as f32 + ox, y as f32 + oy);
+                            a += inv
+                                * marcher.march(&ray, 0.0, f32::INFINITY, scratch, |st| {
+                                    if st.contrib <= 0.0 || st.alpha <= 0.0 {
+                                        return;
                                     }
-                                }
-                            }
-                        });
+                                    for ps in st.samples {
+                                        if ps.alpha <= 0.0 {
+                                            continue;
+                                        }
+                                        let share = inv * st.contrib * ps.alpha / st.alpha;
+                                        let b = base[ps.k as usize];
+                                        for (c, wt) in ps.corners.iter().zip(ps.weights) {
+                                            if wt > 0.0 {
+                                                entries.push((
+                                                    (b + local_offset[*c as usize] as usize) as u32,
+                                                    share * wt,
+                                                ));
+                                            }
+                                        }
+                                    }
+                                });
+                        }
                         entries.sort_unstable_by_key(|e| e.0);
                         let before = vox.len();
                         let mut i = 0;

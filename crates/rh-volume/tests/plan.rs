@@ -90,3 +90,103 @@ fn plan_transpose_is_the_gradient() {
     assert!((lhs - rhs).abs() < 1e-4 * lhs.abs().max(1.0), "{lhs} vs {rhs}");
     assert!(plan.apply(&x[1..]).is_err(), "a slab of the wrong length is an error");
 }
+
+/// `rays × rays` rays per pixel are the average of `rays²` one-ray plans whose cameras have the
+/// principal point shifted so that their pixel centre is the sub-pixel stratum's centre.
+#[test]
+fn supersampled_plan_is_the_mean_of_shifted_one_ray_plans() {
+    let meshes = two_spheres();
+    let refs: Vec<_> = meshes.iter().collect();
+    let t = Preset::tiny();
+    let grid = PrimitiveGrid::build(&refs, t.w, t.s, &GridConfig::default()).unwrap();
+    let cam = camera(t.image as u32);
+    let marcher = Marcher::new(&grid);
+    let slab = Lcg(5).vec(grid.layout.rgb_len());
+    let bg = Vec3::new(0.1, 0.6, 0.3);
+    for rays in [2u32, 3] {
+        let plan = RenderPlan::build_rays(&marcher, &cam, 0.0, rays);
+        let got = plan.apply_over(&slab, bg).unwrap();
+        let mut want = vec![Vec3::ZERO; cam.pixel_count()];
+        let mut want_alpha = vec![0.0f32; cam.pixel_count()];
+        let n = (rays * rays) as f32;
+        for k in 0..rays * rays {
+            let (ox, oy) = (((k % rays) as f32 + 0.5) / rays as f32, ((k / rays) as f32 + 0.5) / rays as f32);
+            let mut shifted = cam;
+            (shifted.cx, shifted.cy) = (cam.cx + 0.5 - ox, cam.cy + 0.5 - oy);
+            let one = RenderPlan::build(&marcher, &shifted, 0.0);
+            for (p, c) in one.apply_over(&slab, bg).unwrap().data.iter().enumerate() {
+                want[p] += *c / n;
+                want_alpha[p] += one.alpha[p] / n;
+            }
+        }
+        let diff = got.data.iter().zip(&want).map(|(a, b)| (*a - *b).abs().max_element()).fold(0.0, f32::max);
+        assert!(diff < 1e-5, "{rays}² rays: image differs from the mean of shifted plans by {diff}");
+        let da = plan.alpha.iter().zip(&want_alpha).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(da < 1e-5, "{rays}² rays: alpha differs by {da}");
+        // Merged per pixel: fewer entries than rays² one-ray plans.
+        assert!(plan.nnz() < (n as usize) * RenderPlan::build(&marcher, &cam, 0.0).nnz());
+    }
+}
+
+/// More rays per pixel converge to the pixel's coverage (box filter): along the silhouette, the
+/// 2 × 2 plan's alpha is closer to a 16 × 16 plan's than the one-ray plan's is.
+#[test]
+fn supersampled_alpha_converges_to_pixel_coverage() {
+    let meshes = two_spheres();
+    let refs: Vec<_> = meshes.iter().collect();
+    let grid = PrimitiveGrid::build(&refs, 8, 4, &GridConfig::default()).unwrap();
+    let cam = camera(48);
+    let marcher = Marcher::new(&grid);
+    let alpha = |rays| RenderPlan::build_rays(&marcher, &cam, DEFAULT_MIN_WEIGHT, rays).alpha;
+    let (a1, a2, a16) = (alpha(1), alpha(2), alpha(16));
+    let edge: Vec<usize> = (0..a16.len()).filter(|&p| a16[p] > 0.05 && a16[p] < 0.95).collect();
+    assert!(edge.len() > 30, "the spheres have a silhouette ({} partly covered pixels)", edge.len());
+    let err = |a: &[f32]| edge.iter().map(|&p| (a[p] - a16[p]).abs()).sum::<f32>() / edge.len() as f32;
+    let (e1, e2) = (err(&a1), err(&a2));
+    assert!(e2 < 0.6 * e1, "mean |alpha − coverage| on the silhouette: 1 ray {e1}, 2 × 2 rays {e2}");
+    // Supersampling only the silhouette pixels does as well there.
+    let sil = RenderPlan::build_silhouette(&marcher, &cam, DEFAULT_MIN_WEIGHT, 2);
+    let es = err(&sil.alpha);
+    assert!(es < 1.1 * e2 + 1e-4, "silhouette-only 2 × 2: {es}, everywhere: {e2}");
+}
+
+/// The silhouette plan is, pixel by pixel, exactly the one-ray plan or the `rays²` plan: the
+/// latter wherever the centre-ray alphas of the pixel and its 4-neighbours span more than the
+/// threshold, the former elsewhere.
+#[test]
+fn silhouette_plan_supersamples_exactly_the_silhouette_pixels() {
+    let meshes = two_spheres();
+    let refs: Vec<_> = meshes.iter().collect();
+    let t = Preset::tiny();
+    let grid = PrimitiveGrid::build(&refs, t.w, t.s, &GridConfig::default()).unwrap();
+    let cam = camera(40);
+    let marcher = Marcher::new(&grid);
+    let one = RenderPlan::build(&marcher, &cam, DEFAULT_MIN_WEIGHT);
+    let four = RenderPlan::build_rays(&marcher, &cam, DEFAULT_MIN_WEIGHT, 2);
+    let sil = RenderPlan::build_silhouette(&marcher, &cam, DEFAULT_MIN_WEIGHT, 2);
+    assert_eq!(RenderPlan::build_silhouette(&marcher, &cam, DEFAULT_MIN_WEIGHT, 1), one);
+    let row = |p: &RenderPlan, i: usize| {
+        let (b, e) = (p.row_ptr[i] as usize, p.row_ptr[i + 1] as usize);
+        (p.voxel[b..e].to_vec(), p.weight[b..e].to_vec(), p.alpha[i])
+    };
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let mut supersampled = 0;
+    for y in 0..h {
+        for x in 0..w {
+            let mut near = vec![one.alpha[y * w + x]];
+            for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
+                let (xx, yy) = (x as i64 + dx, y as i64 + dy);
+                if (0..w as i64).contains(&xx) && (0..h as i64).contains(&yy) {
+                    near.push(one.alpha[yy as usize * w + xx as usize]);
+                }
+            }
+            let span = near.iter().cloned().fold(f32::MIN, f32::max) - near.iter().cloned().fold(f32::MAX, f32::min);
+            let i = y * w + x;
+            let want = if span > rh_volume::plan::SILHOUETTE_ALPHA_RANGE { &four } else { &one };
+            supersampled += (span > rh_volume::plan::SILHOUETTE_ALPHA_RANGE) as usize;
+            assert_eq!(row(&sil, i), row(want, i), "pixel ({x}, {y})");
+        }
+    }
+    assert!(supersampled > 20 && supersampled < w * h / 2, "{supersampled} silhouette pixels of {}", w * h);
+    assert_eq!(*sil.row_ptr.last().unwrap() as usize, sil.nnz());
+}

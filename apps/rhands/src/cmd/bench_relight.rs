@@ -309,7 +309,7 @@ fn student_frame(
     let lit = join_hands(&s.colour(&raw, &x).to_kind(Kind::Float), hands) * infer::env_factor(lights, cfg.s, device);
     sync(&lit);
     t[6] = clock.lap();
-    let plan = infer::tensor_plan(&frame.grid, camera, cfg.min_weight, device);
+    let plan = infer::tensor_plan(&frame.grid, camera, cfg.min_weight, cfg.plan_rays, device);
     t[7] = clock.lap();
     let img = render_slab(&lit, &plan);
     let alpha = plan.alpha_image();

@@ -205,15 +205,7 @@ pub fn turntable(dir: &Path, run: &Path, capture: &Path, map: &rh_light::EnvMap,
     let cap = rh_stage::Capture::open(capture)?;
     let seq = &cap.frames.sequences[0];
     let frame = *cap.splits.test_frames.get(&seq.name).and_then(|v| v.first()).context("no held-out frame")?;
-    let mut source = rh_train::SampleSource::new(
-        cap.clone(),
-        loaded.cfg.w,
-        loaded.cfg.s,
-        1,
-        loaded.cfg.min_weight,
-        0,
-        loaded.rt.device,
-    )?;
+    let mut source = rh_train::SampleSource::for_config(cap.clone(), &loaded.cfg, 1, 0, loaded.rt.device)?;
     let hands = rh_train::distill::capture_frame(&mut source, 0, frame, &loaded.cfg)?;
     let renderer = rh_train::infer::Renderer { model: &loaded.model, rt: &loaded.rt, cfg: &loaded.cfg };
     let exposure = rh_train::envset::exposure(&rh_train::envset::lights(map, 16, 32)?);
