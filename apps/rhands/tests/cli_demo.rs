@@ -80,6 +80,14 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
     ] {
         assert!(err2.contains(&format!("{stage}: already done, reused")), "{stage} was redone:\n{err2}");
     }
+    // Its report still says what each stage cost when it was made.
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let made: std::collections::BTreeMap<String, f64> =
+        serde_json::from_slice(&std::fs::read(out.join("stage_times.json")).unwrap()).unwrap();
+    let teacher = made["teacher subject0"];
+    assert!(teacher > 0.0);
+    assert!(md.contains(&format!("| time: teacher subject0 | reused (made in {teacher:.1} s) |")), "{md}");
+    assert!(md.contains("time: total, every stage as made"), "{md}");
     // An evaluation that finds the ground truth cached scores exactly as the first one did.
     let again = out.join("eval_again");
     let gt = subject.join("eval/env/gt");

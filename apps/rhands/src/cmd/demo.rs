@@ -171,10 +171,22 @@ pub fn run(args: Args) -> Result<()> {
         ),
         ("seeds".to_string(), "0 (captures, weights, samples, draws)".to_string()),
     ];
+    let made = made_times(&out.join("stage_times.json"), &times)?;
     for (name, secs, worked) in &times.0 {
-        run_info.push((format!("time: {name}"), if *worked { format!("{secs:.1} s") } else { "reused".into() }));
+        let v = match (worked, made.get(name)) {
+            (true, _) => format!("{secs:.1} s"),
+            (false, Some(m)) => format!("reused (made in {m:.1} s)"),
+            (false, None) => "reused".into(),
+        };
+        run_info.push((format!("time: {name}"), v));
     }
     run_info.push(("time: total".to_string(), format!("{total:.1} s")));
+    if times.0.iter().any(|t| !t.2) {
+        let all: Option<f64> = times.0.iter().map(|t| made.get(&t.0)).sum();
+        if let Some(all) = all {
+            run_info.push(("time: total, every stage as made".to_string(), format!("{all:.1} s")));
+        }
+    }
     let inputs = super::report::ReportInputs {
         title: "rhands demo: RelightableHands on a synthetic light stage".into(),
         run_info,
@@ -195,6 +207,21 @@ pub fn run(args: Args) -> Result<()> {
         display(&md)
     );
     Ok(())
+}
+
+/// The seconds each stage took when it last did its work, kept in `path` (`OUT/stage_times.json`)
+/// and updated with this run's, so a rerun that reuses a stage still reports what it cost. An
+/// unreadable file counts as empty (it only feeds the report).
+fn made_times(path: &Path, times: &StageTimes) -> Result<std::collections::BTreeMap<String, f64>> {
+    let mut made: std::collections::BTreeMap<String, f64> =
+        std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+    for (name, secs, worked) in &times.0 {
+        if *worked {
+            made.insert(name.clone(), *secs);
+        }
+    }
+    io::write_atomic(path, serde_json::to_string_pretty(&made)?.as_bytes())?;
+    Ok(made)
 }
 
 /// The report's section on how our setting differs from the paper's.
