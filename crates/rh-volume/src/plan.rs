@@ -31,7 +31,7 @@ pub const DEFAULT_MIN_WEIGHT: f32 = 1e-7;
 pub const SILHOUETTE_ALPHA_RANGE: f32 = 0.02;
 
 /// The 4-neighbours of pixel `(x, y)` inside a `w × h` image.
-pub fn silhouette_neighbours(x: usize, y: usize, w: usize, h: usize) -> impl Iterator<Item = (usize, usize)> {
+fn silhouette_neighbours(x: usize, y: usize, w: usize, h: usize) -> impl Iterator<Item = (usize, usize)> {
     [(x.wrapping_sub(1), y), (x + 1, y), (x, y.wrapping_sub(1)), (x, y + 1)]
         .into_iter()
         .filter(move |&(a, b)| a < w && b < h)
@@ -65,8 +65,7 @@ impl RenderPlan {
     /// merged, so a plan has fewer than `rays²` times the entries of a one-ray plan. `rays = 1`
     /// is [`RenderPlan::build`] (one ray through the pixel centre); 0 is taken as 1.
     pub fn build_rays(marcher: &Marcher, camera: &Camera, min_weight: f32, rays: u32) -> RenderPlan {
-        let rays = rays.max(1);
-        RenderPlan::build_with(marcher, camera, min_weight, &|_, _| rays, None)
+        RenderPlan::build_with(marcher, camera, min_weight, rays.max(1), None)
     }
 
     /// [`RenderPlan::build_rays`] where it matters: one ray through the pixel centre, and
@@ -83,24 +82,29 @@ impl RenderPlan {
         }
         let (w, h) = (camera.width as usize, camera.height as usize);
         let a = &centre.alpha;
-        let edge = |x: usize, y: usize| {
-            let (mut lo, mut hi) = (a[y * w + x], a[y * w + x]);
-            for (xx, yy) in silhouette_neighbours(x, y, w, h) {
-                lo = lo.min(a[yy * w + xx]);
-                hi = hi.max(a[yy * w + xx]);
-            }
-            hi - lo > SILHOUETTE_ALPHA_RANGE
-        };
-        RenderPlan::build_with(marcher, camera, min_weight, &|x, y| if edge(x, y) { rays } else { 0 }, Some(&centre))
+        // Away from the silhouette the pixel keeps its centre ray's row.
+        let keep: Vec<bool> = (0..w * h)
+            .map(|p| {
+                let (x, y) = (p % w, p / w);
+                let (mut lo, mut hi) = (a[p], a[p]);
+                for (xx, yy) in silhouette_neighbours(x, y, w, h) {
+                    lo = lo.min(a[yy * w + xx]);
+                    hi = hi.max(a[yy * w + xx]);
+                }
+                hi - lo <= SILHOUETTE_ALPHA_RANGE
+            })
+            .collect();
+        RenderPlan::build_with(marcher, camera, min_weight, rays, Some((&centre, &keep)))
     }
 
-    /// The plan with `rays_at(x, y)²` rays at pixel `(x, y)`; 0 copies the pixel from `coarse`.
+    /// The plan with `rays²` rays per pixel (`rays` ≥ 1), except at pixels `p` with `keep[p]`,
+    /// whose row is copied from the `reuse` plan.
     fn build_with(
         marcher: &Marcher,
         camera: &Camera,
         min_weight: f32,
-        rays_at: &(dyn Fn(usize, usize) -> u32 + Sync),
-        coarse: Option<&RenderPlan>,
+        rays: u32,
+        reuse: Option<(&RenderPlan, &[bool])>,
     ) -> RenderPlan {
         let grid = marcher.grid;
         let layout = grid.layout;
@@ -111,22 +115,20 @@ impl RenderPlan {
         let base: Vec<usize> = (0..grid.len()).map(|k| grid.slab_voxel(k, 0)).collect();
         let local_offset: Vec<u32> =
             (0..s * s * s).map(|l| ((l / (s * s)) * hw + ((l / s) % s) * ww + l % s) as u32).collect();
-        let strata = |rays: u32| -> Vec<(f32, f32)> {
-            (0..rays * rays)
-                .map(|k| (((k % rays) as f32 + 0.5) / rays as f32, ((k / rays) as f32 + 0.5) / rays as f32))
-                .collect()
-        };
+        let offsets: Vec<(f32, f32)> = (0..rays * rays)
+            .map(|k| (((k % rays) as f32 + 0.5) / rays as f32, ((k / rays) as f32 + 0.5) / rays as f32))
+            .collect();
+        let inv = 1.0 / (rays * rays) as f32;
         let rows: Vec<PlanRow> = (0..h)
             .into_par_iter()
             .map_init(
-                || (Scratch::default(), Vec::<(u32, f32)>::new(), (0u32, Vec::new())),
-                |(scratch, entries, offsets), y| {
+                || (Scratch::default(), Vec::<(u32, f32)>::new()),
+                |(scratch, entries), y| {
                     let (mut counts, mut vox, mut wts, mut alpha) =
                         (Vec::with_capacity(w), Vec::new(), Vec::new(), Vec::with_capacity(w));
                     for x in 0..w {
-                        let rays = rays_at(x, y);
-                        if let (0, Some(c)) = (rays, coarse) {
-                            let p = y * w + x;
+                        let p = y * w + x;
+                        if let Some((c, _)) = reuse.filter(|(_, keep)| keep[p]) {
                             let (b, e) = (c.row_ptr[p] as usize, c.row_ptr[p + 1] as usize);
                             vox.extend_from_slice(&c.voxel[b..e]);
                             wts.extend_from_slice(&c.weight[b..e]);
@@ -134,14 +136,9 @@ impl RenderPlan {
                             alpha.push(c.alpha[p]);
                             continue;
                         }
-                        let rays = rays.max(1);
-                        if offsets.0 != rays {
-                            *offsets = (rays, strata(rays));
-                        }
-                        let inv = 1.0 / (rays * rays) as f32;
                         entries.clear();
                         let mut a = 0.0;
-                        for &(ox, oy) in &offsets.1 {
+                        for &(ox, oy) in &offsets {
                             let ray = camera.ray(x as f32 + ox, y as f32 + oy);
                             a += inv
                                 * marcher.march(&ray, 0.0, f32::INFINITY, scratch, |st| {

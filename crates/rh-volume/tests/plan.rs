@@ -10,12 +10,17 @@ use rh_volume::plan::DEFAULT_MIN_WEIGHT;
 use rh_volume::reference::render_reference;
 use rh_volume::{GridConfig, Preset, PrimitiveGrid, RenderPlan};
 
-#[test]
-fn plan_reproduces_the_brute_force_marcher_on_random_slabs() {
+/// The two spheres' primitive grid at `w` primitives of `s³` voxels.
+fn spheres_grid(w: usize, s: usize) -> PrimitiveGrid {
     let meshes = two_spheres();
     let refs: Vec<_> = meshes.iter().collect();
+    PrimitiveGrid::build(&refs, w, s, &GridConfig::default()).unwrap()
+}
+
+#[test]
+fn plan_reproduces_the_brute_force_marcher_on_random_slabs() {
     for (w, s) in [(Preset::tiny().w, Preset::tiny().s), (8, 4)] {
-        let grid = PrimitiveGrid::build(&refs, w, s, &GridConfig::default()).unwrap();
+        let grid = spheres_grid(w, s);
         let cam = camera(Preset::tiny().image as u32);
         let marcher = Marcher::new(&grid);
         let plan = RenderPlan::build(&marcher, &cam, DEFAULT_MIN_WEIGHT);
@@ -40,10 +45,8 @@ fn plan_reproduces_the_brute_force_marcher_on_random_slabs() {
 
 #[test]
 fn plan_transpose_is_the_gradient() {
-    let meshes = two_spheres();
-    let refs: Vec<_> = meshes.iter().collect();
     let t = Preset::tiny();
-    let grid = PrimitiveGrid::build(&refs, t.w, t.s, &GridConfig::default()).unwrap();
+    let grid = spheres_grid(t.w, t.s);
     let cam = camera(t.image as u32);
     let plan = RenderPlan::build(&Marcher::new(&grid), &cam, DEFAULT_MIN_WEIGHT);
     let mut rng = Lcg(99);
@@ -95,10 +98,8 @@ fn plan_transpose_is_the_gradient() {
 /// principal point shifted so that their pixel centre is the sub-pixel stratum's centre.
 #[test]
 fn supersampled_plan_is_the_mean_of_shifted_one_ray_plans() {
-    let meshes = two_spheres();
-    let refs: Vec<_> = meshes.iter().collect();
     let t = Preset::tiny();
-    let grid = PrimitiveGrid::build(&refs, t.w, t.s, &GridConfig::default()).unwrap();
+    let grid = spheres_grid(t.w, t.s);
     let cam = camera(t.image as u32);
     let marcher = Marcher::new(&grid);
     let slab = Lcg(5).vec(grid.layout.rgb_len());
@@ -132,9 +133,7 @@ fn supersampled_plan_is_the_mean_of_shifted_one_ray_plans() {
 /// 2 × 2 plan's alpha is closer to a 16 × 16 plan's than the one-ray plan's is.
 #[test]
 fn supersampled_alpha_converges_to_pixel_coverage() {
-    let meshes = two_spheres();
-    let refs: Vec<_> = meshes.iter().collect();
-    let grid = PrimitiveGrid::build(&refs, 8, 4, &GridConfig::default()).unwrap();
+    let grid = spheres_grid(8, 4);
     let cam = camera(48);
     let marcher = Marcher::new(&grid);
     let alpha = |rays| RenderPlan::build_rays(&marcher, &cam, DEFAULT_MIN_WEIGHT, rays).alpha;
@@ -155,10 +154,8 @@ fn supersampled_alpha_converges_to_pixel_coverage() {
 /// threshold, the former elsewhere.
 #[test]
 fn silhouette_plan_supersamples_exactly_the_silhouette_pixels() {
-    let meshes = two_spheres();
-    let refs: Vec<_> = meshes.iter().collect();
     let t = Preset::tiny();
-    let grid = PrimitiveGrid::build(&refs, t.w, t.s, &GridConfig::default()).unwrap();
+    let grid = spheres_grid(t.w, t.s);
     let cam = camera(40);
     let marcher = Marcher::new(&grid);
     let one = RenderPlan::build(&marcher, &cam, DEFAULT_MIN_WEIGHT);
