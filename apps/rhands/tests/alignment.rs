@@ -53,7 +53,7 @@ fn grids(sc: &Scene, w: usize, s: usize) -> [(&'static str, PrimitiveGrid); 2] {
     let templates: Vec<HandTemplate> = sc
         .objects
         .iter()
-        .map(|o| rh_train::infer::hand_template(&o.hand.as_ref().unwrap().model, w, s).unwrap())
+        .map(|o| rh_infer::frame::hand_template(&o.hand.as_ref().unwrap().model, w, s).unwrap())
         .collect();
     let refs: Vec<&HandTemplate> = templates.iter().collect();
     [

@@ -19,12 +19,9 @@ const STUDENT: [&str; 9] = [
     "march_ms",
 ];
 
-/// The shared studio map (tests run in the package folder, not the repository root).
+/// The built-in studio map.
 fn env_map() -> String {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/assets/envmaps/studio.hdr")
-        .to_string_lossy()
-        .into_owned()
+    rh_core::assets::require("envmaps/studio.hdr").unwrap().to_string_lossy().into_owned()
 }
 
 fn ms(v: &Value, section: &str, key: &str) -> f64 {

@@ -68,7 +68,7 @@ fn pose_writes_meshes_with_one_topology_and_rejects_bad_theta() {
 
 #[test]
 fn metrics_prints_json_and_rejects_bad_images() {
-    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/ssim");
+    let fx = rh_core::assets::require("fixtures/ssim").unwrap();
     let out = rhands(&["metrics", fx.join("a2.png").to_str().unwrap(), fx.join("b2.png").to_str().unwrap()]);
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();

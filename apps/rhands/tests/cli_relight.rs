@@ -17,14 +17,17 @@ use common::{assert_clean_failure, rhands};
 use rh_core::{RgbImage, io, tonemap::tonemap};
 use serde_json::json;
 
-const ENVMAPS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/assets/envmaps");
+/// The built-in maps (`assets/envmaps`).
+fn envmaps() -> String {
+    rh_core::assets::require("envmaps").unwrap().to_string_lossy().into_owned()
+}
 
 fn tmp(name: &str) -> PathBuf {
     common::fresh_path("cli-relight", name)
 }
 
 fn studio() -> String {
-    format!("{ENVMAPS}/studio.hdr")
+    format!("{}/studio.hdr", envmaps())
 }
 
 struct Runs {
@@ -43,7 +46,7 @@ fn runs() -> &'static Runs {
         let t = ["--quiet", "train", "teacher", "--capture", cap.to_str().unwrap(), "--out", teacher.to_str().unwrap()];
         let out = rhands(&[&t[..], &common[..]].concat());
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        let envmaps = ENVMAPS.to_string();
+        let envmaps = envmaps();
         let s = ["--quiet", "train", "student", "--teacher", teacher.to_str().unwrap(), "--envmaps", &envmaps];
         let out = rhands(&[&s[..], &["--out", student.to_str().unwrap()], &common[..]].concat());
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

@@ -303,8 +303,8 @@ mod tests {
     }
 
     #[test]
-    fn shared_rgbe_signature_env_maps_load() {
-        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/envmaps/studio.hdr");
+    fn built_in_rgbe_env_maps_load() {
+        let p = crate::assets::require("envmaps/studio.hdr").unwrap();
         let img = read_rgb(&p).unwrap();
         assert_eq!((img.width, img.height), (512, 256));
         assert!(img.data.iter().all(|p| p.min_element() >= 0.0) && img.data.iter().any(|p| p.max_element() > 1.0));

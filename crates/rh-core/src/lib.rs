@@ -9,6 +9,7 @@
 //!
 //! Nothing here knows about tensors.
 
+pub mod assets;
 pub mod bvh;
 pub mod camera;
 pub mod error;
@@ -17,6 +18,7 @@ pub mod image;
 pub mod io;
 pub mod mesh;
 pub mod metrics;
+pub mod preset;
 pub mod rng;
 pub mod tonemap;
 
@@ -27,3 +29,4 @@ pub use geometry::{Aabb, Ray};
 pub use glam::{Affine3A, Mat3, Mat4, Quat, Vec2, Vec3, Vec4};
 pub use image::{GrayImage, RgbImage};
 pub use mesh::TriMesh;
+pub use preset::Preset;

@@ -1,4 +1,4 @@
-//! MSE, PSNR and SSIM against values computed by scikit-image 0.26 (../shared/fixtures/ssim,
+//! MSE, PSNR and SSIM against values computed by scikit-image 0.26 (`assets/fixtures/ssim`,
 //! `structural_similarity(gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
 //! data_range=1.0, channel_axis=-1)` on the PNGs as stored divided by 255).
 
@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use rh_core::{io, metrics};
 
 fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/ssim")
+    rh_core::assets::require("fixtures/ssim").unwrap()
 }
 
 #[test]

@@ -25,7 +25,7 @@
 //! its cell's luminance-weighted mean direction. Both conserve energy exactly: every texel's
 //! `L·Δω` goes to exactly one light.
 //!
-//! **Clamping policy for very bright suns.** None by default: the shared maps have texels up to
+//! **Clamping policy for very bright suns.** None by default: the built-in maps have texels up to
 //! ~15000, and since the light set is a deterministic partition (not Monte Carlo samples) a sun
 //! gives no fireflies; it ends up in a few texel-sized cells, i.e. a hard, correctly bright
 //! shadow-casting light. Callers that want a tamer map (at the cost of changing the ground truth)
@@ -367,7 +367,7 @@ mod tests {
     use std::f32::consts::PI;
 
     fn asset(name: &str) -> std::path::PathBuf {
-        Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/assets/envmaps")).join(name)
+        rh_core::assets::require("envmaps").unwrap().join(name)
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! Environment-map files: lat-long `.exr` (float and half) and `.hdr` (RGBE) round trips through
-//! [`EnvMap::load`], the shared maps, solid angles and energy of the light grids, the rotation
+//! [`EnvMap::load`], the built-in maps, solid angles and energy of the light grids, the rotation
 //! convention, and clear errors (naming the file) for truncated, non-image, missing and
 //! undecodable files.
 
@@ -13,7 +13,10 @@ use rh_core::io::{ExrPrecision, write_exr, write_hdr};
 use rh_light::EnvMap;
 use rh_light::envmap::{lat_long_solid_angle, uv_to_direction};
 
-const SHARED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/assets/envmaps");
+/// The built-in maps (`assets/envmaps`).
+fn builtin() -> PathBuf {
+    rh_core::assets::require("envmaps").unwrap()
+}
 
 /// A scratch folder removed on drop (unique per process and call).
 struct Scratch(PathBuf);
@@ -52,7 +55,7 @@ fn synthetic(w: u32, h: u32) -> RgbImage {
 }
 
 fn shared_maps() -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(SHARED)
+    let mut v: Vec<PathBuf> = std::fs::read_dir(builtin())
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|e| e == "hdr"))
@@ -159,7 +162,7 @@ fn negative_texels_are_clamped_and_non_finite_ones_are_errors() {
 #[test]
 fn shared_maps_load_finite_and_non_negative() {
     let maps = shared_maps();
-    assert!(maps.len() >= 10, "expected the shared env maps in {SHARED}, found {}", maps.len());
+    assert!(maps.len() >= 10, "expected the built-in env maps in {}, found {}", builtin().display(), maps.len());
     for p in &maps {
         let env = EnvMap::load(p).unwrap_or_else(|e| panic!("{e}"));
         let img = env.image();
@@ -204,8 +207,7 @@ fn light_grids_cover_four_pi_and_conserve_energy() {
 
 #[test]
 fn rotation_by_90_degrees_turns_radiance_about_y() {
-    let maps =
-        [EnvMap::from_image(synthetic(64, 32)).unwrap(), EnvMap::load(&Path::new(SHARED).join("studio.hdr")).unwrap()];
+    let maps = [EnvMap::from_image(synthetic(64, 32)).unwrap(), EnvMap::load(&builtin().join("studio.hdr")).unwrap()];
     let back = Quat::from_rotation_y((-90f32).to_radians());
     for env in maps {
         let rotated = env.clone().with_rotation_deg(90.0).unwrap();

@@ -67,7 +67,13 @@ impl Student {
     /// Raw output `T` `[B, 3S, 4U, 4U]` (`[B, 6S, ..]` with the transfer head: `T_a` then `T_r`)
     /// from lighting features `[B, 12, U, U]` and θ `[B, 25]`.
     pub fn forward_raw(&self, light_features: &Tensor, theta: &Tensor) -> Tensor {
-        let j = self.joint.forward_theta(theta).to_kind(light_features.kind());
+        self.decode(light_features, &self.joint.forward_theta(theta))
+    }
+
+    /// [`Student::forward_raw`] with the joint feature `[B, 64, U, U]` of θ already computed (so
+    /// that a renderer can time the two stages apart).
+    pub fn decode(&self, light_features: &Tensor, joint: &Tensor) -> Tensor {
+        let j = joint.to_kind(light_features.kind());
         decode(&self.layers, &self.upsample_before, Tensor::cat(&[light_features.shallow_clone(), j], 1))
     }
 

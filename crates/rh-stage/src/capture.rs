@@ -132,6 +132,26 @@ pub fn frame_geometry(models: &HashMap<Side, Arc<HandModel>>, frame: &Frame) -> 
     StageGeometry::new(objects)
 }
 
+impl Capture {
+    /// The stage geometry of frame `frame` of sequence `seq`: the capture subject's hands, posed,
+    /// with its skin ([`frame_geometry`]), as the capture rendered them.
+    pub fn frame_geometry(&self, seq: usize, frame: usize) -> Result<StageGeometry> {
+        let entry = self
+            .frames
+            .sequences
+            .get(seq)
+            .and_then(|s| s.frames.get(frame))
+            .ok_or_else(|| StageError::invalid("frame", format!("no frame {frame} in sequence {seq}")))?;
+        let mut models = HashMap::new();
+        for h in &entry.hands {
+            if let std::collections::hash_map::Entry::Vacant(e) = models.entry(h.side) {
+                e.insert(Arc::new(HandModel::load(&self.info.subject, h.side)?));
+            }
+        }
+        frame_geometry(&models, &entry.frame()?)
+    }
+}
+
 /// Counts of what a capture run did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct CaptureSummary {

@@ -114,6 +114,18 @@ pub struct FrameEntry {
     pub hands: Vec<HandEntry>,
 }
 
+impl FrameEntry {
+    /// The hands of the frame as the rig poses them.
+    pub fn frame(&self) -> Result<rh_hand::Frame> {
+        let hands = self
+            .hands
+            .iter()
+            .map(|h| Ok(rh_hand::sequence::HandInstance { side: h.side, pose: h.pose()?, root: h.root() }))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(rh_hand::Frame { hands })
+    }
+}
+
 /// A sequence of `frames.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -7,7 +7,7 @@ use glam::Vec3;
 use rh_stage::{Scene, SceneLight, render_unlit_albedo};
 
 fn envmaps() -> PathBuf {
-    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/assets/envmaps")).canonicalize().unwrap()
+    rh_core::assets::require("envmaps").unwrap().canonicalize().unwrap()
 }
 
 fn tmp(name: &str) -> PathBuf {

@@ -8,21 +8,7 @@
 
 use tch::{Kind, Tensor};
 
-/// Hyper-parameters (Goliath defaults: lr 5e-4).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct AdamWConfig {
-    pub lr: f64,
-    pub beta1: f64,
-    pub beta2: f64,
-    pub eps: f64,
-    pub weight_decay: f64,
-}
-
-impl Default for AdamWConfig {
-    fn default() -> Self {
-        AdamWConfig { lr: 5e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01 }
-    }
-}
+pub use rh_infer::AdamWConfig;
 
 /// The optimiser over a fixed, named list of parameters.
 pub struct AdamW {

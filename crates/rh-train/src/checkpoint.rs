@@ -1,14 +1,12 @@
-//! Checkpoints: network weights, optimiser moments, step and RNG state, written atomically.
-//!
-//! Layout of `checkpoints/step_<N>/` (and `latest` = a text file naming the newest): `weights.
-//! safetensors` (the var store's variables by their stable names; readable from PyTorch with
-//! `safetensors.torch.load_file`), `optimizer.safetensors` (`m.<name>`, `v.<name>`) and
-//! `state.json` (`step`, `rng`, `lr`...). A checkpoint folder is written under a temporary name
+//! Checkpoints: network weights, optimiser moments, step and RNG state, written atomically and
+//! restored exactly. The folder layout is [`rh_infer::checkpoint`]'s. A checkpoint folder is written under a temporary name
 //! and renamed when complete, so an interrupted save never replaces the last good one.
 
 use std::path::{Path, PathBuf};
 
 use tch::Tensor;
+
+use rh_infer::checkpoint as ck;
 
 use crate::adamw::AdamW;
 use crate::error::{Result, TrainError};
@@ -65,27 +63,14 @@ impl Checkpoint {
         Ok(final_dir)
     }
 
-    /// The newest complete checkpoint folder, if any.
+    /// The newest complete checkpoint folder, if any ([`rh_infer::checkpoint::latest`]).
     pub fn latest(dir: &Path) -> Result<Option<PathBuf>> {
-        let latest = dir.join("latest");
-        if !latest.exists() {
-            return Ok(None);
-        }
-        let name = std::fs::read_to_string(&latest).map_err(io(&latest))?;
-        let path = dir.join(name.trim());
-        if !path.join("state.json").exists() {
-            return Err(ck_err(&latest, format!("names {}, which is not a complete checkpoint", name.trim())));
-        }
-        Ok(Some(path))
+        Ok(ck::latest(dir)?)
     }
 
-    /// The step of the newest complete checkpoint in `dir` (from its folder name
-    /// `step_NNNNNNNN`), or `None` without one.
+    /// The step of the newest complete checkpoint in `dir`, or `None` without one.
     pub fn latest_step(dir: &Path) -> Result<Option<u64>> {
-        let Some(p) = Checkpoint::latest(dir)? else { return Ok(None) };
-        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
-        let step = name.strip_prefix("step_").and_then(|n| n.parse().ok());
-        step.map(Some).ok_or_else(|| ck_err(&p, "checkpoint folder name is not step_N"))
+        Ok(ck::latest_step(dir)?)
     }
 
     /// Restores weights (in place, by name), optimiser moments and step; returns the train state.
@@ -96,33 +81,17 @@ impl Checkpoint {
         let state: TrainState =
             serde_json::from_value(v["state"].clone()).map_err(|e| ck_err(&state_path, format!("field state: {e}")))?;
         let adam_step = v["adam_step"].as_u64().ok_or_else(|| ck_err(&state_path, "missing field adam_step"))?;
-        let read = |file: &str| -> Result<std::collections::HashMap<String, Tensor>> {
-            let p = path.join(file);
-            if !p.exists() {
-                return Err(ck_err(&p, "missing"));
-            }
-            Ok(Tensor::read_safetensors(&p).map_err(|e| ck_err(&p, e.to_string()))?.into_iter().collect())
-        };
-        let weights = read("weights.safetensors")?;
-        let moments = read("optimizer.safetensors")?;
-        let take = |map: &std::collections::HashMap<String, Tensor>, key: &str, like: &Tensor, file: &str| {
-            let t = map.get(key).ok_or_else(|| ck_err(&path.join(file), format!("missing tensor {key}")))?;
-            if t.size() != like.size() {
-                return Err(ck_err(
-                    &path.join(file),
-                    format!("tensor {key}: shape {:?}, expected {:?}", t.size(), like.size()),
-                ));
-            }
-            Ok(t.shallow_clone())
-        };
+        let weights = ck::read_tensors(path, ck::WEIGHTS)?;
+        let moments = ck::read_tensors(path, "optimizer.safetensors")?;
+        let (wfile, mfile) = (path.join(ck::WEIGHTS), path.join("optimizer.safetensors"));
         tch::no_grad(|| -> Result<()> {
             for i in 0..opt.params.len() {
                 let name = opt.params[i].0.clone();
-                let w = take(&weights, &name, &opt.params[i].1, "weights.safetensors")?;
+                let w = ck::take(&weights, &name, &opt.params[i].1, &wfile)?;
                 opt.params[i].1.copy_(&w);
-                let m = take(&moments, &format!("m.{name}"), &opt.m[i], "optimizer.safetensors")?;
+                let m = ck::take(&moments, &format!("m.{name}"), &opt.m[i], &mfile)?;
                 opt.m[i].copy_(&m);
-                let vv = take(&moments, &format!("v.{name}"), &opt.v[i], "optimizer.safetensors")?;
+                let vv = ck::take(&moments, &format!("v.{name}"), &opt.v[i], &mfile)?;
                 opt.v[i].copy_(&vv);
             }
             Ok(())

@@ -18,7 +18,7 @@
 //!   colour balance instead of reading it from its lighting features.
 //! - **Keys**: training frames of every sequence × `cameras_per_frame` of the capture's cameras
 //!   (in turn) × draws (`SampleKey::light` holds the draw index).
-//! - **Basis**: [`crate::infer::olat_images`] (chunked; deep shadows at the env config's
+//! - **Basis**: [`rh_infer::olat::olat_images`] (chunked; deep shadows at the env config's
 //!   resolution), written once, atomically, as raw little-endian IEEE half floats `[L, 3, H, W]`
 //!   (0–255 scale) under `TEACHER/distill/<set>/<seq>/<frame>_<cam>.f16` ([`distill_dir`]: shared
 //!   by the student and DRAM runs of a teacher with the same settings) with `distill.json` naming
@@ -36,19 +36,20 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 use std::rc::Rc;
 
-use glam::{Quat, Vec3};
+use glam::Vec3;
 use rh_core::io;
 use rh_light::{DirectionalLight, Light};
 use rh_stage::Capture;
 use rh_volume::uvfeatures::Visibility;
 use tch::{Kind, Tensor};
 
-use crate::config::{EnvConfig, Method};
 use crate::envset::{self, EnvDraw, EnvSet, EnvSplit};
 use crate::error::{Result, TrainError};
-use crate::eval::load_run;
-use crate::infer::{self, HandsFrame, InferTimes, StudentInputs};
 use crate::sample::{Sample, SampleKey, SampleSource};
+use rh_infer::env::{StudentInputs, dram_input, map_lights, mean_irradiance};
+use rh_infer::light::REFERENCE_IRRADIANCE;
+use rh_infer::olat::olat_images;
+use rh_infer::{EnvConfig, HandsFrame, InferTimes, Method, load_run};
 
 /// `RUN/distill/distill.json`.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -60,23 +61,6 @@ pub struct Manifest {
     pub shadow_resolution: usize,
     /// Shape of every basis file: lights, 3, image height, width.
     pub shape: [usize; 4],
-}
-
-/// The hands of a capture frame as the networks see them (meshes, θ, roots, grid) at the
-/// sizes of `cfg`.
-pub fn capture_frame(
-    source: &mut SampleSource,
-    seq: usize,
-    frame: usize,
-    cfg: &crate::TrainConfig,
-) -> Result<HandsFrame> {
-    let meshes = source.meshes(seq, frame)?;
-    let entry = &source.capture.frames.sequences[seq].frames[frame];
-    let thetas: Vec<Vec<f32>> = entry.hands.iter().map(|h| h.theta.clone()).collect();
-    let roots: Vec<_> =
-        entry.hands.iter().map(|h| (h.side, Quat::from_array(h.root_rotation_xyzw).normalize())).collect();
-    let sides: Vec<_> = roots.iter().map(|r| r.0).collect();
-    HandsFrame::new(meshes, &thetas, roots, &source.templates(&sides)?, cfg, source.device())
 }
 
 /// Where the distillation basis of `cfg` lives: `TEACHER/distill/basis_<rows>x<cols>_s<shadow>`,
@@ -130,7 +114,7 @@ impl EnvSource {
             draws.push(EnvDraw { map: envs.maps.len() - 1, name, rotation_deg: 0.0 });
         }
         let lights =
-            draws.iter().map(|d| envset::lights(&envs.map(d)?, cfg.rows, cfg.cols)).collect::<Result<Vec<_>>>()?;
+            draws.iter().map(|d| Ok(map_lights(&envs.map(d)?, cfg.rows, cfg.cols)?)).collect::<Result<Vec<_>>>()?;
         let basis = basis_lights(&envs, cfg)?;
         let weights = draws
             .iter()
@@ -240,13 +224,13 @@ impl EnvSource {
         let basis: Vec<Light> = self.basis.iter().copied().map(Light::Directional).collect();
         let mut times = InferTimes::default();
         for ((seq, frame), cams) in groups {
-            let hands = capture_frame(source, seq, frame, &teacher.cfg)?;
+            let hands = source.hands_frame(seq, frame, &teacher.cfg)?;
             let mut views = Vec::new();
             for &cam in &cams {
                 let (plan, v, _) = source.view_parts(seq, frame, cam)?;
                 views.push((v, plan));
             }
-            let images = infer::olat_images(
+            let images = olat_images(
                 &teacher.model,
                 &teacher.rt,
                 &hands,
@@ -318,7 +302,7 @@ impl EnvSource {
         if let Some(f) = self.frames.get(&(seq, frame)) {
             return Ok(f.clone());
         }
-        let f = Rc::new(capture_frame(source, seq, frame, cfg)?);
+        let f = Rc::new(source.hands_frame(seq, frame, cfg)?);
         self.frames.insert((seq, frame), f.clone());
         Ok(f)
     }
@@ -353,7 +337,7 @@ impl EnvSource {
         } else {
             let f = self.frame(source, key.seq, key.frame, cfg)?;
             let map = self.envs.map(&self.draws[draw])?;
-            infer::dram_input(&map, &f, self.cfg.rows, self.cfg.cols, device)?
+            dram_input(&map, &f, self.cfg.rows, self.cfg.cols, device)?
         };
         self.inputs.insert(key, t.shallow_clone());
         Ok(t)
@@ -399,7 +383,7 @@ impl EnvSource {
 pub fn basis_lights(envs: &EnvSet, cfg: &EnvConfig) -> Result<Vec<DirectionalLight>> {
     let first = *envs.train.first().ok_or_else(|| TrainError::config(&envs.dir, "no training environment maps"))?;
     let map = envs.map(&EnvDraw { map: first, name: envs.names[first].clone(), rotation_deg: 0.0 })?;
-    Ok(envset::lights(&map, cfg.rows, cfg.cols)?
+    Ok(map_lights(&map, cfg.rows, cfg.cols)?
         .into_iter()
         .map(|l| DirectionalLight { direction: l.direction, irradiance: Vec3::ONE })
         .collect())
@@ -409,7 +393,7 @@ pub fn basis_lights(envs: &EnvSet, cfg: &EnvConfig) -> Result<Vec<DirectionalLig
 /// fails when a light lies off every basis direction (a rotation off the cell grid, or a map
 /// whose width the grid's columns do not divide).
 pub fn basis_weights(basis: &[DirectionalLight], lights: &[DirectionalLight]) -> std::result::Result<Tensor, String> {
-    let unit = envset::mean_irradiance(lights) / crate::sample::REFERENCE_IRRADIANCE;
+    let unit = mean_irradiance(lights) / REFERENCE_IRRADIANCE;
     let inv = Vec3::select(unit.cmpgt(Vec3::ZERO), unit.recip(), Vec3::ZERO);
     let mut w = vec![0.0f32; 3 * basis.len()];
     for l in lights {

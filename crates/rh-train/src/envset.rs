@@ -1,38 +1,22 @@
-//! Environment maps for the student and DRAM: the training / held-out split of a folder of
-//! maps, seeded (map, rotation) draws, the maps' directional lights, the normalisation the
-//! networks see, DRAM's hand-local environment input, and the tone-map exposure of env-lit
-//! images.
+//! Environment maps for training and evaluating the student and DRAM: the training / held-out
+//! split of a folder of maps, seeded (map, rotation) draws and procedural maps.
 //!
 //! - **Split**: the folder's `.hdr` and `.exr` maps sorted by file name; map `i` is held out when
-//!   `i % 3 == 2` (with 3 or more maps; the shared folder's 10 maps give 7 training and 3
+//!   `i % 3 == 2` (with 3 or more maps; the built-in folder's 10 maps give 7 training and 3
 //!   held-out maps: dawn, lab, sunset). Training and evaluation also draw different rotations
 //!   (different seeds).
 //! - **Draws**: draw `i` takes map `split[i % n]` (every map equally often) and a rotation about
 //!   +y uniform in [0°, 360°) from a SplitMix64 of the seed.
-//! - **Lights**: the rotated map cut into a `rows × cols` lat-long grid
-//!   (`EnvMap::to_directional_lights`; energy-conserving, no clamping: a sun ends up as one bright
-//!   light that casts a hard shadow).
-//! - **Normalisation**: the networks predict colours for the map scaled to unit *mean
-//!   irradiance* `Ē = Σ_l E_l / 4` per channel (the irradiance any surface would receive if the
-//!   map's power came uniformly from all directions; a white Lambertian surface under a uniform
-//!   map of radiance L has Ē = πL). The light factor of a student sample is `Ē / π` per channel
-//!   (colour 255 ≙ the radiance of a white Lambertian surface under the uniform map), so a map's
-//!   exposure scale and tint pass through exactly.
-//! - **Exposure** of env-lit images for metrics and PNGs: `2π / lum(Σ_l E_l)`, i.e. a white
-//!   Lambertian surface under a uniform map of the same power maps to ½ before the sRGB curve;
-//!   the same for every method and the ground truth.
-//! - **DRAM input**: the map in each hand's root frame (directions `d_local = Rᵀ d_world`,
-//!   mirrored in x for left hands, whose canonical model is the right one mirrored) at `rows ×
-//!   cols`, as radiance over `Ē` (per channel), built by splatting a 4× finer grid of the map's
-//!   lights into the local cells (energy-conserving), `[3, rows, hands·cols]`.
+//! - **Lights, normalisation, exposure, DRAM input**: [`rh_infer::env`] (what the networks see
+//!   of a map is inference's; this module only chooses the maps).
+//! - **Procedural maps**: [`procedural_map`], seeded lighting augmentation for training.
 
 use std::path::{Path, PathBuf};
 
-use glam::{Quat, Vec2, Vec3};
+use glam::{Vec2, Vec3};
 use rh_core::rng::SplitMix64;
-use rh_hand::Side;
-use rh_light::envmap::{direction_to_uv, lat_long_solid_angle};
-use rh_light::{DirectionalLight, EnvMap};
+use rh_infer::env::luminance;
+use rh_light::EnvMap;
 
 use crate::error::{Result, TrainError};
 
@@ -60,27 +44,6 @@ pub struct EnvSet {
     pub maps: Vec<EnvMap>,
     pub train: Vec<usize>,
     pub test: Vec<usize>,
-}
-
-/// Luminance (Rec. 709) of linear RGB.
-pub fn luminance(c: Vec3) -> f32 {
-    c.dot(Vec3::new(0.2126, 0.7152, 0.0722))
-}
-
-/// Σ_l E_l of a light set (per channel).
-pub fn total_irradiance(lights: &[DirectionalLight]) -> Vec3 {
-    lights.iter().map(|l| l.irradiance).sum()
-}
-
-/// The mean irradiance `Ē = Σ E / 4` (per channel; see the module doc).
-pub fn mean_irradiance(lights: &[DirectionalLight]) -> Vec3 {
-    total_irradiance(lights) / 4.0
-}
-
-/// The tone-map exposure of images lit by `lights` (see the module doc).
-pub fn exposure(lights: &[DirectionalLight]) -> f32 {
-    let l = luminance(total_irradiance(lights));
-    if l > 0.0 { std::f32::consts::TAU / l } else { 1.0 }
 }
 
 impl EnvSet {
@@ -184,53 +147,20 @@ pub fn procedural_map(seed: u64, rows: u32, cols: u32) -> Result<EnvMap> {
     EnvMap::from_image(img).map_err(|e| TrainError::invalid("procedural map", e.to_string()))
 }
 
-/// The `rows × cols` directional lights of a map (see the module doc).
-pub fn lights(map: &EnvMap, rows: u32, cols: u32) -> Result<Vec<DirectionalLight>> {
-    map.to_directional_lights(rows, cols).map_err(|e| TrainError::invalid("environment lights", e.to_string()))
-}
-
-/// DRAM's input for one frame: `[3, rows, hands·cols]` row-major (channel, row, column), the
-/// map in each hand's root frame over `Ē` (see the module doc).
-pub fn local_env(map: &EnvMap, hands: &[(Side, Quat)], rows: u32, cols: u32) -> Result<Vec<f32>> {
-    let fine = {
-        let (w, h) = (map.image().width, map.image().height);
-        lights(map, (4 * rows).min(h), (4 * cols).min(w))?
-    };
-    let unit = mean_irradiance(&fine);
-    let inv = Vec3::select(unit.cmpgt(Vec3::ZERO), unit.recip(), Vec3::ZERO);
-    let (r, c) = (rows as usize, cols as usize);
-    let width = hands.len() * c;
-    let mut out = vec![0.0f32; 3 * r * width];
-    for (h, (side, rot)) in hands.iter().enumerate() {
-        let to_local = rot.inverse();
-        for l in &fine {
-            let mut d = to_local * l.direction;
-            if *side == Side::Left {
-                d.x = -d.x;
-            }
-            let uv = direction_to_uv(d.normalize_or(Vec3::Y));
-            let uv = uv.clamp(Vec2::ZERO, Vec2::splat(0.999_999));
-            let (x, y) = ((uv.x * c as f32) as usize % c, ((uv.y * r as f32) as usize).min(r - 1));
-            let radiance = l.irradiance * inv / lat_long_solid_angle(y as u32, rows, cols);
-            for ch in 0..3 {
-                out[(ch * r + y) * width + h * c + x] += radiance[ch];
-            }
-        }
-    }
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use glam::Quat;
+    use rh_hand::Side;
+    use rh_infer::env::{exposure, local_env, map_lights as lights, mean_irradiance};
 
-    fn shared() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/envmaps")
+    fn builtin() -> PathBuf {
+        rh_core::assets::require("envmaps").unwrap()
     }
 
     #[test]
     fn split_draws_and_normalisation() {
-        let set = EnvSet::open(&shared()).unwrap();
+        let set = EnvSet::open(&builtin()).unwrap();
         assert_eq!((set.train.len(), set.test.len()), (7, 3));
         let held: Vec<&str> = set.test.iter().map(|&i| set.names[i].as_str()).collect();
         assert_eq!(held, ["dawn.hdr", "lab.hdr", "sunset.hdr"]);
@@ -260,8 +190,8 @@ mod tests {
         assert_eq!((a.image().width, a.image().height), (128, 64));
         assert_eq!(a.image().data, procedural_map(3, 8, 16).unwrap().image().data, "seeded");
         assert_ne!(a.image().data, procedural_map(4, 8, 16).unwrap().image().data);
-        let set = EnvSet::open(&shared()).unwrap();
-        let cfg = crate::config::EnvConfig::preset("cpu", PathBuf::new(), shared());
+        let set = EnvSet::open(&builtin()).unwrap();
+        let cfg = rh_infer::EnvConfig::named("cpu", PathBuf::new(), builtin()).unwrap();
         let basis = crate::distill::basis_lights(&set, &cfg).unwrap();
         let mut ratios = Vec::new();
         for seed in 0..16 {
@@ -286,7 +216,7 @@ mod tests {
     fn local_env_rotates_with_the_hand() {
         // A map bright in one direction: the hand-local input finds it at R⁻¹·d, and rotating
         // map and hand together leaves it unchanged.
-        let set = EnvSet::open(&shared()).unwrap();
+        let set = EnvSet::open(&builtin()).unwrap();
         let map = &set.maps[set.train[0]];
         let q = Quat::from_rotation_y(0.9);
         let a = local_env(map, &[(Side::Right, Quat::IDENTITY)], 8, 16).unwrap();

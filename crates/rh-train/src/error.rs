@@ -1,4 +1,4 @@
-//! Errors of training, checkpoints and evaluation; each names the file or field.
+//! Errors of training, checkpoints, samples and evaluation; each names the file or field.
 
 use std::path::PathBuf;
 
@@ -32,6 +32,9 @@ pub enum TrainError {
     /// Building primitives, plans, shadows or features failed.
     #[error(transparent)]
     Volume(#[from] rh_volume::VolumeError),
+    /// Loading a run or rendering with it failed (the error names the file or field).
+    #[error(transparent)]
+    Infer(#[from] rh_infer::InferError),
     /// Image I/O or metrics failed (the core error names the file or field).
     #[error(transparent)]
     Core(#[from] rh_core::CoreError),

@@ -7,6 +7,8 @@
 use std::path::Path;
 
 use rh_hand::SequenceKind;
+use rh_infer::{Method, TrainConfig};
+use rh_nets::Precision;
 
 use crate::error::Result;
 
@@ -17,4 +19,25 @@ pub fn tiny_capture(dir: &Path) -> Result<()> {
     cfg.sequences = vec![SequenceKind::Right, SequenceKind::Left, SequenceKind::Both];
     rh_stage::capture(dir, &cfg, &|_| {})?;
     Ok(())
+}
+
+/// The tiny capture in `dir`, reused when a previous run left it complete and rebuilt when it
+/// holds another configuration or cannot be completed.
+pub fn cached_tiny_capture(dir: &Path) -> Result<()> {
+    if tiny_capture(dir).and_then(|_| Ok(rh_stage::Capture::open(dir)?)).is_err() {
+        std::fs::remove_dir_all(dir).ok();
+        tiny_capture(dir)?;
+    }
+    Ok(())
+}
+
+/// The `tiny` preset of `method` with `steps` steps, pinned to fp32 on one libtorch thread (so
+/// that tests are bit-reproducible) and seed 3.
+pub fn tiny_config(method: Method, steps: u64) -> Result<TrainConfig> {
+    let mut c = TrainConfig::preset(method, "tiny")?;
+    c.steps = steps;
+    c.precision = Precision::Fp32;
+    c.threads = 1;
+    c.seed = 3;
+    Ok(c)
 }

@@ -31,21 +31,22 @@ use std::collections::HashMap;
 use std::rc::Rc;
 use std::time::{Duration, Instant};
 
-use glam::Vec3;
+use glam::Quat;
 use rh_core::{GrayImage, RgbImage, TriMesh};
 use rh_hand::{HandModel, Side};
 use rh_light::Light;
 use rh_nets::plan::TensorPlan;
 use rh_stage::Capture;
-use rh_volume::features::{POSE_DIM, teacher_features};
+use rh_volume::features::POSE_DIM;
 use rh_volume::march::Marcher;
 use rh_volume::{DeepShadow, HandTemplate, PrimitiveGrid, RenderPlan};
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Tensor};
+
+use rh_infer::light::{LightEntry, light_entry, to_tensor, view_dirs};
+use rh_infer::model::render_slab;
+use rh_infer::{HandsFrame, TrainConfig};
 
 use crate::error::{Result, TrainError};
-
-/// The irradiance (W/m²) the networks' colours are predicted for (see the module doc).
-pub const REFERENCE_IRRADIANCE: f32 = std::f32::consts::PI;
 
 /// Indices of one training or test sample into the capture.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -107,24 +108,6 @@ struct ViewEntry {
     mask: Tensor,
 }
 
-pub(crate) struct LightEntry {
-    pub light_dirs: Tensor,
-    pub occlusion: Tensor,
-    pub transmittance: Tensor,
-    /// `1 / r²` per voxel for a point light, 1 for a directional one, `[1, S, H, W']`.
-    pub falloff: Tensor,
-    /// Intensity (point) or irradiance (directional) over [`REFERENCE_IRRADIANCE`], `[3]`.
-    pub intensity: Tensor,
-}
-
-impl LightEntry {
-    /// The light factor `[1, 3S, H, W']` (slice-major like the colour slab).
-    pub fn light_factor(&self) -> Tensor {
-        let sz = self.falloff.size();
-        (self.falloff.unsqueeze(2) * self.intensity.view([1, 1, 3, 1, 1])).view([1, 3 * sz[1], sz[2], sz[3]])
-    }
-}
-
 /// Samples of one capture, at one scale, with the cache.
 pub struct SampleSource {
     pub capture: Capture,
@@ -150,10 +133,6 @@ fn bytes(t: &Tensor) -> usize {
     t.numel() * t.kind().elt_size_in_bytes()
 }
 
-fn to_tensor(data: &[f32], shape: &[i64], device: Device) -> Tensor {
-    Tensor::from_slice(data).view(shape).to_device(device)
-}
-
 /// `[1, 3, H, W]` from an image, each value multiplied by `scale`.
 pub fn image_tensor(img: &RgbImage, scale: f32, device: Device) -> Tensor {
     let v: Vec<f32> = img.data.iter().flat_map(|p| [p.x * scale, p.y * scale, p.z * scale]).collect();
@@ -175,7 +154,7 @@ impl SampleSource {
     /// `min_weight`, `plan_rays`), deep shadows at `shadow_resolution` rays per side.
     pub fn for_config(
         capture: Capture,
-        cfg: &crate::TrainConfig,
+        cfg: &TrainConfig,
         shadow_resolution: usize,
         budget_bytes: usize,
         device: Device,
@@ -209,7 +188,7 @@ impl SampleSource {
         }
         let templates = models
             .iter()
-            .map(|(&side, m)| Ok((side, crate::infer::hand_template(m, w, s)?)))
+            .map(|(&side, m)| Ok((side, rh_infer::frame::hand_template(m, w, s)?)))
             .collect::<Result<HashMap<_, _>>>()?;
         let shadow_pool = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
@@ -493,6 +472,18 @@ impl SampleSource {
     }
 
     /// The compute device of the tensors.
+    /// The hands of a capture frame as the networks see them (meshes, θ, roots, primitives
+    /// placed from this source's templates) at the sizes of `cfg`.
+    pub fn hands_frame(&mut self, seq: usize, frame: usize, cfg: &TrainConfig) -> Result<HandsFrame> {
+        let meshes = self.meshes(seq, frame)?;
+        let entry = &self.capture.frames.sequences[seq].frames[frame];
+        let thetas: Vec<Vec<f32>> = entry.hands.iter().map(|h| h.theta.clone()).collect();
+        let roots: Vec<_> =
+            entry.hands.iter().map(|h| (h.side, Quat::from_array(h.root_rotation_xyzw).normalize())).collect();
+        let sides: Vec<_> = roots.iter().map(|r| r.0).collect();
+        Ok(HandsFrame::new(meshes, &thetas, roots, &self.templates(&sides)?, cfg, self.device())?)
+    }
+
     pub fn device(&self) -> Device {
         self.device
     }
@@ -513,51 +504,8 @@ impl std::ops::Deref for PrimitiveGridRef {
     }
 }
 
-/// The view-direction features `[1, 3S, H, W']` (channels 3S..6S of the teacher features) of a
-/// camera centred at `origin`. They do not depend on the light or the shadow: any light and an
-/// all-lit shadow give the same channels.
-pub fn view_dirs(grid: &PrimitiveGrid, origin: Vec3, any_light: &Light, device: Device) -> Result<Tensor> {
-    let l = grid.layout;
-    let lit = DeepShadow { layout: l, transmittance: vec![1.0; l.voxels()] };
-    let all = teacher_features(grid, origin, any_light, &lit)?;
-    let (s, hw) = (l.s, l.height() * l.width());
-    Ok(to_tensor(&all[3 * s * hw..6 * s * hw], &[1, 3 * s as i64, l.height() as i64, l.width() as i64], device))
-}
-
-/// Light directions, `1 − T`, T, falloff and intensity of one light, as tensors.
-pub(crate) fn light_entry(
-    grid: &PrimitiveGrid,
-    light: &Light,
-    shadow: &DeepShadow,
-    device: Device,
-) -> Result<LightEntry> {
-    let l = grid.layout;
-    let (s, hw) = (l.s, l.height() * l.width());
-    // The light channels (0..3S) and 1 − T (6S..7S) do not depend on the camera.
-    let all = teacher_features(grid, Vec3::ZERO, light, shadow)?;
-    let shape = |c: usize| [1, c as i64, l.height() as i64, l.width() as i64];
-    let mut falloff = vec![0.0f32; l.voxels()];
-    let s3 = s * s * s;
-    let (intensity, point) = match light {
-        Light::Point(p) => (p.intensity, Some(p.position)),
-        Light::Directional(d) => (d.irradiance, None),
-    };
-    for k in 0..grid.len() {
-        for v in 0..s3 {
-            let idx = grid.slab_voxel(k, v);
-            falloff[idx] = match point {
-                Some(pos) => 1.0 / (pos - grid.voxel_position(k, v)).length_squared().max(1e-8),
-                None => 1.0,
-            };
-        }
-    }
-    Ok(LightEntry {
-        light_dirs: to_tensor(&all[..3 * s * hw], &shape(3 * s), device),
-        occlusion: to_tensor(&all[6 * s * hw..], &shape(s), device),
-        transmittance: to_tensor(&shadow.transmittance, &shape(s), device),
-        falloff: to_tensor(&falloff, &shape(s), device),
-        intensity: Tensor::from_slice(&(intensity / REFERENCE_IRRADIANCE).to_array())
-            .to_kind(Kind::Float)
-            .to_device(device),
-    })
+/// Voxel colour `[1, 3S, H, W']` × the sample's light factor through its plan: `[1, 3, H, W]` on
+/// the 0–255 scale.
+pub fn render(colour: &Tensor, sample: &Sample) -> Tensor {
+    render_slab(&(colour * &sample.light_factor), &sample.plan)
 }

@@ -31,13 +31,12 @@ use tch::{Kind, Tensor, nn};
 
 use crate::adamw::AdamW;
 use crate::checkpoint::{Checkpoint, TrainState};
-use crate::config::TrainConfig;
 use crate::distill::EnvSource;
 use crate::error::{Result, TrainError};
 use crate::loss;
-use crate::model::{Model, render};
-use crate::run::{MetricsLine, RunDir};
-use crate::sample::{Sample, SampleKey, SampleSource, Split};
+use crate::sample::{Sample, SampleKey, SampleSource, Split, render};
+use rh_infer::run::{MetricsLine, RunDir};
+use rh_infer::{Model, TrainConfig};
 
 /// Steps after which the exploding-loss guard is armed.
 const GUARD_AFTER: u64 = 20;
@@ -234,7 +233,7 @@ impl Trainer {
     /// it when it has not run.
     pub fn prepare(&mut self, progress: &dyn Fn(u64)) -> Result<()> {
         let Some(env) = self.env.as_mut() else { return Ok(()) };
-        let teacher = crate::run::RunDir::new(&env.cfg.teacher).load_config()?;
+        let teacher = RunDir::new(&env.cfg.teacher).load_config()?;
         if (teacher.w, teacher.s) != (self.cfg.w, self.cfg.s) {
             return Err(TrainError::config(
                 self.run.config(),

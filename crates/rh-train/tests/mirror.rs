@@ -13,7 +13,7 @@ fn a_left_hands_placed_primitives_mirror_the_right_hands() {
     let (r, l) = (HandModel::procedural(&subject, Side::Right), HandModel::procedural(&subject, Side::Left));
     let m = Mat3::from_diagonal(Vec3::new(-1.0, 1.0, 1.0));
     let (tr, tl) =
-        (rh_train::infer::hand_template(&r, 16, 4).unwrap(), rh_train::infer::hand_template(&l, 16, 4).unwrap());
+        (rh_infer::frame::hand_template(&r, 16, 4).unwrap(), rh_infer::frame::hand_template(&l, 16, 4).unwrap());
     for pose in ["rest", "fist", "pinch"] {
         let theta = Pose::named(pose).unwrap();
         let (mr, ml) = (r.pose(&theta, &RootTransform::IDENTITY), l.pose(&theta, &RootTransform::IDENTITY));

@@ -2,13 +2,12 @@
 //! `rh_train::fixture::tiny_capture`): the teacher's and the GGX baseline's losses fall, a resumed
 //! run continues exactly, corrupt inputs give errors naming the file, the divergence guard keeps
 //! the last good checkpoint, and the render path (features, plan, gradient) matches its plain
-//! references. fp32 with one libtorch thread everywhere, so results are bit-reproducible.
+//! references (the evaluation's tests are `rh-eval`'s). fp32 with one libtorch thread everywhere, so results are bit-reproducible.
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use rh_light::Light;
-use rh_nets::Precision;
 use rh_train::trainer::losses;
 use rh_train::{Checkpoint, Method, SampleSource, Split, TrainConfig, Trainer};
 use rh_volume::march::Marcher;
@@ -21,10 +20,7 @@ fn capture() -> &'static Path {
         // Under target/tmp and reused between test runs (a rerun finds it complete); rebuilt when
         // it holds another configuration or cannot be completed.
         let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("rh-train-tiny-capture");
-        if rh_train::fixture::tiny_capture(&dir).and_then(|_| Ok(rh_stage::Capture::open(&dir)?)).is_err() {
-            std::fs::remove_dir_all(&dir).ok();
-            rh_train::fixture::tiny_capture(&dir).unwrap();
-        }
+        rh_train::fixture::cached_tiny_capture(&dir).unwrap();
         dir
     })
 }
@@ -36,11 +32,7 @@ fn run_dir(name: &str) -> PathBuf {
 }
 
 fn config(method: Method, steps: u64) -> TrainConfig {
-    let mut c = TrainConfig::preset(method, "tiny").unwrap();
-    c.steps = steps;
-    c.precision = Precision::Fp32;
-    c.threads = 1;
-    c.seed = 3;
+    let c = rh_train::fixture::tiny_config(method, steps).unwrap();
     assert_eq!(c.w, 8, "the tiny preset must cover the tiny capture's hands (w = 4 does not)");
     c
 }
@@ -291,7 +283,7 @@ fn render_matches_the_plain_plan_and_gradients_reach_the_teacher() {
     let rel = ((&c16 - colour.detach()).abs().max() / colour.abs().max()).double_value(&[]);
     assert!(c16.kind() == Kind::Float && rel < 3e-2, "bf16 vs fp32 colour: relative error {rel}");
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let ggx = rh_train::model::Model::new(&vs, &config(Method::Ggx, 1));
+    let ggx = rh_infer::model::Model::new(&vs, &config(Method::Ggx, 1));
     let fp32 = rh_nets::Runtime::cpu_fp32();
     let (g32, g16) = tch::no_grad(|| {
         let c = |rt| ggx.colour(rt, &sample.features, &sample.theta, Some(&sample.transmittance));
@@ -346,67 +338,18 @@ fn two_hand_samples_run_each_hand_through_the_network() {
     let th: Vec<f32> = Vec::try_from(sample.theta.flatten(0, -1)).unwrap();
     let entry = &t.source.capture.frames.sequences[key.seq].frames[key.frame];
     assert_eq!(th, [entry.hands[0].theta.clone(), entry.hands[1].theta.clone()].concat());
-    let split = rh_train::model::split_hands(&sample.features, 2);
+    let split = rh_infer::model::split_hands(&sample.features, 2);
     assert_eq!(split.size(), vec![2, 7 * s, slab, slab]);
-    assert!(rh_train::model::join_hands(&split, 2).equal(&sample.features));
+    assert!(rh_infer::model::join_hands(&split, 2).equal(&sample.features));
     let (_, pred) = t.predict(&sample, true);
     assert_eq!(pred.size(), sample.target.size());
     t.step().unwrap();
     std::fs::remove_dir_all(dir).ok();
 }
 
-#[test]
-fn evaluation_writes_metrics_that_the_pngs_reproduce() {
-    let mut runs = Vec::new();
-    for method in [Method::Teacher, Method::Ggx] {
-        let dir = run_dir(&format!("eval-{}", method.name()));
-        Trainer::new(config(method, 4), capture(), &dir).unwrap().train(|_, _| {}).unwrap();
-        runs.push(dir);
-    }
-    let out = run_dir("eval-out");
-    let report = rh_train::eval::evaluate(&runs, capture(), &out, &|_| {}).unwrap();
-    let json: rh_train::eval::EvalReport =
-        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
-    assert_eq!(json.runs, report.runs);
-    for (method, per) in &report.methods {
-        let m = &per["right"];
-        let j = &json.methods[method]["right"];
-        assert!((m.mse_e3 - j.mse_e3).abs() < 1e-9 * m.mse_e3 && (m.ssim - j.ssim).abs() < 1e-12, "{method}");
-    }
-    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
-    for method in ["teacher", "ggx"] {
-        let per = &report.methods[method];
-        let q = ["right", "left", "both"];
-        assert!(q.iter().all(|s| per[*s].images == 2), "1 held-out frame × 2 cameras × 1 held-out light per sequence");
-        let mse: Vec<String> = q.iter().map(|s| format!("{:.2}", per[*s].mse_e3)).collect();
-        let ssim: Vec<String> = q.iter().map(|s| format!("{:.3}", per[*s].ssim)).collect();
-        assert!(table.contains(&format!("| {method} | {} | {} |", mse.join(" | "), ssim.join(" | "))), "{table}");
-        let m = &per["right"];
-        // The PNGs reproduce the numbers (up to 8-bit quantisation).
-        let (mut mse, mut ssim) = (0.0, 0.0);
-        for cam in ["cam00", "cam01"] {
-            let p = |s: &str| out.join("images/right").join(format!("frame001_{cam}_light003_{s}.png"));
-            let pred = rh_core::io::read_display(&p(&format!("pred_{method}"))).unwrap();
-            let gt = rh_core::io::read_display(&p("gt")).unwrap();
-            let mask = rh_core::io::read_gray(&p("mask")).unwrap();
-            mse += rh_core::metrics::mse(&pred, &gt, Some(&mask)).unwrap() / 2.0;
-            ssim += rh_core::metrics::ssim(&pred, &gt, Some(&mask)).unwrap() / 2.0;
-        }
-        assert!((mse * 1e3 - m.mse_e3).abs() < 0.02 * m.mse_e3 + 0.05, "{method}: {} vs {}", mse * 1e3, m.mse_e3);
-        assert!((ssim - m.ssim).abs() < 0.01, "{method}: {ssim} vs {}", m.ssim);
-    }
-    // A run without checkpoints is named.
-    let empty = run_dir("eval-empty");
-    Trainer::new(config(Method::Ggx, 4), capture(), &empty).unwrap();
-    let e = rh_train::eval::evaluate(std::slice::from_ref(&empty), capture(), &out, &|_| {}).err().unwrap().to_string();
-    assert!(e.contains("checkpoints") && e.contains("no checkpoint"), "{e}");
-    for d in runs.iter().chain([&out, &empty]) {
-        std::fs::remove_dir_all(d).ok();
-    }
-}
-
 fn envmaps() -> &'static Path {
-    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/assets/envmaps"))
+    static DIR: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| rh_core::assets::require("envmaps").unwrap())
 }
 
 /// A tiny teacher (a few steps: the distillation only needs a deterministic teacher) shared by
@@ -422,7 +365,7 @@ fn tiny_teacher() -> &'static Path {
 
 fn env_config(method: Method, steps: u64) -> TrainConfig {
     let mut c = config(method, steps);
-    c.env = Some(rh_train::EnvConfig::preset("tiny", tiny_teacher().to_path_buf(), envmaps().to_path_buf()));
+    c.env = Some(rh_train::EnvConfig::named("tiny", tiny_teacher().to_path_buf(), envmaps().to_path_buf()).unwrap());
     c
 }
 
@@ -445,21 +388,21 @@ fn env_loss_falls(method: Method, steps: u64, factor: f64) {
     let sample = t.sample(keys[32]).unwrap();
     assert_eq!(sample.theta.size(), vec![2, 25], "the two-hand frame");
     if method == Method::Student {
-        use rh_train::infer::{InferTimes, Lighting, Renderer};
-        let teacher = rh_train::eval::load_run(tiny_teacher()).unwrap();
+        use rh_infer::{InferTimes, Lighting, Renderer};
+        let teacher = rh_infer::load_run(tiny_teacher()).unwrap();
         // Distillation targets are the teacher's colours through the student's render plan.
         let cfg = rh_train::TrainConfig { plan_rays: t.cfg.plan_rays, ..teacher.cfg.clone() };
         let r = Renderer { model: &teacher.model, rt: &teacher.rt, cfg: &cfg };
         // keys[32]: the two-hand sequence under the first procedural map.
         assert!(t.env.as_ref().unwrap().draws[keys[32].light].name.starts_with("procedural_"));
         for &k in [keys[3], keys[32]].iter() {
-            let frame = rh_train::distill::capture_frame(&mut t.source, k.seq, k.frame, &teacher.cfg).unwrap();
+            let frame = t.source.hands_frame(k.seq, k.frame, &teacher.cfg).unwrap();
             let env = t.env.as_ref().unwrap();
             let map = env.envs.map(&env.draws[k.light]).unwrap();
             let camera = t.source.capture.cameras[k.cam];
             let (img, _) = r.render(&frame, &camera, &Lighting::Env(&map), &mut InferTimes::default()).unwrap();
-            let lights = rh_train::envset::lights(&map, 4, 8).unwrap();
-            let unit = rh_train::envset::mean_irradiance(&lights) / rh_train::sample::REFERENCE_IRRADIANCE;
+            let lights = rh_infer::env::map_lights(&map, 4, 8).unwrap();
+            let unit = rh_infer::env::mean_irradiance(&lights) / rh_infer::light::REFERENCE_IRRADIANCE;
             let want = img / tch::Tensor::from_slice(&unit.to_array()).view([1, 3, 1, 1]);
             let got = t.sample(k).unwrap().target;
             let rel = ((&got - &want).abs().max() / want.abs().max()).double_value(&[]);
@@ -492,8 +435,8 @@ fn dram_loss_falls() {
 /// of its single-light renders.
 #[test]
 fn distillation_targets_are_sums_of_teacher_olats() {
-    use rh_train::infer::{InferTimes, Lighting, Renderer};
-    let teacher = rh_train::eval::load_run(tiny_teacher()).unwrap();
+    use rh_infer::{InferTimes, Lighting, Renderer};
+    let teacher = rh_infer::load_run(tiny_teacher()).unwrap();
     let rt = rh_nets::Runtime::cpu_fp32();
     let r = Renderer { model: &teacher.model, rt: &rt, cfg: &teacher.cfg };
     let mut source = SampleSource::new(
@@ -506,12 +449,12 @@ fn distillation_targets_are_sums_of_teacher_olats() {
         tch::Device::Cpu,
     )
     .unwrap();
-    let frame = rh_train::distill::capture_frame(&mut source, 0, 0, &teacher.cfg).unwrap();
+    let frame = source.hands_frame(0, 0, &teacher.cfg).unwrap();
     let camera = source.capture.cameras[0];
     let set = rh_train::envset::EnvSet::open(envmaps()).unwrap();
     let map = set.maps[set.train[1]].clone();
     let lights: Vec<Light> =
-        rh_train::envset::lights(&map, 4, 8).unwrap().into_iter().map(Light::Directional).collect();
+        rh_infer::env::map_lights(&map, 4, 8).unwrap().into_iter().map(Light::Directional).collect();
     let mut times = InferTimes::default();
     let (all, alpha) = r.render(&frame, &camera, &Lighting::Env(&map), &mut times).unwrap();
     assert!(alpha.max().double_value(&[]) > 0.9, "the hand is in view");
@@ -531,12 +474,13 @@ fn distillation_targets_are_sums_of_teacher_olats() {
 #[test]
 fn student_features_rotate_with_the_scene() {
     use glam::Quat;
-    use rh_train::infer::{HandsFrame, StudentInputs};
+    use rh_infer::HandsFrame;
+    use rh_infer::env::StudentInputs;
     let cfg = env_config(Method::Student, 1);
     let mut source =
         SampleSource::new(rh_stage::Capture::open(capture()).unwrap(), cfg.w, cfg.s, 32, 0.0, 0, tch::Device::Cpu)
             .unwrap();
-    let frame = rh_train::distill::capture_frame(&mut source, 2, 0, &cfg).unwrap();
+    let frame = source.hands_frame(2, 0, &cfg).unwrap();
     let set = rh_train::envset::EnvSet::open(envmaps()).unwrap();
     let map = set.maps[set.train[0]].clone();
     let cam = source.capture.cameras[1].origin();
@@ -554,7 +498,7 @@ fn student_features_rotate_with_the_scene() {
     let templates = source.templates(&sides).unwrap();
     let rotated = HandsFrame::new(meshes, &thetas, frame.roots.clone(), &templates, &cfg, tch::Device::Cpu).unwrap();
     let feats = |f: &HandsFrame, map: &rh_light::EnvMap, origin| {
-        let lights = rh_train::envset::lights(map, 8, 16).unwrap();
+        let lights = rh_infer::env::map_lights(map, 8, 16).unwrap();
         let inputs = StudentInputs::new(f, 8).unwrap();
         let vis = inputs.visibility(&lights);
         inputs.features(origin, &lights, &vis, tch::Device::Cpu).unwrap()

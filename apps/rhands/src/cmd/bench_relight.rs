@@ -1,17 +1,17 @@
-//! `rhands bench relight`: where the time of one relit frame goes (issue 6, "Runtime"; the
-//! paper's runtime analysis, DESIGN §3: joint features 0.3 ms, ray tracing 2.7 ms, grid sampling
-//! 1.5 ms, texture decoding 15.8 ms on a V100).
+//! `rhands bench relight`: where the time of one relit frame goes (the paper's runtime analysis,
+//! `docs/ARCHITECTURE.md`, "Runtime budget": joint features 0.3 ms, ray tracing 2.7 ms, grid
+//! sampling 1.5 ms, texture decoding 15.8 ms on a V100).
 //!
 //! A frame is a new pose each repetition (the capture's motion sequences, one hand and two
 //! hands, from one of the capture rig's cameras in turn), so nothing is cached between frames.
-//! The student's stages are timed one by one, in the order [`rh_train::infer::Renderer`] runs
-//! them: posing (LBS), the primitive grid, the joint encoder on θ, the texel points + mesh BVH,
-//! visibility ray tracing for the map's `rows × cols` lights, UV feature assembly, texture
-//! decoding (the student CNN after the joint encoder, the same ops as `Model::colour`, checked
-//! against it on the first warm-up frame), the render plan build and its application (the ray
-//! march). The total is the wall time around the whole frame, not the sum of the parts. The
-//! teacher (128 OLATs × U-Net at `cpu`) and DRAM run through `Renderer::render` under the same
-//! map on the same frames; the speedup is teacher ÷ student total, measured in the same run.
+//! Every method's frame is the one inference path: posing (LBS) and placing the primitives
+//! ([`HandsFrame::new`]), then [`Renderer::render`], whose [`InferTimes`] split the rest into
+//! stages (student: joint encoder, texel points + mesh BVH, visibility ray tracing for the map's
+//! `rows × cols` lights, UV feature assembly, texture decoding, render plan build, plan apply;
+//! teacher and DRAM likewise, with the teacher's deep shadows). The total is the wall time around
+//! the whole frame, not the sum of the parts. The teacher (128 OLATs × U-Net at `cpu`) and DRAM
+//! render under the same map on the same frames; the speedup is teacher ÷ student total,
+//! measured in the same run.
 //!
 //! Two what-ifs follow the table (not part of the frames): the primitive grid built without
 //! `cover_surface` / `interpolate_sdf`, and the decoder with its input concatenation forced
@@ -29,16 +29,16 @@ use anyhow::{Context, Result, bail};
 use glam::Quat;
 use rh_core::{Camera, TriMesh};
 use rh_hand::{HandModel, SequenceKind, Side};
+use rh_infer::env::{StudentInputs, map_lights};
+use rh_infer::model::split_hands;
+use rh_infer::renderer::sync;
+use rh_infer::{EnvConfig, HandsFrame, InferTimes, Lighting, Method, Model, Renderer, TrainConfig};
 use rh_light::{DirectionalLight, EnvMap};
 use rh_nets::layers::channels_last;
 use rh_nets::student::decode;
 use rh_nets::{Precision, Runtime, Student};
 use rh_stage::CaptureConfig;
 use rh_stage::capture::camera_rig;
-use rh_train::config::{Method, TrainConfig};
-use rh_train::envset;
-use rh_train::infer::{self, HandsFrame, InferTimes, Lighting, Renderer, StudentInputs};
-use rh_train::model::{Model, join_hands, render_slab, split_hands};
 use rh_volume::{GridConfig, HandTemplate, PrimitiveGrid};
 use serde_json::{Map, Value, json};
 use tch::{Device, Kind, Tensor, nn};
@@ -90,22 +90,25 @@ pub struct Args {
     json: bool,
 }
 
-/// The student's stages: JSON key, table label.
-const STAGES: [(&str, &str); 9] = [
-    ("pose_ms", "pose (LBS)"),
-    ("grid_ms", "primitives (grid)"),
-    ("joint_ms", "joint features (encoder on θ)"),
-    ("uv_points_ms", "texel points + mesh BVH"),
-    ("visibility_ms", "visibility ray tracing"),
-    ("uv_features_ms", "UV feature assembly"),
-    ("decoder_ms", "texture decoding (student CNN)"),
-    ("plan_ms", "ray march: render plan build"),
-    ("march_ms", "ray march: plan apply"),
+/// The stages of a frame as [`time_frame`] returns them: JSON key of the teacher and DRAM, JSON
+/// key of the student (`None`: not a student stage), table label.
+const STAGES: [(&str, Option<&str>, &str); 10] = [
+    ("pose_ms", Some("pose_ms"), "pose (LBS)"),
+    ("grid_ms", Some("grid_ms"), "primitives (placed from the templates)"),
+    ("joint_ms", Some("joint_ms"), "joint features (encoder on θ)"),
+    ("uv_points_ms", Some("uv_points_ms"), "texel points + mesh BVH"),
+    ("visibility_ms", Some("visibility_ms"), "visibility ray tracing"),
+    ("shadows_ms", None, "deep shadow maps"),
+    ("features_ms", Some("uv_features_ms"), "UV feature assembly"),
+    ("network_ms", Some("decoder_ms"), "texture decoding (student CNN)"),
+    ("plan_ms", Some("plan_ms"), "ray march: render plan build"),
+    ("march_ms", Some("march_ms"), "ray march: plan apply"),
 ];
 
-/// The teacher's and DRAM's stages (as [`InferTimes`] splits them).
-const RENDERER_STAGES: [&str; 8] =
-    ["pose_ms", "grid_ms", "shadows_ms", "visibility_ms", "features_ms", "network_ms", "plan_ms", "march_ms"];
+/// The student's stages: (index into [`STAGES`], JSON key, label).
+fn student_stages() -> Vec<(usize, &'static str, &'static str)> {
+    STAGES.iter().enumerate().filter_map(|(i, (_, k, label))| k.map(|k| (i, k, *label))).collect()
+}
 
 pub fn run(a: &Args) -> Result<()> {
     if a.frames == 0 {
@@ -176,7 +179,7 @@ impl Net {
     }
 
     fn load(dir: &std::path::Path) -> Result<Net> {
-        let r = rh_train::eval::load_run(dir).with_context(|| format!("loading {}", dir.display()))?;
+        let r = rh_infer::load_run(dir).with_context(|| format!("loading {}", dir.display()))?;
         Ok(Net { weights: format!("{} step {}", dir.display(), r.step), cfg: r.cfg, model: r.model, _vs: r.vs })
     }
 }
@@ -208,7 +211,8 @@ impl Scene {
         let sides = if kind == SequenceKind::Both { vec![Side::Right, Side::Left] } else { vec![Side::Right] };
         let models =
             sides.iter().map(|&s| Ok((s, HandModel::load(&capture.subject, s)?))).collect::<Result<Vec<_>>>()?;
-        let templates = models.iter().map(|(_, m)| Ok(infer::hand_template(m, w, s)?)).collect::<Result<Vec<_>>>()?;
+        let templates =
+            models.iter().map(|(_, m)| Ok(rh_infer::frame::hand_template(m, w, s)?)).collect::<Result<Vec<_>>>()?;
         // Every 7th frame of the motion: distinct poses, still plausible.
         let frames = rh_hand::sequence(kind, 7 * count, seed).into_iter().step_by(7).collect();
         let cameras =
@@ -250,101 +254,23 @@ impl Scene {
     }
 }
 
-/// Seconds since the last lap.
-struct Clock(Instant);
-
-impl Clock {
-    fn lap(&mut self) -> f64 {
-        let now = Instant::now();
-        let dt = (now - self.0).as_secs_f64();
-        self.0 = now;
-        dt
-    }
-}
-
-/// Waits for a tensor's producers (a read-back; a no-op cost on the CPU).
-fn sync(t: &Tensor) {
-    let _ = t.flatten(0, -1).double_value(&[0]);
-}
-
-/// One student frame: the stage times of [`STAGES`], the wall time of the whole frame, the lit
-/// slab and the input features (for the reference check).
-fn student_frame(
-    s: &Student,
-    cfg: &TrainConfig,
-    rt: &Runtime,
-    scene: &Scene,
-    i: usize,
-    lights: &[DirectionalLight],
-) -> Result<([f64; 9], f64, Tensor, Tensor, HandsFrame)> {
-    let env = cfg.env.clone().unwrap_or_default();
-    let device = rt.device;
-    let camera = scene.camera(i);
-    let mut t = [0.0; 9];
+/// One frame through the one inference path: the stage times of [`STAGES`] (seconds) and the
+/// wall time of the whole frame.
+fn time_frame(net: &Net, rt: &Runtime, scene: &Scene, i: usize, map: &EnvMap) -> Result<([f64; 10], f64)> {
     let start = Instant::now();
-    let mut clock = Clock(start);
     let posed = scene.pose(i)?;
-    t[0] = clock.lap();
-    let templates = scene.templates(&posed)?;
-    let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, &templates, cfg, device)?;
-    t[1] = clock.lap();
-    let _guard = tch::no_grad_guard();
-    let hands = frame.theta.size()[0];
-    let j = s.joint.forward_theta(&frame.theta.to_kind(rt.kind));
-    sync(&j);
-    t[2] = clock.lap();
-    let inputs = StudentInputs::new(&frame, env.uv)?;
-    t[3] = clock.lap();
-    let vis = inputs.visibility(lights);
-    t[4] = clock.lap();
-    let features = inputs.features(camera.origin(), lights, &vis, device)?;
-    t[5] = clock.lap();
-    // `Model::colour` for the student with the joint feature already computed.
-    let mut x = split_hands(&features, hands).to_kind(rt.kind);
-    if rt.kind == Kind::BFloat16 && device == Device::Cpu {
-        x = channels_last(&x);
-    }
-    let j = j.to_kind(x.kind());
-    let raw = decode(&s.layers, &s.upsample_before, Tensor::cat(&[x.shallow_clone(), j], 1));
-    let lit = join_hands(&s.colour(&raw, &x).to_kind(Kind::Float), hands) * infer::env_factor(lights, cfg.s, device);
-    sync(&lit);
-    t[6] = clock.lap();
-    let plan = infer::tensor_plan(&frame.grid, camera, cfg.min_weight, cfg.plan_rays, device);
-    t[7] = clock.lap();
-    let img = render_slab(&lit, &plan);
-    let alpha = plan.alpha_image();
-    sync(&img);
-    sync(&alpha);
-    t[8] = clock.lap();
-    Ok((t, start.elapsed().as_secs_f64(), lit, features, frame))
-}
-
-/// One frame through `Renderer::render` (teacher, DRAM): stage times keyed as
-/// [`RENDERER_STAGES`] and the wall time.
-fn renderer_frame(net: &Net, rt: &Runtime, scene: &Scene, i: usize, map: &EnvMap) -> Result<([f64; 8], f64)> {
-    let start = Instant::now();
-    let mut clock = Clock(start);
-    let posed = scene.pose(i)?;
-    let pose = clock.lap();
+    let pose = start.elapsed();
+    let t0 = Instant::now();
     let templates = scene.templates(&posed)?;
     let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, &templates, &net.cfg, rt.device)?;
-    let grid = clock.lap();
-    let mut times = InferTimes::default();
+    let grid = t0.elapsed();
+    let mut t = InferTimes::default();
     let r = Renderer { model: &net.model, rt, cfg: &net.cfg };
-    let (img, _alpha) = r.render(&frame, scene.camera(i), &Lighting::Env(map), &mut times)?;
+    let (img, _alpha) = r.render(&frame, scene.camera(i), &Lighting::Env(map), &mut t)?;
     sync(&img);
-    let s = |d: std::time::Duration| d.as_secs_f64();
-    let t = [
-        pose,
-        grid,
-        s(times.shadows),
-        s(times.visibility),
-        s(times.features) + s(times.joint),
-        s(times.network),
-        s(times.plan),
-        s(times.march),
-    ];
-    Ok((t, start.elapsed().as_secs_f64()))
+    let total = start.elapsed().as_secs_f64();
+    let stages = [pose, grid, t.joint, t.uv_points, t.visibility, t.shadows, t.features, t.network, t.plan, t.march];
+    Ok((stages.map(|d| d.as_secs_f64()), total))
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -352,10 +278,11 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Per-stage medians (ms) and the median total, as a JSON object `{key: ms, .., "total_ms"}`.
-fn summary<const N: usize>(keys: &[&str; N], runs: &[([f64; N], f64)]) -> Map<String, Value> {
+/// Per-stage medians (ms) of `stages` (index into the frame's times, JSON key) and the median
+/// total, as a JSON object `{key: ms, .., "total_ms", "frames"}`.
+fn summary(stages: &[(usize, &str)], runs: &[([f64; 10], f64)]) -> Map<String, Value> {
     let mut m = Map::new();
-    for (k, key) in keys.iter().enumerate() {
+    for &(k, key) in stages {
         m.insert(key.to_string(), json!(median(runs.iter().map(|r| r.0[k]).collect()) * 1e3));
     }
     m.insert("total_ms".into(), json!(median(runs.iter().map(|r| r.1).collect()) * 1e3));
@@ -363,21 +290,38 @@ fn summary<const N: usize>(keys: &[&str; N], runs: &[([f64; N], f64)]) -> Map<St
     m
 }
 
+/// The teacher's and DRAM's keys: every stage under its own name.
+fn renderer_keys() -> Vec<(usize, &'static str)> {
+    STAGES.iter().enumerate().map(|(i, s)| (i, s.0)).collect()
+}
+
 fn ms(m: &Map<String, Value>, key: &str) -> f64 {
     m.get(key).and_then(Value::as_f64).unwrap_or(f64::NAN)
 }
 
-/// Median decoder time (ms) on one frame's inputs as `Student::forward_raw` lays them out (the
-/// concatenation of the channels-last lighting features with the joint feature) and with the
-/// concatenation made channels-last too (as `Dram::forward_raw` does), alternating, `reps` each.
-fn decoder_what_if(s: &Student, rt: &Runtime, features: &Tensor, theta: &Tensor, reps: usize) -> Map<String, Value> {
+/// Median decoder time (ms) on the first frame's inputs as `Student::forward_raw` lays them out
+/// (the concatenation of the lighting features with the joint feature) and with the
+/// concatenation made channels-last (as `Dram::forward_raw` does), alternating, `reps` each.
+fn decoder_what_if(
+    s: &Student,
+    cfg: &TrainConfig,
+    rt: &Runtime,
+    scene: &Scene,
+    lights: &[DirectionalLight],
+    reps: usize,
+) -> Result<Map<String, Value>> {
     let _guard = tch::no_grad_guard();
-    let hands = theta.size()[0];
-    let mut x = split_hands(features, hands).to_kind(rt.kind);
+    let posed = scene.pose(0)?;
+    let templates = scene.templates(&posed)?;
+    let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, &templates, cfg, rt.device)?;
+    let inputs = StudentInputs::new(&frame, cfg.env.as_ref().map_or(s.uv as usize, |e| e.uv))?;
+    let features = inputs.features(scene.camera(0).origin(), lights, &inputs.visibility(lights), rt.device)?;
+    let hands = frame.theta.size()[0];
+    let mut x = split_hands(&features, hands).to_kind(rt.kind);
     if rt.kind == Kind::BFloat16 && rt.device == Device::Cpu {
         x = channels_last(&x);
     }
-    let j = s.joint.forward_theta(&theta.to_kind(rt.kind)).to_kind(x.kind());
+    let j = s.joint.forward_theta(&frame.theta.to_kind(rt.kind)).to_kind(x.kind());
     let cat = Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1);
     let (mut plain, mut last) = (Vec::new(), Vec::new());
     for _ in 0..reps.max(1) {
@@ -396,7 +340,7 @@ fn decoder_what_if(s: &Student, rt: &Runtime, features: &Tensor, theta: &Tensor,
     m.insert("concat_channels_last".into(), json!(rh_nets::layers::is_channels_last(&cat)));
     m.insert("as_model_ms".into(), json!(median(plain) * 1e3));
     m.insert("channels_last_concat_ms".into(), json!(median(last) * 1e3));
-    m
+    Ok(m)
 }
 
 /// Median primitive-grid build time (ms) of `reps` of the scene's frames with the default
@@ -449,12 +393,15 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         None => (Net::random(Method::Student, &a.preset, rt.device)?, a.preset.clone()),
     };
     let Model::Student(s) = &student.model else { unreachable!("checked or built as a student above") };
-    let env = student.cfg.env.clone().unwrap_or_else(|| rh_train::EnvConfig::preset(&preset, "".into(), "".into()));
+    let env = match &student.cfg.env {
+        Some(e) => e.clone(),
+        None => EnvConfig::named(&preset, "".into(), "".into())?,
+    };
     let (map, env_name) = match &a.env {
         Some(p) => (EnvMap::load(p).with_context(|| format!("--env {}", p.display()))?, p.display().to_string()),
         None => default_env()?,
     };
-    let lights = envset::lights(&map, env.rows, env.cols)?;
+    let lights = map_lights(&map, env.rows, env.cols)?;
     let capture = CaptureConfig::preset(&preset)?;
     let seed = 7;
     let count = a.warmup + a.frames.max(a.teacher_frames + 1).max(a.dram_frames);
@@ -490,40 +437,31 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         tracing::info!("student, {name}: {} warm-up + {} frames", a.warmup, a.frames);
         let mut runs = Vec::new();
         for i in 0..a.warmup + a.frames {
-            let (t, total, lit, features, frame) = student_frame(s, &student.cfg, &rt, &scene, i, &lights)?;
-            if i == 0 {
-                // The staged decoder must compute what `Model::colour` computes.
-                let reference = tch::no_grad(|| student.model.colour(&rt, &features, &frame.theta, None))
-                    * infer::env_factor(&lights, student.cfg.s, rt.device);
-                let err = (&lit - &reference).abs().max().double_value(&[]);
-                let scale = reference.abs().max().double_value(&[]).max(1.0);
-                if err.is_nan() || err > 1e-4 * scale {
-                    bail!("the staged student differs from Model::colour by {err} (scale {scale})");
-                }
-            }
+            let (t, total) = time_frame(&student, &rt, &scene, i, &map)?;
             if i >= a.warmup {
                 runs.push((t, total));
             }
-            if i + 1 == a.warmup + a.frames && decoder_variants.is_none() {
-                decoder_variants = Some(decoder_what_if(s, &rt, &features, &frame.theta, a.frames.min(5)));
-            }
         }
-        let mut student_summary = summary(&STAGES.map(|s| s.0), &runs);
-        // The paper's scope (DESIGN §3): from θ and the posed mesh to the image, without the
-        // per-pose LBS and primitive grid; the sum of the stage medians.
-        let scope: f64 = STAGES[2..].iter().map(|(k, _)| ms(&student_summary, k)).sum();
+        if decoder_variants.is_none() {
+            decoder_variants = Some(decoder_what_if(s, &student.cfg, &rt, &scene, &lights, a.frames.min(5))?);
+        }
+        let stages: Vec<(usize, &str)> = student_stages().iter().map(|&(i, k, _)| (i, k)).collect();
+        let mut student_summary = summary(&stages, &runs);
+        // The paper's scope: from θ and the posed mesh to the image, without the per-pose LBS
+        // and primitive placement; the sum of the stage medians.
+        let scope: f64 = stages[2..].iter().map(|(_, k)| ms(&student_summary, k)).sum();
         student_summary.insert("without_pose_grid_ms".into(), json!(scope));
         let dram_summary = match &dram {
             Some(d) => {
                 tracing::info!("DRAM, {name}: 1 warm-up + {} frames", a.dram_frames);
                 let mut runs = Vec::new();
                 for i in 0..=a.dram_frames {
-                    let r = renderer_frame(d, &rt, &scene, a.warmup + i, &map)?;
+                    let r = time_frame(d, &rt, &scene, a.warmup + i, &map)?;
                     if i > 0 {
                         runs.push(r);
                     }
                 }
-                Some(summary(&RENDERER_STAGES, &runs))
+                Some(summary(&renderer_keys(), &runs))
             }
             None => None,
         };
@@ -536,12 +474,12 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
             tracing::info!("teacher, {}: 1 warm-up + {} frames ({} lights)", c.name, a.teacher_frames, lights.len());
             let mut runs = Vec::new();
             for i in 0..=a.teacher_frames {
-                let r = renderer_frame(t, &rt, &c.scene, a.warmup + i, &map)?;
+                let r = time_frame(t, &rt, &c.scene, a.warmup + i, &map)?;
                 if i > 0 {
                     runs.push(r);
                 }
             }
-            Some(summary(&RENDERER_STAGES, &runs))
+            Some(summary(&renderer_keys(), &runs))
         }
         None => None,
     };
@@ -639,13 +577,13 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         }
         println!("{r}");
     };
-    for (key, label) in STAGES {
+    for (_, key, label) in student_stages() {
         let label = if key == "visibility_ms" { format!("{label} ({} lights)", lights.len()) } else { label.into() };
         row(&label, &|c| ms(&c.student, key));
     }
     row("sum of stages without pose and grid (the paper's scope)", &|c| ms(&c.student, "without_pose_grid_ms"));
     row("median total − Σ stage medians", &|c| {
-        ms(&c.student, "total_ms") - STAGES.iter().map(|(k, _)| ms(&c.student, k)).sum::<f64>()
+        ms(&c.student, "total_ms") - student_stages().iter().map(|(_, k, _)| ms(&c.student, k)).sum::<f64>()
     });
     row("**total, end to end (wall time)**", &|c| ms(&c.student, "total_ms"));
     let mut r = "| fps |".to_string();

@@ -196,7 +196,7 @@ pub fn run(args: Args) -> Result<()> {
         curves,
         figures,
         turntable: Some(tt.join("turntable.gif")),
-        notes: vec![("Where we differ from the paper and why".to_string(), differences(&plan))],
+        notes: vec![("Where we differ from the paper and why".to_string(), differences(&plan)?)],
     };
     let (html, md) = super::report::write_report(&inputs, out)?;
     println!(
@@ -225,9 +225,9 @@ fn made_times(path: &Path, times: &StageTimes) -> Result<std::collections::BTree
 }
 
 /// The report's section on how our setting differs from the paper's.
-fn differences(plan: &DemoPlan) -> String {
-    let env = rh_train::EnvConfig::preset(&plan.preset, PathBuf::new(), PathBuf::new());
-    format!(
+fn differences(plan: &DemoPlan) -> Result<String> {
+    let env = rh_train::EnvConfig::named(&plan.preset, PathBuf::new(), PathBuf::new())?;
+    Ok(format!(
         "- Data: a synthetic light stage (a procedural hand with Christensen–Burley subsurface scattering, GGX specular and ray-traced shadows) instead of real light-stage captures of people; errors are lower in absolute terms where the synthetic skin is simpler than real skin, and the two-hand sequences have less contact than real interactions.
 - Sizes: preset `{}` on a 2-core CPU (primitives, voxels, images and steps far below the paper's 64×64 primitives, 512² slabs and 100k+ GPU steps), so absolute numbers are not comparable with the paper's; the comparison that carries over is the ranking and the ratios (teacher ≈ 3× better than GGX; student close to the teacher and better than DRAM).
 - Loss: SSIM on tone-mapped renders stands in for the VGG perceptual term (no pretrained weights offline).
@@ -241,7 +241,7 @@ fn differences(plan: &DemoPlan) -> String {
         env.procedural,
         env.rows,
         env.cols,
-    )
+    ))
 }
 
 /// The hand sheet: meshes, previews and a contact sheet; returns the sheet's path.

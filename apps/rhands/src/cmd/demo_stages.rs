@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use rh_core::io;
-use rh_train::eval::EvalReport;
+use rh_eval::olat_eval::EvalReport;
 use rh_train::{Checkpoint, EnvConfig, Method, RunDir, TrainConfig, Trainer};
 
 /// Sizes and step counts of one demo preset.
@@ -154,7 +154,7 @@ pub fn eval_olat(out: &Path, capture: &Path, runs: &[PathBuf]) -> Result<bool> {
     let c = rh_stage::Capture::open(capture)?;
     let n = rh_train::SampleSource::keys(&c, rh_train::Split::Test).len() * runs.len();
     let bar = super::progress(n as u64, "eval");
-    rh_train::eval::evaluate(runs, capture, out, &|k| bar.inc(k))?;
+    rh_eval::olat_eval::evaluate(runs, capture, out, &|k| bar.inc(k))?;
     bar.finish_and_clear();
     Ok(true)
 }
@@ -164,13 +164,13 @@ pub fn eval_env(out: &Path, capture: &Path, envmaps: &Path, runs: &[PathBuf], pl
     if eval_current(&out.join("env").join("metrics.json"), runs) {
         return Ok(false);
     }
-    let opts = rh_train::eval_env::EnvEvalOptions {
+    let opts = rh_eval::env_eval::EnvEvalOptions {
         draws: plan.eval_draws,
         cameras_per_draw: plan.eval_cameras,
         ..Default::default()
     };
     let bar = super::progress(0, "eval env");
-    rh_train::eval_env::evaluate_env(runs, capture, envmaps, out, &opts, &|k| bar.inc(k))?;
+    rh_eval::env_eval::evaluate_env(runs, capture, envmaps, out, &opts, &|k| bar.inc(k))?;
     bar.finish_and_clear();
     Ok(true)
 }
@@ -178,7 +178,7 @@ pub fn eval_env(out: &Path, capture: &Path, envmaps: &Path, runs: &[PathBuf], pl
 /// The student or DRAM config of the demo.
 pub fn env_config(method: Method, preset: &str, teacher: &Path, envmaps: &Path, draws: usize) -> Result<TrainConfig> {
     let mut cfg = TrainConfig::preset(method, preset)?;
-    let mut env = EnvConfig::preset(preset, std::path::absolute(teacher)?, std::path::absolute(envmaps)?);
+    let mut env = EnvConfig::named(preset, std::path::absolute(teacher)?, std::path::absolute(envmaps)?)?;
     env.draws = draws;
     cfg.env = Some(env);
     Ok(cfg)
@@ -201,21 +201,21 @@ pub fn turntable(dir: &Path, run: &Path, capture: &Path, map: &rh_light::EnvMap,
     if gif.exists() {
         return Ok(false);
     }
-    let loaded = rh_train::eval::load_run(run)?;
+    let loaded = rh_infer::load_run(run)?;
     let cap = rh_stage::Capture::open(capture)?;
     let seq = &cap.frames.sequences[0];
     let frame = *cap.splits.test_frames.get(&seq.name).and_then(|v| v.first()).context("no held-out frame")?;
     let mut source = rh_train::SampleSource::for_config(cap.clone(), &loaded.cfg, 1, 0, loaded.rt.device)?;
-    let hands = rh_train::distill::capture_frame(&mut source, 0, frame, &loaded.cfg)?;
-    let renderer = rh_train::infer::Renderer { model: &loaded.model, rt: &loaded.rt, cfg: &loaded.cfg };
-    let exposure = rh_train::envset::exposure(&rh_train::envset::lights(map, 16, 32)?);
+    let hands = source.hands_frame(0, frame, &loaded.cfg)?;
+    let renderer = rh_infer::Renderer { model: &loaded.model, rt: &loaded.rt, cfg: &loaded.cfg };
+    let exposure = rh_infer::env::exposure(&rh_infer::env::map_lights(map, 16, 32)?);
     let bar = super::progress(frames as u64, "turntable");
     let mut images = Vec::new();
     for i in 0..frames {
         let m = map.clone().with_rotation_deg(map.rotation_deg() + 360.0 * i as f32 / frames as f32)?;
-        let mut times = rh_train::infer::InferTimes::default();
-        let (img, _) = renderer.render(&hands, &cap.cameras[0], &rh_train::infer::Lighting::Env(&m), &mut times)?;
-        let display = rh_core::tonemap::tonemap(&rh_train::infer::tensor_image(&img)?, exposure);
+        let mut times = rh_infer::InferTimes::default();
+        let (img, _) = renderer.render(&hands, &cap.cameras[0], &rh_infer::Lighting::Env(&m), &mut times)?;
+        let display = rh_core::tonemap::tonemap(&rh_infer::renderer::tensor_image(&img)?, exposure);
         io::write_png_display(&dir.join(format!("frame_{i:03}.png")), &display, 8)?;
         images.push(display);
         bar.inc(1);

@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use rh_train::eval_env::EnvEvalOptions;
+use rh_eval::env_eval::EnvEvalOptions;
 
 /// Evaluate trained runs on held-out poses and lights (MSE ×10⁻³ and SSIM on tone-mapped images
 /// within the mask), and under held-out environment maps with --envmaps.
@@ -49,10 +49,10 @@ pub fn run(a: Args) -> Result<()> {
     if !olat.is_empty() {
         let keys = rh_train::SampleSource::keys(&capture, rh_train::Split::Test);
         let bar = super::progress((keys.len() * olat.len()) as u64, "eval");
-        let report = rh_train::eval::evaluate(&olat, &a.capture, &a.out, &|n| bar.inc(n))
+        let report = rh_eval::olat_eval::evaluate(&olat, &a.capture, &a.out, &|n| bar.inc(n))
             .with_context(|| format!("evaluating into {}", a.out.display()))?;
         bar.finish_and_clear();
-        print!("{}", rh_train::eval::table(&report));
+        print!("{}", rh_eval::olat_eval::table(&report));
         println!("wrote {} and {}", a.out.join("metrics.json").display(), a.out.join("table.md").display());
     }
     if let Some(envmaps) = &a.envmaps {
@@ -65,12 +65,12 @@ pub fn run(a: Args) -> Result<()> {
         let frames: usize = capture.splits.test_frames.values().map(|v| v.len()).sum();
         let total = frames * opts.draws * opts.cameras_per_draw.min(capture.cameras.len()) * a.runs.len();
         let bar = super::progress(total as u64, "eval env");
-        let report = rh_train::eval_env::evaluate_env(&a.runs, &a.capture, envmaps, &a.out, &opts, &|n| bar.inc(n))
+        let report = rh_eval::env_eval::evaluate_env(&a.runs, &a.capture, envmaps, &a.out, &opts, &|n| bar.inc(n))
             .with_context(|| {
                 format!("evaluating under the environment maps of {} into {}", envmaps.display(), a.out.display())
             })?;
         bar.finish_and_clear();
-        print!("{}", rh_train::eval::table(&report));
+        print!("{}", rh_eval::olat_eval::table(&report));
         println!("wrote {}", a.out.join("env").join("metrics.json").display());
     } else if olat.is_empty() {
         anyhow::bail!("student and DRAM runs are evaluated under environment maps: pass --envmaps DIR");

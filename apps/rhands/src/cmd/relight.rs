@@ -32,10 +32,11 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use rh_core::{Camera, GrayImage, RgbImage, io};
 use rh_hand::{Pose, Side};
+use rh_infer::renderer::tensor_image;
+use rh_infer::{HandsFrame, InferTimes, Lighting, Renderer};
+use rh_infer::{LoadedRun, load_run};
 use rh_light::{EnvMap, Light};
 use rh_stage::{CaptureConfig, Scene, SceneLight};
-use rh_train::eval::{LoadedRun, load_run};
-use rh_train::infer::{self, HandsFrame, InferTimes, Lighting, Renderer, tensor_image};
 use rh_train::{EnvConfig, TrainConfig};
 use rh_volume::HandTemplate;
 use serde_json::json;
@@ -179,7 +180,7 @@ pub fn run(a: Args) -> Result<()> {
     if threads > 0 {
         tch::set_num_threads(threads as i32);
     }
-    let cfg = render_config(&run.cfg);
+    let cfg = render_config(&run.cfg)?;
     let renderer = Renderer { model: &run.model, rt: &run.rt, cfg: &cfg };
     let mut times = InferTimes::default();
     let method = run.cfg.method.name();
@@ -306,19 +307,19 @@ fn render(r: &Renderer, job: &Job, turn_deg: f32, times: &mut InferTimes) -> Res
 /// The run's config with its env-map settings resolved: teacher and GGX runs have no `[env]`
 /// section and take the env-map defaults of their preset (the settings a student of the same
 /// preset distils them with: 4×8 lights at tiny, 8×16 at cpu, 16×32 at paper).
-fn render_config(cfg: &TrainConfig) -> TrainConfig {
+fn render_config(cfg: &TrainConfig) -> Result<TrainConfig> {
     let mut cfg = cfg.clone();
     if cfg.env.is_none() {
-        cfg.env = Some(EnvConfig::preset(&cfg.preset, PathBuf::new(), PathBuf::new()));
+        cfg.env = Some(EnvConfig::named(&cfg.preset, PathBuf::new(), PathBuf::new())?);
     }
-    cfg
+    Ok(cfg)
 }
 
 /// The evaluation's exposure of env-lit images (of the first env map), else 1.
 fn auto_exposure(job: &Job, run: &LoadedRun) -> Result<f32> {
     let Some(map) = job.envs.first() else { return Ok(1.0) };
-    let env = render_config(&run.cfg).env.unwrap_or_default();
-    Ok(rh_train::envset::exposure(&rh_train::envset::lights(map, env.rows, env.cols)?))
+    let env = render_config(&run.cfg)?.env.unwrap_or_default();
+    Ok(rh_infer::env::exposure(&rh_infer::env::map_lights(map, env.rows, env.cols)?))
 }
 
 /// Checks a scene against what the run's model can render and builds its hands frame.
@@ -337,7 +338,7 @@ fn job_from_scene(scene: &Scene, run: &LoadedRun) -> Result<Job> {
         thetas.push(h.pose.theta.to_vec());
         roots.push((h.model.side(), h.root.rotation));
         templates.push(
-            infer::hand_template(&h.model, run.cfg.w, run.cfg.s)
+            rh_infer::frame::hand_template(&h.model, run.cfg.w, run.cfg.s)
                 .with_context(|| format!("{file}: objects[{i}]: the hand's primitives"))?,
         );
     }

@@ -6,7 +6,7 @@
 //! under `OUT/report/`, linked by relative path, so the report survives the runs being moved.
 //!
 //! Inputs are the files the pipeline already writes: `EVAL/metrics.json`
-//! ([`rh_train::eval::EvalReport`]), `RUN/metrics.jsonl` ([`rh_train::run::MetricsLine`]), the JSON
+//! ([`rh_eval::olat_eval::EvalReport`]), `RUN/metrics.jsonl` ([`rh_infer::run::MetricsLine`]), the JSON
 //! of `rhands bench relight --json`, PNG grids and the turntable. The paper's numbers quoted here
 //! are those of DESIGN §3 (Table 1, subject 1; runtime on a V100).
 
@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use rh_train::eval::{EvalReport, SeqMetrics};
+use rh_eval::olat_eval::{EvalReport, SeqMetrics};
 use serde_json::Value;
 
 use super::report_curves::{Curve, curves_svg, read_curve};
@@ -433,7 +433,7 @@ mod tests {
     use super::super::report_curves::*;
     use super::super::report_doc::{base64, esc};
     use super::*;
-    use rh_train::run::MetricsLine;
+    use rh_infer::run::MetricsLine;
 
     /// A fresh scratch folder under the system temp dir (removed by the test on success).
     fn scratch(name: &str) -> PathBuf {

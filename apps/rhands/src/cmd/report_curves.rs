@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use rh_train::run::MetricsLine;
+use rh_infer::run::MetricsLine;
 
 use super::report_doc::esc;
 

@@ -107,7 +107,7 @@ pub fn run(a: Args) -> Result<()> {
                 .with_context(|| format!("reading the teacher run {}", teacher.display()))?;
             cfg.w = tcfg.w;
             cfg.s = tcfg.s;
-            cfg.env = Some(EnvConfig::preset(&a.preset, absolute(teacher)?, absolute(envmaps)?));
+            cfg.env = Some(EnvConfig::named(&a.preset, absolute(teacher)?, absolute(envmaps)?)?);
             match a.capture.clone().or(tcfg.capture) {
                 Some(c) => c,
                 None => bail!(

@@ -16,9 +16,9 @@ pub fn left() -> &'static HandModel {
     M.get_or_init(|| HandModel::procedural(&SubjectParams::default_subject(), Side::Left))
 }
 
-/// ../shared/assets/hands relative to the repository root.
+/// The built-in glTF hands (`assets/hands`).
 pub fn hands_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/hands")
+    rh_core::assets::require("hands").unwrap()
 }
 
 /// A fresh temporary directory for one test.

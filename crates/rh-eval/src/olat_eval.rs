@@ -11,54 +11,22 @@
 //! Outputs: `EVAL/metrics.json`, `EVAL/table.md`, and the tone-mapped PNGs
 //! `EVAL/images/<seq>/<frame>_<cam>_<light>_{pred_<method>,gt,mask}.png` (8-bit; the mask is
 //! the binary mask the metrics used), so anyone can recompute the numbers; and the qualitative
-//! grids `EVAL/grids/olat_{directional,nearfield}.png` ([`crate::eval_grids`]). Student and DRAM
-//! runs are skipped here (they relight environment maps only: see [`crate::eval_env`]).
+//! grids `EVAL/grids/olat_{directional,nearfield}.png` ([`crate::olat_figures`]). Student and DRAM
+//! runs are skipped here (they relight environment maps only: see [`crate::env_eval`]).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use rh_core::{GrayImage, io, metrics, tonemap};
-use rh_nets::Runtime;
+use rh_infer::renderer::tensor_image;
+use rh_infer::{LoadedRun, load_run};
 use rh_stage::Capture;
-use tch::{Device, nn};
-
-use crate::adamw::AdamW;
-use crate::checkpoint::Checkpoint;
-use crate::config::TrainConfig;
-use crate::error::{Result, TrainError};
-use crate::infer::tensor_image;
-use crate::model::{Model, render};
-use crate::run::RunDir;
-use crate::sample::{SampleSource, Split};
+use rh_train::sample::{SampleSource, Split, render};
+use rh_train::{Result, TrainError};
+use tch::Device;
 
 /// Exposure of the evaluation tone map.
 pub const EXPOSURE: f32 = 1.0;
-
-/// A trained model loaded from its run folder.
-pub struct LoadedRun {
-    pub dir: PathBuf,
-    pub cfg: TrainConfig,
-    pub rt: Runtime,
-    pub vs: nn::VarStore,
-    pub model: Model,
-    /// Step of the loaded checkpoint.
-    pub step: u64,
-}
-
-/// Loads the latest checkpoint of the run in `dir` (fp32 on the CPU unless the config says bf16
-/// and the machine has it; see `Runtime::resolve`).
-pub fn load_run(dir: &Path) -> Result<LoadedRun> {
-    let run = RunDir::new(dir);
-    let cfg = run.load_config()?;
-    let rt = Runtime::resolve(cfg.precision);
-    let vs = nn::VarStore::new(rt.device);
-    let model = Model::new(&vs, &cfg);
-    let mut opt = AdamW::new(vs.variables().into_iter().collect(), cfg.adamw());
-    let ck = Checkpoint::latest(&run.checkpoints())?
-        .ok_or_else(|| TrainError::config(run.checkpoints(), "no checkpoint: train the run first"))?;
-    let state = Checkpoint::load(&ck, &mut opt)?;
-    Ok(LoadedRun { dir: dir.to_path_buf(), cfg, rt, vs, model, step: state.step })
-}
 
 /// Mean metrics of one method on one sequence.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -90,7 +58,7 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
     if keys.is_empty() {
         return Err(TrainError::config(capture.layout.splits(), "no test samples (held-out frames × held-out lights)"));
     }
-    let loaded: Vec<LoadedRun> = runs.iter().map(|r| load_run(r)).collect::<Result<_>>()?;
+    let loaded: Vec<LoadedRun> = runs.iter().map(|r| Ok(load_run(r)?)).collect::<Result<_>>()?;
     let loaded: Vec<LoadedRun> = loaded.into_iter().filter(|r| r.model.is_olat()).collect();
     if loaded.is_empty() {
         return Err(TrainError::invalid(
@@ -158,7 +126,7 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
     let json = serde_json::to_string_pretty(&report).map_err(|e| TrainError::invalid("metrics.json", e.to_string()))?;
     io::write_atomic(&out.join("metrics.json"), json.as_bytes())?;
     io::write_atomic(&out.join("table.md"), table(&report).as_bytes())?;
-    crate::eval_grids::olat_grids(&loaded, &capture, &out.join("grids"))?;
+    crate::olat_figures::olat_figures(&loaded, &capture, &out.join("grids"))?;
     Ok(report)
 }
 

@@ -23,17 +23,18 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use rh_core::{GrayImage, RgbImage, io, metrics, tonemap};
-use rh_hand::HandModel;
 use rh_light::Light;
-use rh_stage::{Capture, LitScene, StageGeometry, StageObject};
+use rh_stage::{Capture, LitScene, StageGeometry};
 
-use crate::distill::capture_frame;
-use crate::envset::{self, EnvSet, EnvSplit};
-use crate::error::{Result, TrainError};
-use crate::eval::{EvalReport, LoadedRun, SeqMetrics, load_run, table};
-use crate::grids;
-use crate::infer::{HandsFrame, InferTimes, Lighting, Renderer, tensor_image};
-use crate::sample::SampleSource;
+use rh_infer::env::{exposure, map_lights};
+use rh_infer::renderer::tensor_image;
+use rh_infer::{HandsFrame, InferTimes, Lighting, LoadedRun, Renderer, load_run};
+use rh_train::envset::{EnvSet, EnvSplit};
+use rh_train::sample::SampleSource;
+use rh_train::{Result, TrainError};
+
+use crate::figure;
+use crate::olat_eval::{EvalReport, SeqMetrics, table};
 
 /// What to evaluate.
 #[derive(Clone, Debug)]
@@ -52,22 +53,6 @@ impl Default for EnvEvalOptions {
     fn default() -> EnvEvalOptions {
         EnvEvalOptions { draws: 3, cameras_per_draw: 2, gt_lights: 1024, spp: None, seed: 0 }
     }
-}
-
-/// The stage geometry of a capture frame (the subject's skin on every hand).
-pub fn stage_geometry(capture: &Capture, seq: usize, frame: usize) -> Result<StageGeometry> {
-    let entry = &capture.frames.sequences[seq].frames[frame];
-    let mut objects = Vec::new();
-    for (hi, h) in entry.hands.iter().enumerate() {
-        let model = HandModel::load(&capture.info.subject, h.side).map_err(rh_stage::StageError::from)?;
-        let pose = h.pose()?;
-        objects.push(StageObject {
-            name: format!("hands[{hi}]"),
-            mesh: model.pose(&pose, &h.root()),
-            material: rh_stage::scene::subject_skin(&model)?,
-        });
-    }
-    Ok(StageGeometry::new(objects)?)
 }
 
 /// The pixels that count: coverage > 0.5, as 0/1.
@@ -93,7 +78,7 @@ pub fn evaluate_env(
     let capture = Capture::open(capture_dir)?;
     let envs = EnvSet::open(envmaps_dir)?;
     let draws = envs.draws(EnvSplit::Test, opts.draws, opts.seed ^ 0xE7A1)?;
-    let loaded: Vec<LoadedRun> = runs.iter().map(|r| load_run(r)).collect::<Result<_>>()?;
+    let loaded: Vec<LoadedRun> = runs.iter().map(|r| Ok(load_run(r)?)).collect::<Result<_>>()?;
     let mut seen = std::collections::HashSet::new();
     for l in &loaded {
         if !seen.insert(l.cfg.method) {
@@ -155,8 +140,8 @@ pub fn evaluate_env(
                 draw.rotation_deg
             )
         };
-        let model_lights = envset::lights(&map, 16, 32)?;
-        let exposure = envset::exposure(&model_lights);
+        let model_lights = map_lights(&map, 16, 32)?;
+        let exposure = exposure(&model_lights);
         // Ground truth (cached as EXR) and its mask, binarised before it is cached: an 8-bit
         // coverage PNG cannot tell 0.5 from just above it, so a cached coverage mask would admit
         // the half-covered silhouette pixels a fresh one excludes.
@@ -175,7 +160,7 @@ pub fn evaluate_env(
                 Some(x) => x,
                 None => {
                     if lit.is_none() {
-                        let geom = stage_geometry(&capture, seq, frame)?;
+                        let geom = capture.frame_geometry(seq, frame)?;
                         let l = map.ground_truth_lights(opts.gt_lights).into_iter().map(Light::Directional).collect();
                         lit = Some((geom, l));
                     }
@@ -203,13 +188,13 @@ pub fn evaluate_env(
             let row = grid_rows.entry(d).or_default();
             if row.is_empty() {
                 let h = capture.info.height / 2;
-                row.push(grids::env_thumbnail(&map, h.max(8), exposure));
+                row.push(figure::env_thumbnail(&map, h.max(8), exposure));
             }
             row.push(gts[0].0.clone());
         }
         for (run, source) in loaded.iter().zip(sources.iter_mut()) {
             let name = run.cfg.method.name().to_string();
-            let frame_hands: HandsFrame = capture_frame(source, seq, frame, &run.cfg)?;
+            let frame_hands: HandsFrame = source.hands_frame(seq, frame, &run.cfg)?;
             let renderer = Renderer { model: &run.model, rt: &run.rt, cfg: &run.cfg };
             for (ci, &cam) in cam_list.iter().enumerate() {
                 let t0 = Instant::now();
@@ -254,7 +239,7 @@ pub fn evaluate_env(
     let mut keys: Vec<usize> = grid_rows.keys().copied().collect();
     keys.sort();
     let rows: Vec<Vec<RgbImage>> = keys.iter().map(|k| grid_rows[k].clone()).collect();
-    io::write_png_display(&grid_dir.join("env.png"), &grids::compose(&rows), 8)?;
+    io::write_png_display(&grid_dir.join("env.png"), &figure::compose(&rows), 8)?;
     let order: Vec<&str> = loaded.iter().map(|r| r.cfg.method.name()).collect();
     let readme = format!(
         "# env.png\n\nOne row per held-out map draw ({}). Columns: the map (lat-long, tone-mapped), then for each of two \

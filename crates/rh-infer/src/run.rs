@@ -1,5 +1,5 @@
 //! The run folder: `RUN/config.toml` (the resolved [`TrainConfig`], method at the top),
-//! `RUN/checkpoints/` ([`crate::Checkpoint`] folders and `latest`) and `RUN/metrics.jsonl` (one
+//! `RUN/checkpoints/` (checkpoint folders and `latest`, [`crate::checkpoint`]) and `RUN/metrics.jsonl` (one
 //! JSON object per step: `{"step", "loss", "l2", "ssim", "rate"}`, step counted from 1).
 //!
 //! A new run refuses a folder that already holds checkpoints (resume it or choose another);
@@ -9,9 +9,9 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use crate::checkpoint::Checkpoint;
+use crate::checkpoint;
 use crate::config::TrainConfig;
-use crate::error::{Result, TrainError};
+use crate::error::{InferError, Result};
 
 /// Paths of one run.
 #[derive(Clone, Debug)]
@@ -34,8 +34,8 @@ pub struct MetricsLine {
     pub rate: f64,
 }
 
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |source| TrainError::Io { path: path.to_path_buf(), source }
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> InferError + '_ {
+    move |source| InferError::Io { path: path.to_path_buf(), source }
 }
 
 impl RunDir {
@@ -54,8 +54,8 @@ impl RunDir {
 
     /// Creates the folders of a new run and writes its config; refuses a folder with checkpoints.
     pub fn create(&self, cfg: &TrainConfig) -> Result<()> {
-        if Checkpoint::latest(&self.checkpoints())?.is_some() {
-            return Err(TrainError::config(
+        if checkpoint::latest(&self.checkpoints())?.is_some() {
+            return Err(InferError::config(
                 self.checkpoints(),
                 "this run already has checkpoints; pass --resume to continue it or choose another --out",
             ));
@@ -70,13 +70,13 @@ impl RunDir {
     pub fn write_config(&self, cfg: &TrainConfig) -> Result<()> {
         let text = format!("# rhands training run (resolved configuration)\n{}", cfg.to_toml()?);
         rh_core::io::write_atomic(&self.config(), text.as_bytes())
-            .map_err(|e| TrainError::config(self.config(), e.to_string()))
+            .map_err(|e| InferError::config(self.config(), e.to_string()))
     }
 
     /// The config of an existing run.
     pub fn load_config(&self) -> Result<TrainConfig> {
         if !self.config().is_file() {
-            return Err(TrainError::config(self.config(), "missing: not a training run folder"));
+            return Err(InferError::config(self.config(), "missing: not a training run folder"));
         }
         TrainConfig::load(&self.config())
     }
@@ -87,18 +87,18 @@ impl RunDir {
         let text = match std::fs::read_to_string(&p) {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
-            Err(e) => return Err(TrainError::Io { path: p, source: e }),
+            Err(e) => return Err(InferError::Io { path: p, source: e }),
         };
         let mut keep = String::new();
         for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
             let m: MetricsLine =
-                serde_json::from_str(line).map_err(|e| TrainError::config(&p, format!("line {}: {e}", i + 1)))?;
+                serde_json::from_str(line).map_err(|e| InferError::config(&p, format!("line {}: {e}", i + 1)))?;
             if m.step <= last_step {
                 keep.push_str(line);
                 keep.push('\n');
             }
         }
-        rh_core::io::write_atomic(&p, keep.as_bytes()).map_err(|e| TrainError::config(&p, e.to_string()))
+        rh_core::io::write_atomic(&p, keep.as_bytes()).map_err(|e| InferError::config(&p, e.to_string()))
     }
 
     /// Appends lines to `metrics.jsonl`.
@@ -107,7 +107,7 @@ impl RunDir {
         let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&p).map_err(io(&p))?;
         let mut text = String::new();
         for l in lines {
-            text.push_str(&serde_json::to_string(l).map_err(|e| TrainError::config(&p, e.to_string()))?);
+            text.push_str(&serde_json::to_string(l).map_err(|e| InferError::config(&p, e.to_string()))?);
             text.push('\n');
         }
         f.write_all(text.as_bytes()).map_err(io(&p))
@@ -120,7 +120,7 @@ impl RunDir {
         text.lines()
             .enumerate()
             .filter(|(_, l)| !l.trim().is_empty())
-            .map(|(i, l)| serde_json::from_str(l).map_err(|e| TrainError::config(&p, format!("line {}: {e}", i + 1))))
+            .map(|(i, l)| serde_json::from_str(l).map_err(|e| InferError::config(&p, format!("line {}: {e}", i + 1))))
             .collect()
     }
 

@@ -1,9 +1,9 @@
-//! The trainable models behind one interface, and the differentiable render of a sample.
+//! The four models behind one interface, and the differentiable render of a lit slab.
 //!
 //! [`Model::colour`] gives the voxel colour `[B, 3S, H, W']` (slice-major `3z + c`, 0–255 scale):
-//! for the teacher and GGX the OLAT colour for the reference irradiance (see [`crate::sample`]),
+//! for the teacher and GGX the OLAT colour for the reference irradiance (see [`crate::light`]),
 //! for the student and DRAM the colour under the sample's environment map normalised to unit
-//! power (see [`crate::distill`]). [`render`] multiplies it by the sample's light factor, lays
+//! power (see [`crate::env`]). [`render_slab`] takes it times the light factor, lays
 //! the slab out as the render plan expects (`[1, 3S, H, W']` viewed `[S, 3, H·W']`, permuted to
 //! `[3, S·H·W']`: the plan's spatial voxel index `(z·H + y)·W' + x`) and applies the plan over a
 //! black background (the capture's background).
@@ -24,7 +24,7 @@ use rh_nets::{Dram, OlatTeacher, Runtime, Student};
 use tch::{Device, Kind, Tensor, nn};
 
 use crate::config::{Method, TrainConfig};
-use crate::sample::Sample;
+use crate::error::{InferError, Result};
 
 /// One of the four models with its variables.
 pub enum Model {
@@ -57,6 +57,33 @@ impl Model {
         self.colour_and_shadow(rt, features, theta, transmittance, false).0
     }
 
+    /// The student's joint feature of θ `[hands, 25]` (`[hands, 64, U, U]` in the runtime's
+    /// kind), for [`Model::student_colour`]; `None` for the other models.
+    pub fn student_joint(&self, rt: &Runtime, theta: &Tensor) -> Option<Tensor> {
+        match self {
+            Model::Student(s) => Some(s.joint.forward_theta(&theta.to_kind(rt.kind))),
+            _ => None,
+        }
+    }
+
+    /// [`Model::colour`] of a student for one input (`features` `[1, C, h, hands·w]`) with its
+    /// joint feature from [`Model::student_joint`]; the same values, in two timed stages.
+    pub fn student_colour(&self, rt: &Runtime, features: &Tensor, joint: &Tensor) -> Result<Tensor> {
+        let Model::Student(s) = self else {
+            return Err(InferError::invalid("model", "only a student takes a precomputed joint feature"));
+        };
+        let hands = joint.size()[0];
+        let x = self.network_input(rt, &split_hands(features, hands));
+        Ok(join_hands(&s.colour(&s.decode(&x, joint), &x).to_kind(Kind::Float), hands))
+    }
+
+    /// The network's input in the runtime's kind and layout (channels-last for bf16 on the CPU,
+    /// where it is what makes bf16 fast).
+    fn network_input(&self, rt: &Runtime, features: &Tensor) -> Tensor {
+        let x = features.to_kind(rt.kind);
+        if rt.kind == Kind::BFloat16 && rt.device == Device::Cpu { channels_last(&x) } else { x }
+    }
+
     /// [`Model::colour`] and, with `want_shadow`, the learned shadow visibility σ(shadow logit)
     /// `[B, S, H, hands·W]` in fp32 of a teacher or GGX (`None` for the student and DRAM, which
     /// have no shadow branch), also while `transmittance` replaces it in the colour.
@@ -73,10 +100,7 @@ impl Model {
         let features = split_hands(features, hands);
         let transmittance = transmittance.map(|t| split_hands(t, hands));
         let transmittance = transmittance.as_ref();
-        let mut x = features.to_kind(rt.kind);
-        if rt.kind == Kind::BFloat16 && rt.device == Device::Cpu {
-            x = channels_last(&x);
-        }
+        let x = self.network_input(rt, &features);
         let th = if batch == 1 { theta.shallow_clone() } else { theta.repeat([batch, 1]) }.to_kind(rt.kind);
         let (c, shadow) = match self {
             Model::Teacher(t) => {
@@ -130,10 +154,4 @@ pub fn render_slab(lit: &Tensor, plan: &TensorPlan) -> Tensor {
     let s = sz[1] / 3;
     let slab = lit.view([s, 3, sz[2] * sz[3]]).permute([1, 0, 2]).reshape([3, s * sz[2] * sz[3]]);
     plan.apply(&slab, [0.0; 3]).unsqueeze(0)
-}
-
-/// Voxel colour `[1, 3S, H, W']` × light factor through the plan: `[1, 3, H, W]` on the 0–255
-/// scale.
-pub fn render(colour: &Tensor, sample: &Sample) -> Tensor {
-    render_slab(&(colour * &sample.light_factor), &sample.plan)
 }

@@ -17,19 +17,19 @@ use rh_core::{RgbImage, io, tonemap};
 use rh_light::{DirectionalLight, Light, PointLight};
 use rh_stage::{Capture, LitScene};
 
-use crate::distill::capture_frame;
-use crate::error::{Result, TrainError};
-use crate::eval::LoadedRun;
-use crate::grids;
-use crate::infer::{InferTimes, Lighting, Renderer, tensor_image};
-use crate::sample::SampleSource;
+use rh_infer::renderer::tensor_image;
+use rh_infer::{InferTimes, Lighting, LoadedRun, Renderer};
+use rh_train::sample::SampleSource;
+use rh_train::{Result, TrainError};
+
+use crate::figure;
 
 /// Near-field light intensity (W/sr) and distance from the fingertip (m).
 pub const NEAR_INTENSITY: f32 = 4.0 * std::f32::consts::PI * 9e-4;
 pub const NEAR_DISTANCE: f32 = 0.03;
 
 /// Writes the two grids into `dir` for the OLAT runs of `runs` (teacher, GGX; others skipped).
-pub fn olat_grids(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result<()> {
+pub fn olat_figures(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result<()> {
     let runs: Vec<&LoadedRun> = runs.iter().filter(|r| r.model.is_olat()).collect();
     if runs.is_empty() {
         return Ok(());
@@ -46,7 +46,7 @@ pub fn olat_grids(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result<(
         let Some(&frame) = capture.splits.test_frames.get(&seq.name).and_then(|v| v.first()) else { continue };
         names.push(format!("{} {}", seq.name, seq.frames[frame].name));
         let camera = capture.cameras[0];
-        let geom = crate::eval_env::stage_geometry(capture, si, frame)?;
+        let geom = capture.frame_geometry(si, frame)?;
         let to_cam = camera.origin().normalize();
         let right = Vec3::Y.cross(to_cam).normalize_or(Vec3::X);
         let key = (to_cam + 0.8 * Vec3::Y - 0.8 * right).normalize();
@@ -68,7 +68,7 @@ pub fn olat_grids(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result<(
         let frames = runs
             .iter()
             .zip(sources.iter_mut())
-            .map(|(run, source)| capture_frame(source, si, frame, &run.cfg))
+            .map(|(run, source)| source.hands_frame(si, frame, &run.cfg))
             .collect::<Result<Vec<_>>>()?;
         for (light, row) in [(dl(key), 0), (dl(rim), 0), (point, 1)] {
             let gt = LitScene::prepare(&geom, &[light]).render(&camera, spp, 0).image;
@@ -81,7 +81,7 @@ pub fn olat_grids(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result<(
             if row == 1 {
                 if let Some(p) = camera.project(pos) {
                     for t in &mut tiles {
-                        grids::dot(t, p, 2.5);
+                        figure::dot(t, p, 2.5);
                     }
                 }
                 row_n.extend(tiles);
@@ -92,7 +92,7 @@ pub fn olat_grids(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result<(
         directional.push(row_d);
         near.push(row_n);
     }
-    let write = |name: &str, rows: &[Vec<RgbImage>]| io::write_png_display(&dir.join(name), &grids::compose(rows), 8);
+    let write = |name: &str, rows: &[Vec<RgbImage>]| io::write_png_display(&dir.join(name), &figure::compose(rows), 8);
     write("olat_directional.png", &directional)?;
     write("olat_nearfield.png", &near)?;
     let methods: Vec<&str> = runs.iter().map(|r| r.cfg.method.name()).collect();

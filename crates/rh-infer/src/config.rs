@@ -8,11 +8,28 @@
 
 use std::path::Path;
 
+use rh_core::Preset;
 use rh_nets::Precision;
 use serde::{Deserialize, Serialize};
 
-use crate::adamw::AdamWConfig;
-use crate::error::{Result, TrainError};
+use crate::error::{InferError, Result};
+
+/// AdamW's hyper-parameters (Goliath defaults: lr 5e-4), as a run's config records them; the
+/// optimiser itself is the training crate's.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AdamWConfig {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    pub weight_decay: f64,
+}
+
+impl Default for AdamWConfig {
+    fn default() -> Self {
+        AdamWConfig { lr: 5e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01 }
+    }
+}
 
 /// Which model a run trains.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -152,7 +169,7 @@ pub struct EnvConfig {
     /// The teacher run whose renders are the distillation targets.
     pub teacher: std::path::PathBuf,
     /// Folder of lat-long environment maps (.hdr/.exr); split into training and held-out maps by
-    /// `crate::envset`.
+    /// the training crate's `envset`.
     pub envmaps: std::path::PathBuf,
     /// Student UV feature resolution U (the slab is 1, 2 or 4 × U).
     pub uv: usize,
@@ -161,12 +178,12 @@ pub struct EnvConfig {
     pub rows: u32,
     pub cols: u32,
     /// (map, rotation) draws of the training maps the student and DRAM see (any number: a draw's
-    /// target is a weighted sum of the frame's per-light teacher images, [`crate::distill`]).
+    /// target is a weighted sum of the frame's per-light teacher images, the training crate's `distill`).
     pub draws: usize,
     /// Cameras per training frame whose per-light teacher images are rendered (the capture's
     /// cameras in turn; each costs one U-Net pass per light).
     pub cameras_per_frame: usize,
-    /// Procedural training maps ([`crate::envset::procedural_map`]), one draw each, on top of the
+    /// Procedural training maps (the training crate's `envset::procedural_map`), one draw each, on top of the
     /// `draws` of the captured maps: lighting augmentation at no teacher cost (their targets are
     /// weighted sums of the same basis). 0 in runs written before they existed.
     #[serde(default)]
@@ -183,39 +200,35 @@ pub struct EnvConfig {
 }
 
 impl Default for EnvConfig {
+    /// The `cpu` preset's settings with empty paths.
     fn default() -> EnvConfig {
-        EnvConfig::preset("cpu", std::path::PathBuf::new(), std::path::PathBuf::new())
+        EnvConfig::preset(&Preset::cpu(), std::path::PathBuf::new(), std::path::PathBuf::new())
     }
 }
 
 impl EnvConfig {
-    /// The environment-map defaults of preset `name` (`tiny`, `cpu`, anything else = `paper`).
-    ///
-    /// Lights: 4×8 at `tiny`, 8×16 at `cpu` (128 lights: a quarter of the paper's 512, which keeps
-    /// the teacher's per-light images at ≈ 2 s per (frame, camera) on 2 cores and the student's
-    /// visibility tracing under 20 ms; 22.5° cells still resolve the maps' suns and windows as
-    /// distinct lights), 16×32 at `paper`. Cameras per training frame 1 / 6 / 8 (the teacher's
-    /// cost); map draws 8 / 64 / 256 (nearly free: a weighted sum of per-light images).
-    pub fn preset(name: &str, teacher: std::path::PathBuf, envmaps: std::path::PathBuf) -> EnvConfig {
-        let p = rh_volume::Preset::named(name).unwrap_or_else(|_| rh_volume::Preset::paper());
-        let (rows, draws, procedural, cams, shadow, chunk) = match name {
-            "tiny" => (4, 8, 4, 1, 32, 8),
-            "cpu" => (8, 64, 64, 6, 64, 8),
-            _ => (16, 256, 256, 8, 256, 16),
-        };
+    /// The environment-map settings of a preset (`rh_core::preset`: 4×8 lights at `tiny`, 8×16 at
+    /// `cpu`, 16×32 at `paper`; see `docs/ARCHITECTURE.md`, "Presets", for why).
+    pub fn preset(p: &Preset, teacher: std::path::PathBuf, envmaps: std::path::PathBuf) -> EnvConfig {
+        let e = p.env;
         EnvConfig {
             teacher,
             envmaps,
             uv: p.student_uv,
-            rows,
-            cols: 2 * rows,
-            draws,
-            cameras_per_frame: cams,
-            procedural,
+            rows: e.rows,
+            cols: 2 * e.rows,
+            draws: e.draws,
+            cameras_per_frame: e.cameras_per_frame,
+            procedural: e.procedural,
             transfer: true,
-            shadow_resolution: shadow,
-            light_chunk: chunk,
+            shadow_resolution: e.shadow_resolution,
+            light_chunk: e.light_chunk,
         }
+    }
+
+    /// The settings of the preset called `name` (an unknown name is an error).
+    pub fn named(name: &str, teacher: std::path::PathBuf, envmaps: std::path::PathBuf) -> Result<EnvConfig> {
+        Ok(EnvConfig::preset(&Preset::named(name)?, teacher, envmaps))
     }
 }
 
@@ -234,29 +247,19 @@ fn default_explode_patience() -> u64 {
 impl TrainConfig {
     /// The defaults of `method` at preset `name`.
     pub fn preset(method: Method, name: &str) -> Result<TrainConfig> {
-        let p = rh_volume::Preset::named(name)?;
-        let (mut steps, mut warmup, every) = match name {
-            "tiny" => (60, 10, 20),
-            "cpu" => (3000, 200, 250),
-            _ => (100_000, 1000, 1000),
-        };
-        let env = method.is_env().then(|| EnvConfig::preset(name, Default::default(), Default::default()));
-        if method.is_env() {
-            // No shadow warm-up (no shadow branch); the student converges faster than the teacher.
-            warmup = 0;
-            steps = match name {
-                "tiny" => 40,
-                "cpu" => 2000,
-                _ => steps,
-            };
-        }
+        let p = Preset::named(name)?;
+        let t = p.train;
+        let env = method.is_env().then(|| EnvConfig::preset(&p, Default::default(), Default::default()));
+        // The student and DRAM have no shadow branch, hence no warm-up.
+        let (steps, warmup) = if method.is_env() { (t.env_steps, 0) } else { (t.olat_steps, t.warmup_steps) };
+        let every = t.checkpoint_every;
         let adam = AdamWConfig::default();
         // Constant: annealing to 0.05·lr made both the cpu teacher (2000 steps) and the student
-        // (1500) worse on held-out data (session-4 note).
+        // (1500) worse on held-out data (docs/ARCHITECTURE.md, "Training").
         let lr_final = 1.0;
         Ok(TrainConfig {
             method,
-            preset: p.name.clone(),
+            preset: p.name.to_string(),
             w: p.w,
             s: p.s,
             steps,
@@ -313,7 +316,7 @@ impl TrainConfig {
 
     /// Checks the values (the error names the field).
     pub fn validate(&self, path: &Path) -> Result<()> {
-        let bad = |field: &str, what: &str| Err(TrainError::config(path, format!("{field}: {what}")));
+        let bad = |field: &str, what: &str| Err(InferError::config(path, format!("{field}: {what}")));
         if self.s < 2 {
             return bad("s", "must be ≥ 2");
         }
@@ -378,15 +381,15 @@ impl TrainConfig {
 
     /// Reads a complete config (unknown or missing keys are errors naming the file).
     pub fn load(path: &Path) -> Result<TrainConfig> {
-        let text = std::fs::read_to_string(path).map_err(|source| TrainError::Io { path: path.into(), source })?;
-        let cfg: TrainConfig = toml::from_str(&text).map_err(|e| TrainError::config(path, e.to_string().trim()))?;
+        let text = std::fs::read_to_string(path).map_err(|source| InferError::Io { path: path.into(), source })?;
+        let cfg: TrainConfig = toml::from_str(&text).map_err(|e| InferError::config(path, e.to_string().trim()))?;
         cfg.validate(path)?;
         Ok(cfg)
     }
 
     /// The TOML text (method first).
     pub fn to_toml(&self) -> Result<String> {
-        toml::to_string(self).map_err(|e| TrainError::invalid("config", e.to_string()))
+        toml::to_string(self).map_err(|e| InferError::invalid("config", e.to_string()))
     }
 }
 
@@ -399,7 +402,7 @@ mod tests {
         let c = TrainConfig::preset(Method::Ggx, "tiny").unwrap();
         let text = c.to_toml().unwrap();
         assert!(text.starts_with("method = \"ggx\""), "{text}");
-        let dir = std::env::temp_dir().join(format!("rh-train-config-{}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("rh-infer-config-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("config.toml");
         std::fs::write(&p, &text).unwrap();

@@ -1,0 +1,73 @@
+//! The Table 1 evaluation on the tiny capture (`rh_train::fixture`): `metrics.json`, `table.md`
+//! and the PNGs agree, and a run without checkpoints is named. fp32 on one libtorch thread.
+
+use std::path::{Path, PathBuf};
+
+use rh_train::fixture::{cached_tiny_capture, tiny_config};
+use rh_train::{Method, Trainer};
+
+fn capture() -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("rh-eval-tiny-capture");
+    cached_tiny_capture(&dir).unwrap();
+    dir
+}
+
+fn run_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rh-eval-{name}-{}", std::process::id()));
+    std::fs::remove_dir_all(&d).ok();
+    d
+}
+
+fn config(method: Method, steps: u64) -> rh_train::TrainConfig {
+    tiny_config(method, steps).unwrap()
+}
+
+#[test]
+fn evaluation_writes_metrics_that_the_pngs_reproduce() {
+    let mut runs = Vec::new();
+    for method in [Method::Teacher, Method::Ggx] {
+        let dir = run_dir(&format!("eval-{}", method.name()));
+        Trainer::new(config(method, 4), &capture(), &dir).unwrap().train(|_, _| {}).unwrap();
+        runs.push(dir);
+    }
+    let out = run_dir("eval-out");
+    let report = rh_eval::evaluate(&runs, &capture(), &out, &|_| {}).unwrap();
+    let json: rh_eval::EvalReport =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(json.runs, report.runs);
+    for (method, per) in &report.methods {
+        let m = &per["right"];
+        let j = &json.methods[method]["right"];
+        assert!((m.mse_e3 - j.mse_e3).abs() < 1e-9 * m.mse_e3 && (m.ssim - j.ssim).abs() < 1e-12, "{method}");
+    }
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    for method in ["teacher", "ggx"] {
+        let per = &report.methods[method];
+        let q = ["right", "left", "both"];
+        assert!(q.iter().all(|s| per[*s].images == 2), "1 held-out frame × 2 cameras × 1 held-out light per sequence");
+        let mse: Vec<String> = q.iter().map(|s| format!("{:.2}", per[*s].mse_e3)).collect();
+        let ssim: Vec<String> = q.iter().map(|s| format!("{:.3}", per[*s].ssim)).collect();
+        assert!(table.contains(&format!("| {method} | {} | {} |", mse.join(" | "), ssim.join(" | "))), "{table}");
+        let m = &per["right"];
+        // The PNGs reproduce the numbers (up to 8-bit quantisation).
+        let (mut mse, mut ssim) = (0.0, 0.0);
+        for cam in ["cam00", "cam01"] {
+            let p = |s: &str| out.join("images/right").join(format!("frame001_{cam}_light003_{s}.png"));
+            let pred = rh_core::io::read_display(&p(&format!("pred_{method}"))).unwrap();
+            let gt = rh_core::io::read_display(&p("gt")).unwrap();
+            let mask = rh_core::io::read_gray(&p("mask")).unwrap();
+            mse += rh_core::metrics::mse(&pred, &gt, Some(&mask)).unwrap() / 2.0;
+            ssim += rh_core::metrics::ssim(&pred, &gt, Some(&mask)).unwrap() / 2.0;
+        }
+        assert!((mse * 1e3 - m.mse_e3).abs() < 0.02 * m.mse_e3 + 0.05, "{method}: {} vs {}", mse * 1e3, m.mse_e3);
+        assert!((ssim - m.ssim).abs() < 0.01, "{method}: {ssim} vs {}", m.ssim);
+    }
+    // A run without checkpoints is named.
+    let empty = run_dir("eval-empty");
+    Trainer::new(config(Method::Ggx, 4), &capture(), &empty).unwrap();
+    let e = rh_eval::evaluate(std::slice::from_ref(&empty), &capture(), &out, &|_| {}).err().unwrap().to_string();
+    assert!(e.contains("checkpoints") && e.contains("no checkpoint"), "{e}");
+    for d in runs.iter().chain([&out, &empty]) {
+        std::fs::remove_dir_all(d).ok();
+    }
+}

@@ -1,0 +1,28 @@
+//! rhands inference: what rendering a trained hand needs and nothing of training or of the light
+//! stage. A run folder's config and weights ([`load_run`], no optimiser), the four models behind
+//! one interface ([`Model`]), the posed hands of a frame ([`HandsFrame`]), the per-light inputs of
+//! the teacher and GGX ([`light`], [`olat`]), environment-map lighting for the student and DRAM
+//! ([`env`]), and the [`Renderer`], which times its stages ([`InferTimes`]).
+//!
+//! Layers, each using only those above it: `error`, `config` → `checkpoint` → `run` → `model` →
+//! `loaded`; `frame` → `light` → `env` → `olat` → `renderer`.
+
+pub mod checkpoint;
+pub mod config;
+pub mod env;
+pub mod error;
+pub mod frame;
+pub mod light;
+pub mod loaded;
+pub mod model;
+pub mod olat;
+pub mod renderer;
+pub mod run;
+
+pub use config::{AdamWConfig, EnvConfig, Method, TrainConfig};
+pub use error::{InferError, Result};
+pub use frame::HandsFrame;
+pub use loaded::{LoadedRun, load_run};
+pub use model::Model;
+pub use renderer::{InferTimes, Lighting, Renderer};
+pub use run::RunDir;

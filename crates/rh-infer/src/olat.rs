@@ -1,0 +1,121 @@
+//! Relighting with the teacher and GGX, one light at a time: for each light its deep shadow,
+//! light directions and `1 − T` features and its light factor ([`crate::light`]), the network's
+//! colour for it, times the factor, **summed over the lights** (chunks of lights are one network
+//! batch); rendering is linear in the slab, so the sum of OLAT slabs renders as the sum of OLAT
+//! images (`docs/ARCHITECTURE.md`, "OLAT linearity"). Point lights are near-field lights like the
+//! stage's.
+
+use std::time::{Duration, Instant};
+
+use rh_light::Light;
+use rh_nets::Runtime;
+use rh_nets::plan::TensorPlan;
+use rh_volume::DeepShadow;
+use rh_volume::march::Marcher;
+use tch::{Kind, Tensor};
+
+use crate::error::{InferError, Result};
+use crate::frame::HandsFrame;
+use crate::light::light_entry;
+use crate::model::{Model, render_slab};
+use crate::renderer::InferTimes;
+
+/// Σ over `lights` of a teacher's or GGX's OLAT colour × light factor, `[1, 3S, H, W']` per
+/// entry of `views` (view-direction features of each camera), on the 0–255 scale. `chunk`
+/// lights are one network batch; deep shadows at `shadow_resolution` rays per side.
+#[allow(clippy::too_many_arguments)]
+pub fn olat_sum(
+    model: &Model,
+    rt: &Runtime,
+    frame: &HandsFrame,
+    views: &[Tensor],
+    lights: &[Light],
+    shadow_resolution: usize,
+    chunk: usize,
+    times: &mut InferTimes,
+) -> Result<Vec<Tensor>> {
+    let l = frame.grid.layout;
+    let shape = [1, 3 * l.s as i64, l.height() as i64, l.width() as i64];
+    let mut sums: Vec<Tensor> = views.iter().map(|_| Tensor::zeros(shape, (Kind::Float, rt.device))).collect();
+    for_each_olat_chunk(model, rt, frame, views, lights, shadow_resolution, chunk, times, |v, lit| {
+        sums[v] += lit.sum_dim_intlist([0i64].as_slice(), true, Kind::Float);
+        Ok(())
+    })?;
+    Ok(sums)
+}
+
+/// Each light's OLAT image through each view's plan: per entry of `views`, `[L, 3, H, W]` on the
+/// 0–255 scale (light `i` of `lights` at index `i`), the basis of the distillation set
+/// (the training crate's distillation basis).
+#[allow(clippy::too_many_arguments)]
+pub fn olat_images(
+    model: &Model,
+    rt: &Runtime,
+    frame: &HandsFrame,
+    views: &[(Tensor, std::rc::Rc<TensorPlan>)],
+    lights: &[Light],
+    shadow_resolution: usize,
+    chunk: usize,
+    times: &mut InferTimes,
+) -> Result<Vec<Tensor>> {
+    let feats: Vec<Tensor> = views.iter().map(|(v, _)| v.shallow_clone()).collect();
+    let mut parts: Vec<Vec<Tensor>> = views.iter().map(|_| Vec::new()).collect();
+    let mut march = Duration::ZERO;
+    for_each_olat_chunk(model, rt, frame, &feats, lights, shadow_resolution, chunk, times, |v, lit| {
+        let t0 = Instant::now();
+        for i in 0..lit.size()[0] {
+            parts[v].push(tch::no_grad(|| render_slab(&lit.narrow(0, i, 1), &views[v].1)));
+        }
+        march += t0.elapsed();
+        Ok(())
+    })?;
+    times.march += march;
+    Ok(parts.iter().map(|p| Tensor::cat(p, 0)).collect())
+}
+
+/// Runs the teacher or GGX over `lights` in chunks of `chunk` and calls `each(view, lit)` with
+/// each chunk's colour × light factor `[B, 3S, H, W']` (0–255 scale) for every entry of `views`.
+#[allow(clippy::too_many_arguments)]
+fn for_each_olat_chunk(
+    model: &Model,
+    rt: &Runtime,
+    frame: &HandsFrame,
+    views: &[Tensor],
+    lights: &[Light],
+    shadow_resolution: usize,
+    chunk: usize,
+    times: &mut InferTimes,
+    mut each: impl FnMut(usize, Tensor) -> Result<()>,
+) -> Result<()> {
+    if !model.is_olat() {
+        return Err(InferError::invalid("model", "only the teacher and GGX relight one light at a time"));
+    }
+    let grid = &frame.grid;
+    let marcher = Marcher::new(grid);
+    for part in lights.chunks(chunk.max(1)) {
+        let t0 = Instant::now();
+        let entries = part
+            .iter()
+            .map(|light| {
+                let shadow = DeepShadow::compute(&marcher, light, shadow_resolution)?;
+                light_entry(grid, light, &shadow, rt.device)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        times.shadows += t0.elapsed();
+        let t0 = Instant::now();
+        let dirs = Tensor::cat(&entries.iter().map(|e| e.light_dirs.shallow_clone()).collect::<Vec<_>>(), 0);
+        let occl = Tensor::cat(&entries.iter().map(|e| e.occlusion.shallow_clone()).collect::<Vec<_>>(), 0);
+        let factor = Tensor::cat(&entries.iter().map(|e| e.light_factor()).collect::<Vec<_>>(), 0);
+        let b = part.len() as i64;
+        times.features += t0.elapsed();
+        for (vi, v) in views.iter().enumerate() {
+            let t0 = Instant::now();
+            let features =
+                Tensor::cat(&[dirs.shallow_clone(), v.expand([b, -1, -1, -1], false), occl.shallow_clone()], 1);
+            let colour = tch::no_grad(|| model.colour(rt, &features, &frame.theta, None));
+            times.network += t0.elapsed();
+            each(vi, colour * &factor)?;
+        }
+    }
+    Ok(())
+}
