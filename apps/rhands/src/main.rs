@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod defaults;
 
 /// RelightableHands in Rust: pose a hand, render it in a synthetic light stage, train relightable
 /// neural hand models and relight them under any environment map.

@@ -10,11 +10,12 @@
 
 use std::path::PathBuf;
 
+use rh_core::Preset;
 use rh_core::{GrayImage, RgbImage, TriMesh, io, metrics};
 use rh_stage::{Scene, render_unlit_albedo};
 use rh_volume::march::Marcher;
 use rh_volume::plan::DEFAULT_MIN_WEIGHT;
-use rh_volume::{GridConfig, HandTemplate, Preset, PrimitiveGrid, RenderPlan, bake};
+use rh_volume::{GridConfig, HandTemplate, PrimitiveGrid, RenderPlan, bake};
 
 fn hand(side: &str, pose: &str, rot: [f32; 3], t: [f32; 3]) -> String {
     format!(

@@ -1,18 +1,22 @@
 //! The main job as a new user runs it, at `--quick` sizes with one subject (the smoke test; the
 //! full demo is the same code at the cpu preset): every stage runs, the report is self-contained
-//! and names its images, and a second run reuses everything.
+//! and names its images, and a second run reuses everything. It starts in an unrelated working
+//! directory with no `--envmaps`: the built-in maps are found from anywhere.
 
 mod common;
 
-use common::{fresh_path, rhands};
+use common::{fresh_path, rhands, rhands_in};
 
 #[test]
 fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
     let out = fresh_path("demo", "quick");
-    let envmaps = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/assets/envmaps");
+    let envmaps = rh_core::assets::require("envmaps").unwrap();
+    let envmaps = envmaps.to_str().unwrap();
+    let cwd = fresh_path("demo", "cwd");
+    std::fs::create_dir_all(&cwd).unwrap();
     let o = out.to_str().unwrap();
-    let args = ["demo", "--quick", "--subjects", "1", "--out", o, "--envmaps", envmaps, "--preview-size", "32"];
-    let first = rhands(&args);
+    let args = ["demo", "--quick", "--subjects", "1", "--out", o, "--preview-size", "32"];
+    let first = rhands_in(&cwd, &args);
     let err = String::from_utf8_lossy(&first.stderr);
     assert!(first.status.success(), "{err}");
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
@@ -64,7 +68,7 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
     let bench: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("bench.json")).unwrap()).unwrap();
     assert!(bench.is_object());
     // A second run reuses every stage.
-    let second = rhands(&args);
+    let second = rhands_in(&cwd, &args);
     let err2 = String::from_utf8_lossy(&second.stderr);
     assert!(second.status.success(), "{err2}");
     for stage in [
@@ -128,6 +132,7 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
         }
     }
     std::fs::remove_dir_all(&out).ok();
+    std::fs::remove_dir_all(&cwd).ok();
 }
 
 fn copy_dir(from: &std::path::Path, to: &std::path::Path) {

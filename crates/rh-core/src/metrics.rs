@@ -1,4 +1,5 @@
-//! Image metrics on display values in [0, 1]: MSE, PSNR and SSIM.
+//! Image metrics on display values in [0, 1]: MSE, PSNR and SSIM; and the median that
+//! benchmarks report.
 //!
 //! SSIM is Wang et al. 2004 as scikit-image's `structural_similarity(gaussian_weights=True,
 //! sigma=1.5, use_sample_covariance=False, data_range=1)` computes it: an 11×11 Gaussian window
@@ -135,9 +136,24 @@ pub fn compare(a: &RgbImage, b: &RgbImage, mask: Option<&GrayImage>) -> Result<M
     Ok(Metrics { mse, psnr: psnr_from_mse(mse), ssim: ssim(a, b, mask)? })
 }
 
+/// The median of `values` (the upper one of the middle two for an even count, as the benchmarks
+/// have always reported; NaN when empty). NaNs sort last.
+pub fn median(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn median_of_odd_even_and_empty() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), 3.0);
+        assert!(median(&[]).is_nan());
+    }
     use glam::Vec3;
 
     fn noise(w: u32, h: u32, seed: u32) -> RgbImage {

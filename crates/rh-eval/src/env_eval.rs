@@ -1,5 +1,5 @@
-//! Evaluation under held-out environment maps against the **true** ground truth (issue 6, DESIGN
-//! §5–§6): the light stage renders the same posed meshes under the map's fine ground-truth light
+//! Evaluation under held-out environment maps against the **true** ground truth
+//! (`docs/ARCHITECTURE.md`, "Evaluation protocol"): the light stage renders the same posed meshes under the map's fine ground-truth light
 //! set (`EnvMap::ground_truth_lights`, 1024 lights by default, with subsurface scattering and
 //! ray-traced shadows), independent of every model; the student, DRAM, the teacher (sum of its
 //! OLATs over the map's `rows × cols` lights) and GGX render the same frames, cameras and maps.

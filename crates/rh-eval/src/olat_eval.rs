@@ -1,4 +1,5 @@
-//! Evaluation on held-out poses and held-out lights (DESIGN §6, the paper's Table 1).
+//! Evaluation on held-out poses and held-out lights (the paper's Table 1; `docs/ARCHITECTURE.md`,
+//! "Evaluation protocol").
 //!
 //! For every trained run (its latest checkpoint) and every test sample (held-out frames × all
 //! cameras × held-out lights of every sequence): render with the learned shadow (no

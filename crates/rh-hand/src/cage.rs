@@ -18,7 +18,7 @@
 use glam::Vec3;
 
 use crate::error::Result;
-use crate::procedural::{
+use crate::procedural_joints::{
     J_FOREARM, J_PINKY_CMC, J_RING_CMC, J_THUMB_CMC, J_WRIST, NUM_PROCEDURAL_JOINTS, digit_joints,
 };
 use crate::subdivision::QuadMesh;

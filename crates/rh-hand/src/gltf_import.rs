@@ -18,11 +18,10 @@ use glam::{Affine3A, Mat3, Mat4, Vec2, Vec3};
 use rh_core::TriMesh;
 
 use crate::error::{HandError, Result};
-use crate::model::HandModel;
-use crate::pose::{PINKY_ARCH, RING_ARCH, Side, THUMB_BASE, WRIST_DEVIATION, WRIST_FLEXION, finger_base};
+use crate::pose::{PINKY_ARCH, RING_ARCH, THUMB_BASE, WRIST_DEVIATION, WRIST_FLEXION, finger_base};
 use crate::procedural::arch_axis;
 use crate::rig::{Dof, Joint, JointRole, Rig, frame_from, thumb_cmc_dofs};
-use crate::skin_maps::{SKIN_MAP_SIZE, generate};
+use crate::skin_maps::{SKIN_MAP_SIZE, SkinMaps, generate};
 use crate::skinning::SkinWeights;
 use crate::subject::SubjectParams;
 
@@ -217,8 +216,18 @@ fn merge_by_position(positions: &[Vec3]) -> (Vec<Vec3>, Vec<u32>) {
     (out, remap)
 }
 
-/// Loads a glTF hand as a [`HandModel`] of `side` (a file of the other side is mirrored).
-pub(crate) fn load_gltf(path: &Path, side: Side) -> Result<HandModel> {
+/// Everything a glTF hand gives a [`crate::HandModel`]: its name and right-handed parts (rig, bind
+/// mesh and weights in the canonical right-hand frame, a left-hand file mirrored) and skin maps.
+pub(crate) struct GltfHand {
+    pub name: String,
+    pub rig: Rig,
+    pub mesh: TriMesh,
+    pub weights: SkinWeights,
+    pub skin: SkinMaps,
+}
+
+/// Loads a glTF hand into right-handed parts (a file of the other side is mirrored).
+pub(crate) fn load_gltf(path: &Path) -> Result<GltfHand> {
     let raw = read_skinned_mesh(path)?;
     // Our joint index of every file joint, by name.
     let mut ours = vec![usize::MAX; raw.joint_names.len()];
@@ -281,7 +290,7 @@ pub(crate) fn load_gltf(path: &Path, side: Side) -> Result<HandModel> {
     let subject = SubjectParams::default_subject();
     let skin = generate(&mesh, &weights, &rig, subject.skin_tone, subject.seed, SKIN_MAP_SIZE);
     let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "gltf".into());
-    HandModel::from_parts(name, side, rig, mesh, weights, skin)
+    Ok(GltfHand { name, rig, mesh, weights, skin })
 }
 
 /// Builds our rig from the 25 canonical (right-hand) WebXR joint positions.

@@ -24,6 +24,7 @@ pub mod pose;
 pub mod poses;
 pub mod preview;
 pub mod procedural;
+mod procedural_joints;
 pub mod rig;
 pub mod sequence;
 pub mod skin_maps;

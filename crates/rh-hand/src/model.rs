@@ -13,6 +13,7 @@ use rh_core::TriMesh;
 
 use crate::atlas::AtlasLayout;
 use crate::error::{HandError, Result};
+use crate::gltf_import::load_gltf;
 use crate::pose::{Pose, RootTransform, Side};
 use crate::procedural::build_procedural;
 use crate::rig::{Rig, mirror_conjugate};
@@ -89,7 +90,8 @@ impl HandModel {
     /// Loads a skinned glTF 2.0 hand (.glb or .gltf) of the given side (see
     /// [`crate::gltf_import`]).
     pub fn from_gltf(path: &Path, side: Side) -> Result<HandModel> {
-        crate::gltf_import::load_gltf(path, side)
+        let g = load_gltf(path)?;
+        Self::from_parts(g.name, side, g.rig, g.mesh, g.weights, g.skin)
     }
 
     /// "procedural" (subject 0), "procedural:N" (preset N) or a path to a .glb/.gltf file.

@@ -1,9 +1,5 @@
-//! The built-in procedural hand: its rig (24 joints) and the assembly of cage → Catmull–Clark
-//! bind mesh → ptex-like atlas → skin weights.
-//!
-//! Joint order: forearm (static root), wrist, thumb CMC/MCP/IP/tip, index MCP/PIP/DIP/tip,
-//! middle MCP/PIP/DIP/tip, ring CMC/MCP/PIP/DIP/tip, pinky CMC/MCP/PIP/DIP/tip. Tip joints carry
-//! no weight; they mark the fingertips for tests and scenes.
+//! The built-in procedural hand: its rig (24 joints, in the order of `procedural_joints`) and the
+//! assembly of cage → Catmull–Clark bind mesh → ptex-like atlas → skin weights.
 
 use glam::Vec3;
 use rh_core::TriMesh;
@@ -12,78 +8,13 @@ use crate::atlas::{AtlasLayout, to_trimesh};
 use crate::cage::build_cage;
 use crate::error::{HandError, Result};
 use crate::pose::{PINKY_ARCH, RING_ARCH, THUMB_BASE, WRIST_DEVIATION, WRIST_FLEXION, finger_base};
-use crate::rig::{Dof, Joint, JointRole, Rig, frame_from, thumb_cmc_dofs};
+use crate::procedural_joints::{J_FOREARM, J_WRIST, NAMES, NUM_PROCEDURAL_JOINTS, role_of};
+use crate::rig::{Dof, Joint, Rig, frame_from, thumb_cmc_dofs};
 use crate::skinning::SkinWeights;
 use crate::subject::{Anatomy, SubjectParams};
 
-pub(crate) const J_FOREARM: usize = 0;
-pub(crate) const J_WRIST: usize = 1;
-pub(crate) const J_THUMB_CMC: usize = 2;
-pub(crate) const J_RING_CMC: usize = 14;
-pub(crate) const J_PINKY_CMC: usize = 19;
-pub(crate) const NUM_PROCEDURAL_JOINTS: usize = 24;
 /// Catmull–Clark levels applied to the cage.
 pub const SUBDIVISION_LEVELS: u32 = 2;
-
-/// Base, second and third joint of digit `d` (0 thumb, 1 index, 2 middle, 3 ring, 4 pinky).
-pub(crate) fn digit_joints(d: usize) -> [usize; 3] {
-    match d {
-        0 => [2, 3, 4],
-        1 => [6, 7, 8],
-        2 => [10, 11, 12],
-        3 => [15, 16, 17],
-        _ => [20, 21, 22],
-    }
-}
-
-/// Tip joints: thumb, index, middle, ring, pinky.
-pub(crate) const PROCEDURAL_TIPS: [usize; 5] = [5, 9, 13, 18, 23];
-
-const NAMES: [&str; NUM_PROCEDURAL_JOINTS] = [
-    "forearm",
-    "wrist",
-    "thumb_cmc",
-    "thumb_mcp",
-    "thumb_ip",
-    "thumb_tip",
-    "index_mcp",
-    "index_pip",
-    "index_dip",
-    "index_tip",
-    "middle_mcp",
-    "middle_pip",
-    "middle_dip",
-    "middle_tip",
-    "ring_cmc",
-    "ring_mcp",
-    "ring_pip",
-    "ring_dip",
-    "ring_tip",
-    "pinky_cmc",
-    "pinky_mcp",
-    "pinky_pip",
-    "pinky_dip",
-    "pinky_tip",
-];
-
-/// Role of procedural joint `i`.
-fn role_of(i: usize) -> JointRole {
-    match i {
-        J_FOREARM | J_WRIST => JointRole::Root,
-        J_RING_CMC | J_PINKY_CMC => JointRole::Palm,
-        _ => {
-            for (d, &tip) in PROCEDURAL_TIPS.iter().enumerate() {
-                if let Some(k) = digit_joints(d).iter().position(|&j| j == i) {
-                    return JointRole::Digit { digit: d as u8, segment: k as u8 };
-                }
-                if tip == i {
-                    return JointRole::Tip { digit: d as u8 };
-                }
-            }
-            JointRole::Palm
-        }
-    }
-}
 
 fn frame(origin: Vec3, bone: Vec3, volar: Vec3, name: &str) -> Result<glam::Affine3A> {
     frame_from(origin, bone, volar).ok_or_else(|| HandError::invalid(format!("rig joint {name}"), "degenerate frame"))

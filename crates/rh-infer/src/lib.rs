@@ -5,7 +5,7 @@
 //! ([`env`]), and the [`Renderer`], which times its stages ([`InferTimes`]).
 //!
 //! Layers, each using only those above it: `error`, `config` → `checkpoint` → `run` → `model` →
-//! `loaded`; `frame` → `light` → `env` → `olat` → `renderer`.
+//! `loaded`; `times`, `frame` → `light` → `env` → `olat` → `renderer`.
 
 pub mod checkpoint;
 pub mod config;
@@ -18,11 +18,13 @@ pub mod model;
 pub mod olat;
 pub mod renderer;
 pub mod run;
+pub mod times;
 
 pub use config::{AdamWConfig, EnvConfig, Method, TrainConfig};
 pub use error::{InferError, Result};
 pub use frame::HandsFrame;
 pub use loaded::{LoadedRun, load_run};
 pub use model::Model;
-pub use renderer::{InferTimes, Lighting, Renderer};
+pub use renderer::{Lighting, Renderer};
 pub use run::RunDir;
+pub use times::InferTimes;

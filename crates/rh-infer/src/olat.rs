@@ -18,7 +18,7 @@ use crate::error::{InferError, Result};
 use crate::frame::HandsFrame;
 use crate::light::light_entry;
 use crate::model::{Model, render_slab};
-use crate::renderer::InferTimes;
+use crate::times::InferTimes;
 
 /// Σ over `lights` of a teacher's or GGX's OLAT colour × light factor, `[1, 3S, H, W']` per
 /// entry of `views` (view-direction features of each camera), on the 0–255 scale. `chunk`

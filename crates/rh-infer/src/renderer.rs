@@ -13,7 +13,7 @@
 //! Outputs are on the networks' 0–255 linear scale (`[1, 3, H, W]`); `/ 255` is linear radiance
 //! in the light stage's units.
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use glam::Vec3;
 use rh_core::{Camera, RgbImage};
@@ -31,33 +31,7 @@ use crate::frame::HandsFrame;
 use crate::light::view_dirs;
 use crate::model::{Model, render_slab};
 use crate::olat::olat_sum;
-
-/// Time per stage of one render (summed over calls). Tensor work is waited for before a stage's
-/// clock stops, so each stage holds its own work.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct InferTimes {
-    /// Student: the joint encoder on θ.
-    pub joint: Duration,
-    /// Teacher and GGX: the deep shadow maps of every light.
-    pub shadows: Duration,
-    /// Student: texel surface points and the mesh BVH of its UV features.
-    pub uv_points: Duration,
-    /// Student: visibility ray tracing of the map's lights from every texel.
-    pub visibility: Duration,
-    /// Per-voxel (teacher, GGX), UV (student) or environment (DRAM) feature assembly.
-    pub features: Duration,
-    /// The network: U-Net over all lights, the student's texture decoder, DRAM's decoder.
-    pub network: Duration,
-    /// Building the render plan.
-    pub plan: Duration,
-    /// Applying the plan (the ray march proper).
-    pub march: Duration,
-}
-
-/// Waits for a tensor's producers (one value read back; costs nothing on the CPU).
-pub fn sync(t: &Tensor) {
-    let _ = t.flatten(0, -1).double_value(&[0]);
-}
+use crate::times::{InferTimes, sync};
 
 /// The render plan of a camera as a tensor plan, `rays × rays` rays at silhouette pixels
 /// ([`RenderPlan::build_silhouette`]).

@@ -1,4 +1,5 @@
-//! GGX microfacet shading on tensors (DESIGN §3), for the GGX baseline.
+//! GGX microfacet shading on tensors (`docs/ARCHITECTURE.md`, "GGX baseline"), for the GGX
+//! baseline.
 //!
 //! Walter et al. 2007 with **α used as given** (a network that predicts a perceptual roughness
 //! `r` maps it to α = r² before calling these functions):
@@ -70,7 +71,7 @@ mod tests {
         Tensor::from_slice(&[x / n, y / n, z / n]).view([3, 1])
     }
 
-    /// The formulas of DESIGN §3 written out in plain f64.
+    /// The formulas of the module doc written out in plain f64.
     fn reference(n: [f64; 3], l: [f64; 3], v: [f64; 3], a: f64, f0: f64, albedo: f64) -> f64 {
         let norm = |x: [f64; 3]| {
             let s = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();

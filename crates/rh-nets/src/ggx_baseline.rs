@@ -1,4 +1,4 @@
-//! The GGX baseline (DESIGN §3, paper Table 1): the teacher's U-Net predicts only the shadow
+//! The GGX baseline (paper Table 1; `docs/ARCHITECTURE.md`, "GGX baseline"): the teacher's U-Net predicts only the shadow
 //! logit per voxel; a material decoder predicts per-voxel albedo, roughness and normal from the
 //! pose; the colour is shaded with the GGX BRDF under the same light:
 //! `C = σ(shadow) · f(A, R, N; l, v) · max(0, N·l) · intensity`, on the 0–255 scale.

@@ -1,4 +1,4 @@
-//! The joint encoder (DESIGN §3): θ ∈ R^25 tiled over an R×R grid (25 × R × R), then two residual
+//! The joint encoder (`docs/ARCHITECTURE.md`, "Network building blocks"): θ ∈ R^25 tiled over an R×R grid (25 × R × R), then two residual
 //! blocks of 16 and 64 channels, giving a 64 × R × R pose feature that the teacher concatenates at
 //! its bottleneck and the student at its input. R = 64 at the `paper` preset.
 

@@ -1,7 +1,8 @@
 //! rhands networks, on tch (libtorch). The only crates that know about tensors are this one and
-//! the training crate.
+//! the inference, training and evaluation crates.
 //!
-//! Building blocks follow Meta's Goliath code (DESIGN §3): convolutions with weight normalisation
+//! Building blocks follow Meta's Goliath code (`docs/ARCHITECTURE.md`,
+//! "Network building blocks"): convolutions with weight normalisation
 //! and an untied bias (one bias per channel per pixel), LeakyReLU with slope 0.2, residual blocks
 //! with a 1×1 skip, and the joint encoder that turns θ ∈ R^25 into a 64-channel feature map.
 

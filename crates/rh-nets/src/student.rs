@@ -1,11 +1,11 @@
-//! The student (DESIGN §3): relights the whole hand for one environment map in one pass.
+//! The student (`docs/ARCHITECTURE.md`, "The student" and "Transfer head"): relights the whole hand for one environment map in one pass.
 //!
 //! Input `[B, 76, U, U]` in UV space: visibility-aware diffuse (3) and specular (3 Phong lobes ×
 //! RGB = 9) features, plus the 64-channel joint feature at resolution U. An 8-layer CNN with
 //! channels (76, 256, 256, 128, 128, 64, 64, 32, 3S) decodes it to the RGB slab `[B, 3S, wS, wS]`;
 //! the slab is `wS = 4U` at the `cpu` and `paper` presets (2U at `tiny`), so the decoder
 //! upsamples bilinearly ×2 before its 3rd and 5th layers (only the 3rd at ratio 2). Output colour `C = ReLU(λs·T + λb)`, 0–255 scale, like the teacher's
-//! (DESIGN §3 writes `ReLU(λs·T) + λb`; with λb = 100 that floor would keep the student from
+//! (the paper's code writes `ReLU(λs·T) + λb`; with λb = 100 that floor would keep the student from
 //! rendering anything darker than 100/255 of the reference white, i.e. from rendering shadows,
 //! so the bias goes inside the ReLU as in the teacher: the output starts at 100 and can reach 0).
 //!
@@ -22,7 +22,7 @@
 //! is not proportional to the diffuse irradiance (highlights, light bled from elsewhere). With
 //! the plain head the network must carry a map's colour through its nonlinearities and, trained
 //! on a few captured maps, learns their colour balance instead: under held-out maps its images
-//! were tinted (measured in the session-4 note).
+//! were tinted (about twice the teacher's error; `docs/ARCHITECTURE.md`, "Transfer head").
 
 use tch::Tensor;
 use tch::nn::{self, Module};

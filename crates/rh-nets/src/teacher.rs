@@ -1,4 +1,4 @@
-//! The OLAT teacher U-Net (DESIGN §3).
+//! The OLAT teacher U-Net (`docs/ARCHITECTURE.md`, "The teacher").
 //!
 //! Input: the per-voxel features of one (pose, camera, light) in slab layout, `[B, 7S, wS, wS]`
 //! (`[light 3S | view 3S | 1 − T S]`). Encoder: 4 levels at resolutions `wS / 2^k` taking

@@ -1,4 +1,4 @@
-//! Reflectance models (DESIGN §3/§5): Lambert and the GGX microfacet BRDF.
+//! Reflectance models (`docs/ARCHITECTURE.md`, "The light stage"): Lambert and the GGX microfacet BRDF.
 //!
 //! GGX (Walter et al. 2007), with α used **as given** (a "roughness" r would map to α = r²; the
 //! stage never does that mapping itself):

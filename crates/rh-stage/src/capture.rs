@@ -52,16 +52,13 @@ pub struct CaptureConfig {
 }
 
 impl CaptureConfig {
-    /// `tiny` (32², 8 lights, 2 cameras, 3 poses, 2 spp), `cpu` (128², 32 lights, 6 cameras,
-    /// 8 poses, 4 spp) or `paper` (512², 64 lights, 8 cameras, 16 poses, 4 spp); all capture the
-    /// right-hand sequence of the procedural subject with seed 0 unless overridden.
+    /// The capture sizes of preset `name` (`rh_core::preset`: `tiny` 32², 8 lights, 2 cameras, 3
+    /// poses, 2 spp; `cpu` 128², 32 lights, 6 cameras, 8 poses, 4 spp; `paper` 512², 64 lights, 8
+    /// cameras, 16 poses, 4 spp); all capture the right-hand sequence of the procedural subject
+    /// with seed 0 unless overridden.
     pub fn preset(name: &str) -> Result<CaptureConfig> {
-        let (size, lights, cameras, poses, spp) = match name {
-            "tiny" => (32, 8, 2, 3, 2),
-            "cpu" => (128, 32, 6, 8, 4),
-            "paper" => (512, 64, 8, 16, 4),
-            _ => return Err(StageError::invalid("preset", format!("{name:?} (expected tiny, cpu or paper)"))),
-        };
+        let c = rh_core::Preset::named(name)?.capture;
+        let (size, lights, cameras, poses, spp) = (c.image, c.lights, c.cameras, c.poses, c.samples_per_pixel);
         Ok(CaptureConfig {
             preset: name.into(),
             subject: "procedural".into(),

@@ -1,5 +1,5 @@
 //! rhands light stage: the physically based ground-truth renderer of posed triangle meshes
-//! (DESIGN §5) and the OLAT capture data sets built with it.
+//! (`docs/ARCHITECTURE.md`, "The light stage") and the OLAT capture data sets built with it.
 //!
 //! It shares no code path with the MVP renderer beyond the mesh and maths of `rh-core`:
 //! triangles are ray traced with `rh_core::TriangleBvh`, lights come from `rh-light`, skin maps

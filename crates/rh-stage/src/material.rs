@@ -1,4 +1,4 @@
-//! Materials of the stage: `lambert`, `ggx` and `skin` (DESIGN §5).
+//! Materials of the stage: `lambert`, `ggx` and `skin` (`docs/ARCHITECTURE.md`, "The light stage").
 //!
 //! - `lambert {albedo}`: f = albedo/π.
 //! - `ggx {alpha, f0, specular, albedo}`: f = specular·F·G·D/(4|n·l||n·v|) + albedo/π

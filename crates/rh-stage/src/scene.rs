@@ -1,4 +1,4 @@
-//! Scene files: the JSON format of `rhands stage render --scene` (issue 3), resolved into posed
+//! Scene files: the JSON format of `rhands stage render --scene`, resolved into posed
 //! meshes, materials, a camera and lights.
 //!
 //! ```json

@@ -1,4 +1,4 @@
-//! Distillation samples for the student and DRAM (issue 6, DESIGN §2–§3): (frame, camera,
+//! Distillation samples for the student and DRAM (`docs/ARCHITECTURE.md`, "Distillation basis"): (frame, camera,
 //! environment draw) of the capture's training frames, with the **teacher's** render under the
 //! draw's map as the target.
 //!

@@ -1,4 +1,4 @@
-//! Training losses (DESIGN §3, Goliath defaults).
+//! Training losses (Goliath defaults; `docs/ARCHITECTURE.md`, "Training").
 //!
 //! - masked L2 on the 0–255 linear scale, scaled by 1/625 and averaged over masked pixels and
 //!   channels;

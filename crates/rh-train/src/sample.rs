@@ -1,7 +1,7 @@
 //! Training samples: one (sequence, frame, camera, light) of a light-stage capture turned into
 //! what a training step needs, with a memory-bounded cache of what does not change between steps.
 //!
-//! Pipeline (DESIGN §2): the frame's posed mesh → [`PrimitiveGrid`] → [`Marcher`]; per (frame,
+//! Pipeline (`docs/ARCHITECTURE.md`, "Training and distillation"): the frame's posed mesh → [`PrimitiveGrid`] → [`Marcher`]; per (frame,
 //! camera) the [`RenderPlan`] and the view-direction features; per (frame, light) the
 //! [`DeepShadow`], the light-direction and `1 − T` features and the per-voxel inverse-square
 //! falloff; per (frame, camera, light) the target image. Features are assembled per sample as

@@ -1,4 +1,4 @@
-//! The training loop of the OLAT teacher and the GGX baseline (issue 5, DESIGN §3).
+//! The training loop of the OLAT teacher and the GGX baseline (`docs/ARCHITECTURE.md`, "Training").
 //!
 //! One step: draw a (frame, camera, light) of the training split with a seeded SplitMix64 (its
 //! state is saved in every checkpoint, so a resumed run draws the same samples), build or fetch

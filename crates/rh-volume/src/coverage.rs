@@ -16,8 +16,7 @@ use rayon::prelude::*;
 use rh_core::TriMesh;
 
 use crate::bvh::BoxBvh;
-use crate::grid::Primitive;
-use crate::march::fade;
+use crate::primitive::{Primitive, fade};
 
 /// A surface point counts as covered when the boxes containing it sum to this much alpha fade.
 pub const MIN_COVERAGE: f32 = 0.5;

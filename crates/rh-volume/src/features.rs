@@ -1,6 +1,6 @@
 //! Per-voxel teacher features for one (pose, camera, light), and the joint-angle tiling.
 //!
-//! Teacher input (DESIGN §3), one `Vec<f32>` of shape `[7S][H][W]` (channels-first, slab
+//! Teacher input (`docs/ARCHITECTURE.md`, "The teacher"), one `Vec<f32>` of shape `[7S][H][W]` (channels-first, slab
 //! layout of [`crate::slab`], H = w·S, W = hands·w·S):
 //! - channels `0 .. 3S`: unit direction toward the light in the primitive's local frame, `Rᵀ·ω`,
 //!   channel `z·3 + c` = component c (tangent, bitangent, normal) of depth slice z;

@@ -45,7 +45,7 @@ use rayon::prelude::*;
 use rh_core::{Aabb, TriMesh};
 
 use crate::bvh::BoxBvh;
-use crate::march::fade;
+use crate::primitive::{Primitive, fade};
 use crate::sdf::{SurfaceDistance, closest_among, connected_within};
 use crate::uvmap::{SurfacePoint, UvLocator, tangent_frame};
 use crate::{Result, SlabLayout, VolumeError};
@@ -105,43 +105,6 @@ impl Default for GridConfig {
             cover_surface: true,
             interpolate_sdf: true,
         }
-    }
-}
-
-/// One primitive (a valid slot of the slab).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Primitive {
-    /// Primitive index in the slab layout, `(h·w + j)·w + i`.
-    pub slot: u32,
-    /// Hand (mesh) the primitive belongs to.
-    pub hand: u16,
-    /// Box centre in world space (metres).
-    pub center: Vec3,
-    /// Local → world rotation (columns tangent, bitangent, normal; orthonormal).
-    pub rotation: Mat3,
-    /// Half-size along the local axes (metres).
-    pub half_size: Vec3,
-    /// UV of the centre in the hand's atlas.
-    pub uv: Vec2,
-    /// Local tangent-plane offset (metres along t, b) → UV offset (first order).
-    pub uv_per_metre: Mat2,
-}
-
-impl Primitive {
-    /// Local box coordinates `y = Rᵀ(x − centre) ⊙ (1 / half_size)`; inside when all |y_i| < 1.
-    pub fn local(&self, x: Vec3) -> Vec3 {
-        (self.rotation.transpose() * (x - self.center)) / self.half_size
-    }
-    /// World position of local coordinates `y`.
-    pub fn world(&self, y: Vec3) -> Vec3 {
-        self.center + self.rotation * (y * self.half_size)
-    }
-    /// Axis-aligned world bounds of the box.
-    pub fn aabb(&self) -> Aabb {
-        let r = self.rotation;
-        let e =
-            r.x_axis.abs() * self.half_size.x + r.y_axis.abs() * self.half_size.y + r.z_axis.abs() * self.half_size.z;
-        Aabb { min: self.center - e, max: self.center + e }
     }
 }
 

@@ -1,4 +1,4 @@
-//! The MVP ray marcher over the primitive boxes (DESIGN §3), shared by the render plan and the
+//! The MVP ray marcher over the primitive boxes (`docs/ARCHITECTURE.md`, "Ray marching"), shared by the render plan and the
 //! deep shadow maps.
 //!
 //! - Local coordinates `y = Rᵀ(x − centre) ⊙ (1 / half_size)`, inside when every |y_i| < 1; along a
@@ -17,7 +17,7 @@ use rh_core::Ray;
 
 use crate::PrimitiveGrid;
 use crate::bvh::BoxBvh;
-use crate::grid::Primitive;
+use crate::primitive::{Primitive, fade};
 
 /// The march stops once the accumulated opacity reaches this.
 pub const TERMINATE: f32 = 1.0 - 1e-4;
@@ -58,14 +58,6 @@ pub fn box_interval(o: Vec3, d: Vec3, t_min: f32, t_max: f32) -> Option<(f32, f3
     let t0 = a.min(b).max_element().max(t_min);
     let t1 = a.max(b).min_element().min(t_max);
     (t0 <= t1).then_some((t0, t1))
-}
-
-/// The alpha fade `exp(−8 Σ|y_i|⁸)`.
-pub fn fade(y: Vec3) -> f32 {
-    let y2 = y * y;
-    let y4 = y2 * y2;
-    let y8 = y4 * y4;
-    (-8.0 * (y8.x + y8.y + y8.z)).exp()
 }
 
 /// Trilinear corners (local voxel indices) and weights at local coordinates `y` ∈ (−1, 1)³.

@@ -1,4 +1,4 @@
-//! Deep shadow maps (DESIGN §3): the transmittance T of every voxel from one light, by marching
+//! Deep shadow maps (`docs/ARCHITECTURE.md`, "Deep shadows"): the transmittance T of every voxel from one light, by marching
 //! the same frozen-opacity volume from the light.
 //!
 //! Rays: for a point light, a virtual pinhole camera at the light looking at the centre of the
@@ -28,7 +28,7 @@
 //! silhouette; and a voxel centre a voxel off the surface sees around a finger where its surface
 //! point does not.
 //!
-//! This replaces the splatting of DESIGN §3 (and of Goliath's code): every sample adding
+//! This replaces the splatting of the paper's code (Goliath's): every sample adding
 //! `(1 − A)·w` and `w` into its 8 trilinear corner voxels, `T = Σw(1 − A)/(Σw + ε)`, unreached
 //! voxels shadowed. Against the light stage's shadow rays from the surface points of surface voxels
 //! (`apps/rhands/tests/alignment.rs`, cpu preset) splatting agreed on 91.9 % / 90.3 % (one hand,

@@ -1,4 +1,4 @@
-//! The student's UV-space lighting features (DESIGN §3): for a set of directional lights (an
+//! The student's UV-space lighting features (`docs/ARCHITECTURE.md`, "The student"): for a set of directional lights (an
 //! environment map's), per UV texel of each hand at the student resolution,
 //! - diffuse (3): `Σ_l V_l · max(0, n·ω_l) · E_l / Σ_l E_l`;
 //! - three Phong lobes p = 1, 16, 32 (3 × 3): `Σ_l V_l · max(0, r·ω_l)^p · E_l / Σ_l E_l`, `r` the

@@ -5,11 +5,12 @@ mod common;
 
 use common::{camera, two_spheres};
 use glam::{Mat3, Quat, Vec3};
+use rh_core::Preset;
 use rh_core::{Camera, TriMesh};
 use rh_light::{Light, PointLight};
 use rh_volume::features::{joint_tiling, teacher_features};
 use rh_volume::march::Marcher;
-use rh_volume::{DeepShadow, GridConfig, Preset, PrimitiveGrid};
+use rh_volume::{DeepShadow, GridConfig, PrimitiveGrid};
 
 fn features(meshes: &[TriMesh], cam: &Camera, light: &Light, p: &Preset) -> (PrimitiveGrid, Vec<f32>) {
     let refs: Vec<_> = meshes.iter().collect();

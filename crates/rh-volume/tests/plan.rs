@@ -4,11 +4,12 @@ mod common;
 
 use common::{Lcg, camera, two_spheres};
 use glam::Vec3;
+use rh_core::Preset;
 use rh_core::RgbImage;
 use rh_volume::march::Marcher;
 use rh_volume::plan::DEFAULT_MIN_WEIGHT;
 use rh_volume::reference::render_reference;
-use rh_volume::{GridConfig, Preset, PrimitiveGrid, RenderPlan};
+use rh_volume::{GridConfig, PrimitiveGrid, RenderPlan};
 
 /// The two spheres' primitive grid at `w` primitives of `s³` voxels.
 fn spheres_grid(w: usize, s: usize) -> PrimitiveGrid {

@@ -3,12 +3,13 @@
 mod common;
 
 use glam::Vec3;
+use rh_core::Preset;
 use rh_core::bvh::TriangleBvh;
 use rh_core::{Ray, TriMesh};
 use rh_light::{DirectionalLight, Light, PointLight};
 use rh_volume::march::Marcher;
 use rh_volume::sdf::SurfaceDistance;
-use rh_volume::{DeepShadow, GridConfig, Preset, PrimitiveGrid};
+use rh_volume::{DeepShadow, GridConfig, PrimitiveGrid};
 
 /// Transmittance above which a voxel counts as lit.
 const THRESHOLD: f32 = 0.5;

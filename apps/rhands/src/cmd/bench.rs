@@ -17,7 +17,6 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use glam::Vec3;
-use rh_core::RgbImage;
 use rh_hand::{HandModel, SequenceKind, Side};
 use rh_light::{EnvMap, Light, StageRig};
 use rh_stage::capture::{camera_rig, capture_frames, frame_geometry};
@@ -54,9 +53,10 @@ struct StageArgs {
     /// beyond the geometry's share).
     #[arg(long, default_value_t = 8)]
     lights: usize,
-    /// Environment map for the ground-truth image (a built-in sky with a sun if missing).
-    #[arg(long, default_value = "../shared/assets/envmaps/studio.hdr")]
-    env: PathBuf,
+    /// Environment map for the ground-truth image [default: the built-in studio map, or a built-in
+    /// sky with a sun where the assets folder is missing].
+    #[arg(long)]
+    env: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -82,20 +82,6 @@ fn time<T>(f: impl FnOnce() -> T) -> (T, f64) {
     (r, t.elapsed().as_secs_f64())
 }
 
-fn builtin_sky() -> Result<EnvMap> {
-    let mut img = RgbImage::new(256, 128);
-    for y in 0..128 {
-        for x in 0..256 {
-            let up = (1.0 - y as f32 / 64.0).max(0.0);
-            img.set(x, y, Vec3::new(0.4, 0.5, 0.8) * (0.3 + up) + Vec3::splat(0.1));
-        }
-    }
-    for (x, y) in [(100, 30), (101, 30), (100, 31), (101, 31)] {
-        img.set(x, y, Vec3::splat(5000.0));
-    }
-    Ok(EnvMap::from_image(img)?)
-}
-
 fn bench_stage(a: &StageArgs) -> Result<()> {
     let cfg = CaptureConfig::preset("cpu")?;
     let reps = a.repeats.max(1);
@@ -108,10 +94,7 @@ fn bench_stage(a: &StageArgs) -> Result<()> {
     let spp = cfg.samples_per_pixel;
     let (mut t_geom, mut t_gbuf, mut t_prep, mut t_shade, mut t_shared, mut t_naive, mut t_env) =
         (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
-    let (env, env_name) = match EnvMap::load(&a.env) {
-        Ok(m) => (m, a.env.display().to_string()),
-        Err(_) => (builtin_sky()?, "built-in sky (256×128, sun 5000)".into()),
-    };
+    let (env, env_name) = crate::defaults::env_map(a.env.as_deref())?;
     let env_lights: Vec<Light> =
         env.ground_truth_lights(EnvMap::GROUND_TRUTH_LIGHTS).into_iter().map(Light::Directional).collect();
     let mut points = 0;

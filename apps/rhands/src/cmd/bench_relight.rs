@@ -31,7 +31,7 @@ use rh_core::{Camera, TriMesh};
 use rh_hand::{HandModel, SequenceKind, Side};
 use rh_infer::env::{StudentInputs, map_lights};
 use rh_infer::model::split_hands;
-use rh_infer::renderer::sync;
+use rh_infer::times::sync;
 use rh_infer::{EnvConfig, HandsFrame, InferTimes, Lighting, Method, Model, Renderer, TrainConfig};
 use rh_light::{DirectionalLight, EnvMap};
 use rh_nets::layers::channels_last;
@@ -47,9 +47,6 @@ use tch::{Device, Kind, Tensor, nn};
 /// get twice that.
 const TARGET_MS: f64 = 66.0;
 
-/// The default environment map, relative to the repository root.
-const DEFAULT_ENV: &str = "../shared/assets/envmaps/studio.hdr";
-
 /// Time one relit frame per stage: the student, the teacher under the same map, DRAM.
 #[derive(clap::Args)]
 pub struct Args {
@@ -61,7 +58,7 @@ pub struct Args {
     #[arg(long)]
     run: Option<PathBuf>,
     /// Environment map (lat-long .hdr/.exr), split into the preset's rows × cols lights
-    /// [default: ../shared/assets/envmaps/studio.hdr, or a built-in sky where that is missing].
+    /// [default: the built-in studio map, or a built-in sky where the assets folder is missing].
     #[arg(long)]
     env: Option<PathBuf>,
     /// Hands per frame: 1, 2 or both (a one-hand and a two-hand section).
@@ -143,23 +140,6 @@ pub fn demo_json(preset: &str, frames: usize) -> Result<Vec<u8>> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build()?;
     let v = pool.install(|| bench(&a, a.threads))?.context("the JSON of bench relight")?;
     Ok(serde_json::to_vec_pretty(&v)?)
-}
-
-/// The default map, or a built-in sky (brighter above, a small sun) where it is missing.
-fn default_env() -> Result<(EnvMap, String)> {
-    let path = std::path::Path::new(DEFAULT_ENV);
-    if path.exists() {
-        return Ok((EnvMap::load(path).with_context(|| format!("loading {DEFAULT_ENV}"))?, DEFAULT_ENV.into()));
-    }
-    let mut img = rh_core::RgbImage::new(64, 32);
-    for y in 0..32 {
-        for x in 0..64 {
-            let up = (1.0 - y as f32 / 16.0).max(0.0);
-            img.set(x, y, glam::Vec3::new(0.4, 0.5, 0.8) * (0.3 + up) + glam::Vec3::splat(0.1));
-        }
-    }
-    img.set(25, 8, glam::Vec3::splat(500.0));
-    Ok((EnvMap::from_image(img)?, format!("built-in sky ({DEFAULT_ENV} is missing)")))
 }
 
 /// A network with its variables and where its weights came from.
@@ -397,10 +377,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         Some(e) => e.clone(),
         None => EnvConfig::named(&preset, "".into(), "".into())?,
     };
-    let (map, env_name) = match &a.env {
-        Some(p) => (EnvMap::load(p).with_context(|| format!("--env {}", p.display()))?, p.display().to_string()),
-        None => default_env()?,
-    };
+    let (map, env_name) = crate::defaults::env_map(a.env.as_deref())?;
     let lights = map_lights(&map, env.rows, env.cols)?;
     let capture = CaptureConfig::preset(&preset)?;
     let seed = 7;

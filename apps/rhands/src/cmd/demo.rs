@@ -40,9 +40,10 @@ pub struct Args {
     /// The same stages at the tiny sizes with few steps (minutes; lower quality).
     #[arg(long)]
     quick: bool,
-    /// Folder of environment maps (training and held-out maps).
-    #[arg(long, default_value = "../shared/assets/envmaps")]
-    envmaps: PathBuf,
+    /// Folder of environment maps (training and held-out maps) [default: the built-in maps in the
+    /// assets folder; without one, procedural maps written into --out].
+    #[arg(long)]
+    envmaps: Option<PathBuf>,
     /// Preview image side in pixels.
     #[arg(long, default_value_t = 256)]
     preview_size: u32,
@@ -68,15 +69,11 @@ pub fn run(args: Args) -> Result<()> {
     if args.subjects == 0 || args.preview_size < 16 {
         anyhow::bail!("--subjects must be ≥ 1 and --preview-size ≥ 16");
     }
-    rh_volume::Preset::named(&args.preset).map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
-    if !args.envmaps.is_dir() {
-        anyhow::bail!(
-            "--envmaps {}: not a folder of environment maps (run from the repository root, beside ../shared, or pass --envmaps DIR)",
-            args.envmaps.display()
-        );
-    }
+    rh_core::Preset::named(&args.preset).map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let (envmaps, envmaps_what) = crate::defaults::envmaps(args.envmaps.as_deref(), rh_core::assets::dir(), out)?;
+    tracing::info!("environment maps: {envmaps_what}");
     let plan = DemoPlan::new(&args.preset, args.quick, args.subjects);
     let subjects: Vec<SubjectParams> = (0..args.subjects).map(SubjectParams::preset).collect();
     let poses: Vec<String> = rh_hand::pose_names().iter().map(|s| s.to_string()).collect();
@@ -133,20 +130,20 @@ pub fn run(args: Args) -> Result<()> {
     let dir = out.join("subjects").join(&first.name);
     let (cap, teacher) = (dir.join("capture"), dir.join("teacher"));
     let (student, dram) = (dir.join("student"), dir.join("dram"));
-    let scfg = st::env_config(Method::Student, p, &teacher, &args.envmaps, plan.env_draws)?;
+    let scfg = st::env_config(Method::Student, p, &teacher, &envmaps, plan.env_draws)?;
     times.run("student", || Ok(((), st::train(&student, &cap, scfg, plan.student_steps)?)))?;
-    let dcfg = st::env_config(Method::Dram, p, &teacher, &args.envmaps, plan.env_draws)?;
+    let dcfg = st::env_config(Method::Dram, p, &teacher, &envmaps, plan.env_draws)?;
     times.run("dram", || Ok(((), st::train(&dram, &cap, dcfg, plan.dram_steps)?)))?;
     curves.push((format!("student ({})", first.name), student.join("metrics.jsonl")));
     curves.push((format!("DRAM ({})", first.name), dram.join("metrics.jsonl")));
     let eval = dir.join("eval");
     let env_runs = [student.clone(), dram.clone(), teacher.clone()];
-    times.run("eval env", || Ok(((), st::eval_env(&eval, &cap, &args.envmaps, &env_runs, &plan)?)))?;
+    times.run("eval env", || Ok(((), st::eval_env(&eval, &cap, &envmaps, &env_runs, &plan)?)))?;
     figures.push((
         "Held-out environment maps (left) and poses: ground truth, student, DRAM, teacher".to_string(),
         eval.join("env").join("grids").join("env.png"),
     ));
-    let envs = rh_train::envset::EnvSet::open(&args.envmaps)?;
+    let envs = rh_train::envset::EnvSet::open(&envmaps)?;
     let held = envs.test.first().or(envs.train.first()).copied().context("no environment maps")?;
     let tt = out.join("turntable");
     times

@@ -455,7 +455,7 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
     } else {
         subject
     };
-    let preset = rh_volume::Preset::named(&run.cfg.preset).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let preset = rh_core::Preset::named(&run.cfg.preset).map_err(|e| anyhow::anyhow!("{e}"))?;
     let size = a.size.unwrap_or(preset.image as u32);
     if size == 0 || size > 8192 {
         bail!("--size: {size} is not in 1..=8192");

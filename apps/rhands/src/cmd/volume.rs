@@ -10,12 +10,13 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use glam::Vec3;
+use rh_core::Preset;
 use rh_core::{GrayImage, RgbImage, TriMesh, io};
 use rh_light::Light;
 use rh_stage::{Scene, SceneLight};
 use rh_volume::march::Marcher;
 use rh_volume::plan::DEFAULT_MIN_WEIGHT;
-use rh_volume::{DeepShadow, GridConfig, Preset, PrimitiveGrid, RenderPlan, bake, export};
+use rh_volume::{DeepShadow, GridConfig, PrimitiveGrid, RenderPlan, bake, export};
 
 /// Render a scene through the volumetric primitives, visualise a deep shadow map, or export the
 /// primitive boxes.

@@ -11,6 +11,11 @@ pub fn rhands(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_rhands")).args(args).output().expect("run rhands")
 }
 
+/// Runs `rhands` with `args` from the working directory `cwd`, as a user starting it elsewhere.
+pub fn rhands_in(cwd: &std::path::Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rhands")).current_dir(cwd).args(args).output().expect("run rhands")
+}
+
 /// A path under the temp dir, unique to this process, removed if it exists (not created).
 pub fn fresh_path(test: &str, name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("rhands-{test}-{}-{name}", std::process::id()));
