@@ -7,6 +7,8 @@ use clap::{Parser, Subcommand};
 
 mod cmd;
 mod defaults;
+mod demo_stages;
+mod report;
 
 /// RelightableHands in Rust: pose a hand, render it in a synthetic light stage, train relightable
 /// neural hand models and relight them under any environment map.

@@ -17,6 +17,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use glam::Vec3;
+use rh_core::metrics::median;
 use rh_hand::{HandModel, SequenceKind, Side};
 use rh_light::{EnvMap, Light, StageRig};
 use rh_stage::capture::{camera_rig, capture_frames, frame_geometry};
@@ -69,11 +70,6 @@ pub fn run(args: Args) -> Result<()> {
             pool.install(|| bench_stage(&a))
         }
     }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 fn time<T>(f: impl FnOnce() -> T) -> (T, f64) {
@@ -133,7 +129,7 @@ fn bench_stage(a: &StageArgs) -> Result<()> {
     }
     let (cpu, cores) = crate::cmd::info::machine();
     let (geom_ms, gbuf_ms, prep_ms, shade_ms) =
-        (median(t_geom) * 1e3, median(t_gbuf) * 1e3, median(t_prep) * 1e3, median(t_shade) * 1e3);
+        (median(&t_geom) * 1e3, median(&t_gbuf) * 1e3, median(&t_prep) * 1e3, median(&t_shade) * 1e3);
     // The full cpu-preset frame (32 lights × 6 cameras) from the component medians.
     let (nl, nc) = (cfg.lights as f64, cfg.cameras as f64);
     let frame_shared = geom_ms + nc * gbuf_ms + nl * prep_ms + nl * nc * shade_ms;
@@ -153,8 +149,11 @@ fn bench_stage(a: &StageArgs) -> Result<()> {
     println!("| primary hits (G-buffer) per camera | {gbuf_ms:.1} ms |");
     println!("| per-light work shared by cameras (shadow rays at points + SSS) | {prep_ms:.1} ms |");
     println!("| shading one OLAT image (per-pixel shadow rays) | {shade_ms:.1} ms |");
-    println!("| OLAT images/s, shared ({images} images incl. geometry) | {:.1} |", images as f64 / median(t_shared));
-    println!("| OLAT images/s, no sharing ({images} images incl. geometry) | {:.1} |", images as f64 / median(t_naive));
+    println!("| OLAT images/s, shared ({images} images incl. geometry) | {:.1} |", images as f64 / median(&t_shared));
+    println!(
+        "| OLAT images/s, no sharing ({images} images incl. geometry) | {:.1} |",
+        images as f64 / median(&t_naive)
+    );
     println!(
         "| OLAT images/s, shared, full cpu frame ({} lights × {} cameras, from the components) | {:.1} |",
         cfg.lights,
@@ -164,7 +163,7 @@ fn bench_stage(a: &StageArgs) -> Result<()> {
     println!(
         "| env-map ground-truth image ({} lights, {env_name}) | {:.0} ms |",
         env_lights.len(),
-        median(t_env) * 1e3
+        median(&t_env) * 1e3
     );
     Ok(())
 }

@@ -25,7 +25,7 @@ fn median_ms(model: &HandModel, repeats: usize) -> f64 {
     let poses: Vec<Pose> = (0..repeats.max(1) as u64).map(random_pose).collect();
     let root = RootTransform::from_euler_deg([10.0, 20.0, 30.0], glam::Vec3::new(0.0, 0.0, 0.1));
     let _ = model.pose(&poses[0], &root);
-    let mut t: Vec<f64> = poses
+    let t: Vec<f64> = poses
         .iter()
         .map(|p| {
             let s = Instant::now();
@@ -33,8 +33,7 @@ fn median_ms(model: &HandModel, repeats: usize) -> f64 {
             s.elapsed().as_secs_f64() * 1e3
         })
         .collect();
-    t.sort_by(f64::total_cmp);
-    t[t.len() / 2]
+    rh_core::metrics::median(&t)
 }
 
 pub fn run(args: &PoseArgs) -> Result<()> {

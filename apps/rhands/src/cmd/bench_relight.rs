@@ -27,6 +27,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use glam::Quat;
+use rh_core::metrics::median;
 use rh_core::{Camera, TriMesh};
 use rh_hand::{HandModel, SequenceKind, Side};
 use rh_infer::env::{StudentInputs, map_lights};
@@ -253,19 +254,14 @@ fn time_frame(net: &Net, rt: &Runtime, scene: &Scene, i: usize, map: &EnvMap) ->
     Ok((stages.map(|d| d.as_secs_f64()), total))
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// Per-stage medians (ms) of `stages` (index into the frame's times, JSON key) and the median
 /// total, as a JSON object `{key: ms, .., "total_ms", "frames"}`.
 fn summary(stages: &[(usize, &str)], runs: &[([f64; 10], f64)]) -> Map<String, Value> {
     let mut m = Map::new();
     for &(k, key) in stages {
-        m.insert(key.to_string(), json!(median(runs.iter().map(|r| r.0[k]).collect()) * 1e3));
+        m.insert(key.to_string(), json!(median(&runs.iter().map(|r| r.0[k]).collect::<Vec<_>>()) * 1e3));
     }
-    m.insert("total_ms".into(), json!(median(runs.iter().map(|r| r.1).collect()) * 1e3));
+    m.insert("total_ms".into(), json!(median(&runs.iter().map(|r| r.1).collect::<Vec<_>>()) * 1e3));
     m.insert("frames".into(), json!(runs.len()));
     m
 }
@@ -318,8 +314,8 @@ fn decoder_what_if(
     }
     let mut m = Map::new();
     m.insert("concat_channels_last".into(), json!(rh_nets::layers::is_channels_last(&cat)));
-    m.insert("as_model_ms".into(), json!(median(plain) * 1e3));
-    m.insert("channels_last_concat_ms".into(), json!(median(last) * 1e3));
+    m.insert("as_model_ms".into(), json!(median(&plain) * 1e3));
+    m.insert("channels_last_concat_ms".into(), json!(median(&last) * 1e3));
     Ok(m)
 }
 
@@ -344,7 +340,7 @@ fn grid_what_if(scene: &Scene, (w, s): (usize, usize), reps: usize) -> Result<Ma
             std::hint::black_box(PrimitiveGrid::build(&refs, w, s, &gc)?);
             t.push(start.elapsed().as_secs_f64());
         }
-        m.insert(key.into(), json!(median(t) * 1e3));
+        m.insert(key.into(), json!(median(&t) * 1e3));
     }
     Ok(m)
 }

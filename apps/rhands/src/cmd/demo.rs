@@ -26,7 +26,7 @@ use rh_hand::preview::{PreviewItem, framing_camera, render_preview};
 use rh_hand::{HandModel, Pose, RootTransform, Side, SubjectParams};
 use rh_train::{Method, TrainConfig};
 
-use super::demo_stages::{self as st, DemoPlan, StageTimes};
+use crate::demo_stages::{self as st, DemoPlan, StageTimes};
 
 /// Run the end-to-end demo on built-in defaults and write everything under --out.
 #[derive(clap::Args)]
@@ -184,7 +184,7 @@ pub fn run(args: Args) -> Result<()> {
             run_info.push(("time: total, every stage as made".to_string(), format!("{all:.1} s")));
         }
     }
-    let inputs = super::report::ReportInputs {
+    let inputs = crate::report::ReportInputs {
         title: "rhands demo: RelightableHands on a synthetic light stage".into(),
         run_info,
         olat: olat_evals,
@@ -195,7 +195,7 @@ pub fn run(args: Args) -> Result<()> {
         turntable: Some(tt.join("turntable.gif")),
         notes: vec![("Where we differ from the paper and why".to_string(), differences(&plan)?)],
     };
-    let (html, md) = super::report::write_report(&inputs, out)?;
+    let (html, md) = crate::report::write_report(&inputs, out)?;
     println!(
         "demo: {} stages in {:.1} s → open {} (or {})",
         times.0.len(),

@@ -221,7 +221,7 @@ pub fn run(a: Args) -> Result<()> {
                 bar.inc(1);
             }
             bar.finish_and_clear();
-            io::write_atomic(&a.out.join("turntable.gif"), &super::demo_stages::encode_gif(&shown, 80)?)?;
+            io::write_atomic(&a.out.join("turntable.gif"), &crate::demo_stages::encode_gif(&shown, 80)?)?;
             write_scene(&a, scene_text.as_deref())?;
             println!(
                 "relit {} with {method} (step {}): {n} turntable frames and turntable.gif in {} in {:.2} s (network {:.2} s)",

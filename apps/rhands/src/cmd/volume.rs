@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use glam::Vec3;
 use rh_core::Preset;
+use rh_core::metrics::median;
 use rh_core::{GrayImage, RgbImage, TriMesh, io};
 use rh_light::Light;
 use rh_stage::{Scene, SceneLight};
@@ -223,11 +224,6 @@ pub struct BenchArgs {
     lights: usize,
 }
 
-fn median_ms(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2] * 1e3
-}
-
 fn timed<T>(out: &mut Vec<f64>, f: impl FnOnce() -> T) -> T {
     let t = std::time::Instant::now();
     let r = f();
@@ -285,8 +281,8 @@ fn bench_inner(a: &BenchArgs) -> Result<()> {
         std::hint::black_box(timed(&mut t_uv, || uv.features(camera.origin(), &env_lights, &vis))?);
     }
     let (cpu, cores) = crate::cmd::info::machine();
-    let (plan_ms, apply_ms) = (median_ms(t_plan), median_ms(t_apply));
-    let (vis_ms, uvf_ms) = (median_ms(t_vis), median_ms(t_uv));
+    let (plan_ms, apply_ms) = ((median(&t_plan) * 1e3), (median(&t_apply) * 1e3));
+    let (vis_ms, uvf_ms) = ((median(&t_vis) * 1e3), (median(&t_uv) * 1e3));
     println!("machine: {cpu}, {cores} logical cores; rayon threads: {}", a.threads);
     println!(
         "preset: {} (w {}, S {}, image {size}², student UV {}²); procedural right hand, pose spread ({} triangles, {prims} primitives); median of {reps}",
@@ -298,13 +294,17 @@ fn bench_inner(a: &BenchArgs) -> Result<()> {
     );
     println!("| measurement | median |");
     println!("| --- | --- |");
-    println!("| primitive grid build (per pose; not in the aims) | {:.1} ms |", median_ms(t_grid));
+    println!("| primitive grid build (per pose; not in the aims) | {:.1} ms |", (median(&t_grid) * 1e3));
     println!("| render plan build ({size}², {nnz} weights) | {plan_ms:.1} ms |");
     println!("| render plan apply | {apply_ms:.2} ms |");
     println!("| plan build + apply (aim < 50 ms) | {:.1} ms |", plan_ms + apply_ms);
-    println!("| deep shadow map, point light, {}² rays (aim < 50 ms) | {:.1} ms |", preset.image, median_ms(t_shadow));
-    println!("| teacher feature tensor (7S × {0} × {0}) | {1:.1} ms |", preset.slab, median_ms(t_feat));
-    println!("| student UV texel points + mesh BVH (per pose) | {:.1} ms |", median_ms(t_uv_points));
+    println!(
+        "| deep shadow map, point light, {}² rays (aim < 50 ms) | {:.1} ms |",
+        preset.image,
+        (median(&t_shadow) * 1e3)
+    );
+    println!("| teacher feature tensor (7S × {0} × {0}) | {1:.1} ms |", preset.slab, (median(&t_feat) * 1e3));
+    println!("| student UV texel points + mesh BVH (per pose) | {:.1} ms |", (median(&t_uv_points) * 1e3));
     println!("| student visibility, {} lights (per pose and light set) | {vis_ms:.1} ms |", env_lights.len());
     println!("| student UV features given visibility | {uvf_ms:.2} ms |");
     println!("| student UV features incl. visibility (aim < 30 ms) | {:.1} ms |", vis_ms + uvf_ms);

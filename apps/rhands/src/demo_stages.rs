@@ -96,7 +96,7 @@ pub fn capture(dir: &Path, preset: &str, subject: usize) -> Result<bool> {
     cfg.subject = if subject == 0 { "procedural".into() } else { format!("procedural:{subject}") };
     cfg.sequences = vec![rh_hand::SequenceKind::Right, rh_hand::SequenceKind::Left, rh_hand::SequenceKind::Both];
     let total = rh_stage::capture::image_count(&cfg);
-    let bar = super::progress(total, &format!("capture {}", cfg.subject));
+    let bar = crate::cmd::progress(total, &format!("capture {}", cfg.subject));
     let s = rh_stage::capture(dir, &cfg, &|n| bar.inc(n))?;
     bar.finish_and_clear();
     Ok(s.images_written > 0)
@@ -120,12 +120,12 @@ pub fn train(run: &Path, capture: &Path, mut cfg: TrainConfig, steps: u64) -> Re
     };
     if t.env.is_some() {
         let n = rh_train::distill::EnvSource::basis_count(&t.keys) as u64;
-        let bar = super::progress(n, &format!("distil {}", t.cfg.method.name()));
+        let bar = crate::cmd::progress(n, &format!("distil {}", t.cfg.method.name()));
         t.prepare(&|k| bar.inc(k))?;
         bar.finish_and_clear();
     }
     let name = format!("train {}", t.cfg.method.name());
-    let bar = super::progress(t.cfg.steps, &name);
+    let bar = crate::cmd::progress(t.cfg.steps, &name);
     bar.set_position(t.step);
     t.train(|s, rate| {
         bar.set_position(s.step);
@@ -153,7 +153,7 @@ pub fn eval_olat(out: &Path, capture: &Path, runs: &[PathBuf]) -> Result<bool> {
     }
     let c = rh_stage::Capture::open(capture)?;
     let n = rh_train::SampleSource::keys(&c, rh_train::Split::Test).len() * runs.len();
-    let bar = super::progress(n as u64, "eval");
+    let bar = crate::cmd::progress(n as u64, "eval");
     rh_eval::olat_eval::evaluate(runs, capture, out, &|k| bar.inc(k))?;
     bar.finish_and_clear();
     Ok(true)
@@ -169,7 +169,7 @@ pub fn eval_env(out: &Path, capture: &Path, envmaps: &Path, runs: &[PathBuf], pl
         cameras_per_draw: plan.eval_cameras,
         ..Default::default()
     };
-    let bar = super::progress(0, "eval env");
+    let bar = crate::cmd::progress(0, "eval env");
     rh_eval::env_eval::evaluate_env(runs, capture, envmaps, out, &opts, &|k| bar.inc(k))?;
     bar.finish_and_clear();
     Ok(true)
@@ -209,7 +209,7 @@ pub fn turntable(dir: &Path, run: &Path, capture: &Path, map: &rh_light::EnvMap,
     let hands = source.hands_frame(0, frame, &loaded.cfg)?;
     let renderer = rh_infer::Renderer { model: &loaded.model, rt: &loaded.rt, cfg: &loaded.cfg };
     let exposure = rh_infer::env::exposure(&rh_infer::env::map_lights(map, 16, 32)?);
-    let bar = super::progress(frames as u64, "turntable");
+    let bar = crate::cmd::progress(frames as u64, "turntable");
     let mut images = Vec::new();
     for i in 0..frames {
         let m = map.clone().with_rotation_deg(map.rotation_deg() + 360.0 * i as f32 / frames as f32)?;

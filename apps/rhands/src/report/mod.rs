@@ -1,4 +1,4 @@
-//! The end-to-end report (`runs/demo/report.html` and `report.md`, issue #7).
+//! The end-to-end report (`runs/demo/report.html` and `report.md`).
 //!
 //! One list of blocks (headings, paragraphs, tables, images, the curves chart) is rendered twice:
 //! as a self-contained HTML page (CSS inline, every image a base64 `data:` URI, the chart as inline
@@ -8,7 +8,8 @@
 //! Inputs are the files the pipeline already writes: `EVAL/metrics.json`
 //! ([`rh_eval::olat_eval::EvalReport`]), `RUN/metrics.jsonl` ([`rh_infer::run::MetricsLine`]), the JSON
 //! of `rhands bench relight --json`, PNG grids and the turntable. The paper's numbers quoted here
-//! are those of DESIGN §3 (Table 1, subject 1; runtime on a V100).
+//! are the paper's (Table 1, subject 1; runtime on a V100; `docs/ARCHITECTURE.md`,
+//! "Evaluation protocol" and "Runtime budget").
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -17,8 +18,11 @@ use anyhow::{Context, Result, bail};
 use rh_eval::olat_eval::{EvalReport, SeqMetrics};
 use serde_json::Value;
 
-use super::report_curves::{Curve, curves_svg, read_curve};
-use super::report_doc::{Block, Doc, ext_of, read_image, safe_stem};
+pub mod curves;
+pub mod doc;
+
+use curves::{Curve, curves_svg, read_curve};
+use doc::{Block, Doc, ext_of, read_image, safe_stem};
 
 /// Everything the report shows; see [`write_report`].
 pub struct ReportInputs {
@@ -430,8 +434,8 @@ fn turntable(doc: &mut Doc, assets: &mut Vec<(String, Vec<u8>)>, path: &Path) ->
 
 #[cfg(test)]
 mod tests {
-    use super::super::report_curves::*;
-    use super::super::report_doc::{base64, esc};
+    use super::curves::*;
+    use super::doc::{base64, esc};
     use super::*;
     use rh_infer::run::MetricsLine;
 

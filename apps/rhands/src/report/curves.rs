@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use rh_infer::run::MetricsLine;
 
-use super::report_doc::esc;
+use super::doc::esc;
 
 // ---------------------------------------------------------------------------------------------
 // Training curves.
