@@ -118,15 +118,14 @@ pub fn train(run: &Path, capture: &Path, mut cfg: TrainConfig, steps: u64) -> Re
         cfg.capture = Some(std::path::absolute(capture)?);
         Trainer::new(cfg, capture, run)?
     };
-    if t.env.is_some() {
-        let n = rh_train::distill::EnvSource::basis_count(&t.keys) as u64;
+    if let Some(n) = t.distill_bases() {
         let bar = crate::cmd::progress(n, &format!("distil {}", t.cfg.method.name()));
         t.prepare(&|k| bar.inc(k))?;
         bar.finish_and_clear();
     }
     let name = format!("train {}", t.cfg.method.name());
     let bar = crate::cmd::progress(t.cfg.steps, &name);
-    bar.set_position(t.step);
+    bar.set_position(t.steps_done());
     t.train(|s, rate| {
         bar.set_position(s.step);
         bar.set_message(format!("loss {:.4} {rate:.1} steps/s", s.loss));

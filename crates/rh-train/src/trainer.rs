@@ -381,6 +381,80 @@ impl Trainer {
         })
     }
 
+    /// Steps completed so far (the step the next [`Trainer::step`] ends is one more).
+    pub fn steps_done(&self) -> u64 {
+        self.step
+    }
+
+    /// Student and DRAM: how many (frame, camera) distillation bases [`Trainer::prepare`] renders
+    /// (the unit of its progress); `None` for the teacher and GGX.
+    pub fn distill_bases(&self) -> Option<u64> {
+        self.env.as_ref().map(|_| EnvSource::basis_count(&self.keys) as u64)
+    }
+
+    /// One line: method, preset, sizes, precision, device, samples and the steps still to run.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} at preset {} (w {}, S {}), {} on {:?}, {} training samples, steps {}..{}",
+            self.cfg.method.name(),
+            self.cfg.preset,
+            self.cfg.w,
+            self.cfg.s,
+            if self.rt.kind == Kind::BFloat16 { "bf16" } else { "fp32" },
+            self.rt.device,
+            self.keys.len(),
+            self.step + 1,
+            self.cfg.steps
+        )
+    }
+
+    /// Student and DRAM: one line on the distillation set (bases, lights, samples, draws, folder).
+    pub fn describe_distillation(&self) -> Option<String> {
+        let env = self.env.as_ref()?;
+        Some(format!(
+            "distillation set: {} (frame, camera) bases of {} lights each; {} samples ({} draws of {} training maps) in {}",
+            EnvSource::basis_count(&self.keys),
+            env.cfg.rows * env.cfg.cols,
+            self.keys.len(),
+            env.draws.len(),
+            env.envs.train.len(),
+            env.dir.display()
+        ))
+    }
+
+    /// Student and DRAM, after [`Trainer::prepare`]: where the teacher's render time went.
+    pub fn describe_distillation_times(&self) -> Option<String> {
+        let p = &self.env.as_ref()?.prepare_times;
+        Some(format!(
+            "teacher renders: deep shadows {:.1} s, light features {:.1} s, U-Net {:.1} s",
+            p.shadows.as_secs_f64(),
+            p.features.as_secs_f64(),
+            p.network.as_secs_f64()
+        ))
+    }
+
+    /// One line: where the time of the last `ran` steps went, per step, and the sample cache.
+    pub fn describe_times(&self, ran: u64) -> String {
+        let (t, st) = (&self.times, &self.source.times);
+        let ms = |d: Duration| d.as_secs_f64() * 1e3 / ran.max(1) as f64;
+        format!(
+            "per step: sample {:.1} ms (grid {:.0} ms, plans {:.0} ms, shadows {:.0} ms, features {:.0} ms, images {:.0} ms in all; \
+             {} of {} samples fully cached, cache {} MiB), forward {:.1} ms, backward {:.1} ms, optimiser {:.1} ms",
+            ms(t.sample),
+            st.grid.as_secs_f64() * 1e3,
+            st.plan.as_secs_f64() * 1e3,
+            st.shadow.as_secs_f64() * 1e3,
+            st.features.as_secs_f64() * 1e3,
+            st.images.as_secs_f64() * 1e3,
+            st.hits,
+            st.served,
+            self.source.cached_bytes() >> 20,
+            ms(t.forward),
+            ms(t.backward),
+            ms(t.optimizer),
+        )
+    }
+
     /// Mean loss terms `(loss, l2, ssim)` over `keys` without gradients (σ(shadow) unless
     /// `physical_shadow`).
     pub fn mean_loss(&mut self, keys: &[SampleKey], physical_shadow: bool) -> Result<(f64, f64, f64)> {

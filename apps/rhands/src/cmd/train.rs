@@ -122,48 +122,22 @@ pub fn run(a: Args) -> Result<()> {
         let mut t = Trainer::new(cfg, &capture, &a.out).with_context(|| {
             format!("starting a {} run in {} on {}", a.method.name(), a.out.display(), capture.display())
         })?;
-        if let Some(env) = &t.env {
-            let n = rh_train::distill::EnvSource::basis_count(&t.keys) as u64;
-            tracing::info!(
-                "distillation set: {n} (frame, camera) bases of {} lights each; {} samples ({} draws of {} training maps) in {}",
-                env.cfg.rows * env.cfg.cols,
-                t.keys.len(),
-                env.draws.len(),
-                env.envs.train.len(),
-                env.dir.display()
-            );
+        if let (Some(n), Some(line)) = (t.distill_bases(), t.describe_distillation()) {
+            tracing::info!("{line}");
             let bar = super::progress(n, "distil");
             let t0 = Instant::now();
             t.prepare(&|k| bar.inc(k)).context("rendering the teacher's distillation targets")?;
             bar.finish_and_clear();
-            if let Some(env) = &t.env {
-                let p = &env.prepare_times;
-                tracing::info!(
-                    "distillation set ready in {:.1} s (teacher renders: deep shadows {:.1} s, light features {:.1} s, U-Net {:.1} s)",
-                    t0.elapsed().as_secs_f64(),
-                    p.shadows.as_secs_f64(),
-                    p.features.as_secs_f64(),
-                    p.network.as_secs_f64()
-                );
+            if let Some(times) = t.describe_distillation_times() {
+                tracing::info!("distillation set ready in {:.1} s ({times})", t0.elapsed().as_secs_f64());
             }
         }
         t
     };
-    tracing::info!(
-        "{} at preset {} (w {}, S {}), {} on {:?}, {} training samples, steps {}..{}",
-        trainer.cfg.method.name(),
-        trainer.cfg.preset,
-        trainer.cfg.w,
-        trainer.cfg.s,
-        if trainer.rt.kind == tch::Kind::BFloat16 { "bf16" } else { "fp32" },
-        trainer.rt.device,
-        trainer.keys.len(),
-        trainer.step + 1,
-        trainer.cfg.steps
-    );
+    tracing::info!("{}", trainer.describe());
     let start = Instant::now();
     let bar = super::progress(trainer.cfg.steps, "train");
-    bar.set_position(trainer.step);
+    bar.set_position(trainer.steps_done());
     let summary = trainer
         .train(|s, rate| {
             bar.set_position(s.step);
@@ -171,25 +145,7 @@ pub fn run(a: Args) -> Result<()> {
         })
         .with_context(|| format!("training {}", a.out.display()))?;
     bar.finish_and_clear();
-    let t = &trainer.times;
-    let st = &trainer.source.times;
-    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3 / summary.ran.max(1) as f64;
-    tracing::info!(
-        "per step: sample {:.1} ms (grid {:.0} ms, plans {:.0} ms, shadows {:.0} ms, features {:.0} ms, images {:.0} ms in all; \
-         {} of {} samples fully cached, cache {} MiB), forward {:.1} ms, backward {:.1} ms, optimiser {:.1} ms",
-        ms(t.sample),
-        st.grid.as_secs_f64() * 1e3,
-        st.plan.as_secs_f64() * 1e3,
-        st.shadow.as_secs_f64() * 1e3,
-        st.features.as_secs_f64() * 1e3,
-        st.images.as_secs_f64() * 1e3,
-        st.hits,
-        st.served,
-        trainer.source.cached_bytes() >> 20,
-        ms(t.forward),
-        ms(t.backward),
-        ms(t.optimizer),
-    );
+    tracing::info!("{}", trainer.describe_times(summary.ran));
     println!(
         "trained {} for {} steps ({} this run) in {:.1} s ({:.2} steps/s): loss {:.4} (mean of the last 10%: {:.4}); checkpoint {}",
         trainer.cfg.method.name(),
