@@ -78,6 +78,9 @@ fn bench_relight_json_has_every_stage() {
     let speedup = v["speedup"].as_f64().unwrap();
     assert!((speedup - teacher / ms(&v, "one_hand", "total_ms")).abs() < 1e-6 * speedup.max(1.0));
     assert!(ms(&v, "grid_variants", "neither_ms") > 0.0);
+    // The frame runs on frozen inference weights; the per-call weight norm is the what-if.
+    assert_eq!(v["decoder_variants"]["frozen"], true);
+    assert!(ms(&v, "decoder_variants", "unfrozen_ms") > 0.0);
 }
 
 #[test]

@@ -1,5 +1,6 @@
 //! A trained run loaded for inference: its config and the latest checkpoint's weights, with no
-//! optimiser state (`docs/ARCHITECTURE.md`, "Run folders").
+//! optimiser state (`docs/ARCHITECTURE.md`, "Run folders"), frozen for inference in the
+//! runtime's precision (`Model::freeze`).
 
 use std::path::{Path, PathBuf};
 
@@ -30,10 +31,11 @@ pub fn load_run(dir: &Path) -> Result<LoadedRun> {
     let cfg = run.load_config()?;
     let rt = Runtime::resolve(cfg.precision);
     let vs = nn::VarStore::new(rt.device);
-    let model = Model::new(&vs, &cfg);
+    let mut model = Model::new(&vs, &cfg);
     let ck = checkpoint::latest(&run.checkpoints())?
         .ok_or_else(|| InferError::config(run.checkpoints(), "no checkpoint: train the run first"))?;
     checkpoint::load_weights(&ck, &vs)?;
+    model.freeze(&rt);
     let step = checkpoint::step_of(&ck)?;
     Ok(LoadedRun { dir: dir.to_path_buf(), cfg, rt, vs, model, step })
 }

@@ -20,7 +20,7 @@
 use rh_nets::ggx_baseline::GgxBaseline;
 use rh_nets::layers::channels_last;
 use rh_nets::plan::TensorPlan;
-use rh_nets::{Dram, OlatTeacher, Runtime, Student};
+use rh_nets::{Dram, Freeze, OlatTeacher, Runtime, Student};
 use tch::{Device, Kind, Tensor, nn};
 
 use crate::config::{Method, TrainConfig};
@@ -120,6 +120,19 @@ impl Model {
         (join_hands(&c.to_kind(Kind::Float), hands), shadow.map(|v| join_hands(&v.to_kind(Kind::Float), hands)))
     }
 
+    /// Prepares the weights for inference in the runtime's precision (`rh_nets::layers`,
+    /// "Frozen weights"): the same values, without recomputing the weight norm, casting and
+    /// relaying out the weights on every call. For loaded runs only: a frozen model is not
+    /// trained.
+    pub fn freeze(&mut self, rt: &Runtime) {
+        match self {
+            Model::Teacher(t) => t.freeze(rt.kind),
+            Model::Ggx(g) => g.freeze(rt.kind),
+            Model::Student(s) => s.freeze(rt.kind),
+            Model::Dram(d) => d.freeze(rt.kind),
+        }
+    }
+
     /// Whether the model relights from one OLAT at a time (teacher, GGX) rather than from a whole
     /// environment map (student, DRAM).
     pub fn is_olat(&self) -> bool {
@@ -154,4 +167,36 @@ pub fn render_slab(lit: &Tensor, plan: &TensorPlan) -> Tensor {
     let s = sz[1] / 3;
     let slab = lit.view([s, 3, sz[2] * sz[3]]).permute([1, 0, 2]).reshape([3, s * sz[2] * sz[3]]);
     plan.apply(&slab, [0.0; 3]).unsqueeze(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frozen_models_give_the_colours_of_the_trainable_ones() {
+        tch::manual_seed(4);
+        let rt = Runtime::cpu_fp32();
+        for method in [Method::Teacher, Method::Ggx, Method::Student, Method::Dram] {
+            let cfg = TrainConfig::preset(method, "tiny").unwrap();
+            let vs = nn::VarStore::new(Device::Cpu);
+            let mut model = Model::new(&vs, &cfg);
+            let slab = cfg.slab() as i64;
+            let env = cfg.env.clone().unwrap_or_default();
+            let features = match method {
+                Method::Teacher | Method::Ggx => {
+                    Tensor::rand([2, 7 * cfg.s as i64, slab, slab], (Kind::Float, Device::Cpu))
+                }
+                Method::Student => Tensor::rand([1, 12, env.uv as i64, env.uv as i64], (Kind::Float, Device::Cpu)),
+                Method::Dram => Tensor::rand([1, 3, env.rows as i64, env.cols as i64], (Kind::Float, Device::Cpu)),
+            };
+            let theta = Tensor::randn([1, 25], (Kind::Float, Device::Cpu)) * 0.3;
+            let before = tch::no_grad(|| model.colour(&rt, &features, &theta, None));
+            model.freeze(&rt);
+            let after = tch::no_grad(|| model.colour(&rt, &features, &theta, None));
+            let err = (&after - &before).abs().max().double_value(&[]);
+            let scale = before.abs().max().double_value(&[]).max(1.0);
+            assert!(err <= 1e-5 * scale, "{method:?}: {err} (scale {scale})");
+        }
+    }
 }

@@ -36,7 +36,7 @@ use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 use crate::joint_encoder::{JOINT_FEATURES, JointEncoder};
-use crate::layers::{WnConv2d, leaky_relu};
+use crate::layers::{Freeze, WnConv2d, leaky_relu};
 use crate::student::{decode, decoder};
 use crate::teacher::resize;
 
@@ -62,6 +62,13 @@ pub struct Dram {
     pub slab: i64,
     pub env_rows: i64,
     pub env_cols: i64,
+}
+
+impl Freeze for Dram {
+    fn freeze(&mut self, kind: tch::Kind) {
+        self.joint.freeze(kind);
+        self.env_convs.iter_mut().chain(self.layers.iter_mut()).for_each(|c| c.freeze(kind));
+    }
 }
 
 impl Dram {

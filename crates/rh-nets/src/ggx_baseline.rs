@@ -14,7 +14,7 @@ use tch::{Kind, Tensor};
 
 use crate::ggx;
 use crate::joint_encoder::{JOINT_FEATURES, JointEncoder};
-use crate::layers::{WnConv2d, leaky_relu};
+use crate::layers::{Freeze, WnConv2d, leaky_relu};
 use crate::teacher::{LEVELS, UNet, resize};
 
 /// Dielectric Fresnel reflectance at normal incidence used by the baseline.
@@ -41,6 +41,14 @@ pub struct GgxBaseline {
     pub material: Vec<WnConv2d>,
     pub s: i64,
     pub slab: i64,
+}
+
+impl Freeze for GgxBaseline {
+    fn freeze(&mut self, kind: Kind) {
+        self.shadow.freeze(kind);
+        self.joint.freeze(kind);
+        self.material.iter_mut().for_each(|c| c.freeze(kind));
+    }
 }
 
 impl GgxBaseline {

@@ -5,7 +5,7 @@
 use tch::Tensor;
 use tch::nn::{self, Module};
 
-use crate::layers::ResBlock;
+use crate::layers::{Freeze, ResBlock};
 
 /// Number of pose parameters θ.
 pub const POSE_DIM: i64 = 25;
@@ -18,6 +18,13 @@ pub struct JointEncoder {
     pub block1: ResBlock,
     pub block2: ResBlock,
     pub resolution: i64,
+}
+
+impl Freeze for JointEncoder {
+    fn freeze(&mut self, kind: tch::Kind) {
+        self.block1.freeze(kind);
+        self.block2.freeze(kind);
+    }
 }
 
 impl JointEncoder {

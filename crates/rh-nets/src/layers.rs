@@ -4,6 +4,13 @@
 //! and an **untied bias** of shape `[C_out, H, W]` (one bias per channel per output pixel), so
 //! the network can learn position-dependent offsets on the UV slab. Activation: LeakyReLU 0.2,
 //! written as `max(x, 0.2 x)` because tch's `leaky_relu` has no slope argument.
+//!
+//! **Frozen weights.** Training recomputes `g · v / ‖v‖`, casts it to the input's precision and,
+//! for channels-last inputs, copies it channels-last on every call (autograd needs that). For
+//! inference, [`Freeze::freeze`] prepares the effective weight and the bias once, for one
+//! precision in both layouts; `forward` then uses them whenever the input's precision and layout
+//! match, and the plain path ([`WnConv2d::forward_reference`]) otherwise,
+//! which tests compare the frozen path to.
 
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
@@ -23,6 +30,27 @@ pub struct WnConv2d {
     /// Untied bias `[C_out, H, W]` at the output resolution.
     pub bias: Tensor,
     pub kernel: i64,
+    /// Weights prepared for inference ([`Freeze::freeze`]): none until frozen.
+    frozen: Vec<Frozen>,
+}
+
+/// The effective weight and bias of a [`WnConv2d`] in one precision and layout.
+#[derive(Debug)]
+struct Frozen {
+    kind: Kind,
+    channels_last: bool,
+    weight: Tensor,
+    /// `[1, C_out, H, W]`.
+    bias: Tensor,
+}
+
+/// Networks whose weights can be prepared once for inference in one precision.
+pub trait Freeze {
+    /// Prepares every convolution's effective weight and bias in `kind`, for inputs in either
+    /// layout. For inference only: call it once the weights are final (a loaded checkpoint). The
+    /// frozen path neither sees later changes to the parameters nor gives them gradients
+    /// (gradients with respect to the input are unaffected).
+    fn freeze(&mut self, kind: Kind);
 }
 
 impl WnConv2d {
@@ -35,7 +63,7 @@ impl WnConv2d {
         let norm = tch::no_grad(|| v.flatten(1, -1).norm_scalaropt_dim(2.0, [1], false));
         let g = path.var_copy("g", &norm);
         let bias = path.zeros("bias", &[c_out, out_hw.0, out_hw.1]);
-        WnConv2d { v, g, bias, kernel }
+        WnConv2d { v, g, bias, kernel, frozen: Vec::new() }
     }
 
     /// The effective weight `g · v / ‖v‖`.
@@ -58,13 +86,46 @@ pub fn channels_last(x: &Tensor) -> Tensor {
     x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
 }
 
-impl Module for WnConv2d {
-    fn forward(&self, x: &Tensor) -> Tensor {
+impl WnConv2d {
+    /// The plain path: the weight normalised, cast and laid out for this call.
+    pub fn forward_reference(&self, x: &Tensor) -> Tensor {
         let w = self.weight().to_kind(x.kind());
         let w = if is_channels_last(x) { channels_last(&w) } else { w };
         let p = self.kernel / 2;
         let y = x.conv2d::<Tensor>(&w, None, [1, 1], [p, p], [1, 1], 1);
         y + self.bias.to_kind(x.kind()).unsqueeze(0)
+    }
+
+    /// Whether a frozen weight serves `x` (see the module doc).
+    pub fn is_frozen_for(&self, x: &Tensor) -> bool {
+        self.frozen_for(x).is_some()
+    }
+
+    fn frozen_for(&self, x: &Tensor) -> Option<&Frozen> {
+        let cl = is_channels_last(x);
+        self.frozen.iter().find(|f| f.kind == x.kind() && f.channels_last == cl)
+    }
+}
+
+impl Freeze for WnConv2d {
+    fn freeze(&mut self, kind: Kind) {
+        let (w, b) = tch::no_grad(|| (self.weight().to_kind(kind), self.bias.to_kind(kind).unsqueeze(0)));
+        self.frozen = vec![
+            Frozen { kind, channels_last: false, weight: w.contiguous(), bias: b.contiguous() },
+            Frozen { kind, channels_last: true, weight: channels_last(&w), bias: channels_last(&b) },
+        ];
+    }
+}
+
+impl Module for WnConv2d {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        match self.frozen_for(x) {
+            Some(f) => {
+                let p = self.kernel / 2;
+                x.conv2d::<Tensor>(&f.weight, None, [1, 1], [p, p], [1, 1], 1) + &f.bias
+            }
+            _ => self.forward_reference(x),
+        }
     }
 }
 
@@ -82,6 +143,14 @@ impl ResBlock {
             conv_a: WnConv2d::new(&(path / "conv_a"), c_in, c_out, 3, hw),
             conv_b: WnConv2d::new(&(path / "conv_b"), c_out, c_out, 3, hw),
             skip: WnConv2d::new(&(path / "skip"), c_in, c_out, 1, hw),
+        }
+    }
+}
+
+impl Freeze for ResBlock {
+    fn freeze(&mut self, kind: Kind) {
+        for c in [&mut self.conv_a, &mut self.conv_b, &mut self.skip] {
+            c.freeze(kind);
         }
     }
 }
@@ -128,6 +197,30 @@ mod tests {
         // At initialisation w = v, so per-output-channel norms equal g.
         let n = conv.weight().flatten(1, -1).norm_scalaropt_dim(2.0, [1], false);
         assert!(sum_f64(&(n - &conv.g).abs()) < 1e-4);
+    }
+
+    #[test]
+    fn frozen_weights_give_the_reference_path_in_both_layouts_and_precisions() {
+        tch::manual_seed(2);
+        let vs = VarStore::new(Device::Cpu);
+        let mut conv = WnConv2d::new(&vs.root(), 5, 7, 3, (6, 6));
+        tch::no_grad(|| {
+            let _ = conv.bias.shallow_clone().normal_(0.0, 1.0);
+        });
+        let x = Tensor::randn([2, 5, 6, 6], (Kind::Float, Device::Cpu));
+        for kind in [Kind::Float, Kind::BFloat16] {
+            conv.freeze(kind);
+            for xi in [x.to_kind(kind), channels_last(&x.to_kind(kind))] {
+                assert!(conv.is_frozen_for(&xi), "{kind:?}, channels-last {}", is_channels_last(&xi));
+                let (fast, plain) = tch::no_grad(|| (conv.forward(&xi), conv.forward_reference(&xi)));
+                let tol = if kind == Kind::Float { 1e-5 } else { 2e-2 };
+                let err = (fast.to_kind(Kind::Float) - plain.to_kind(Kind::Float)).abs().max().double_value(&[]);
+                assert!(err <= tol, "{kind:?}: {err}");
+                assert_eq!(is_channels_last(&conv.forward(&xi)), is_channels_last(&xi), "the layout is kept");
+            }
+        }
+        // Another precision than the frozen one takes the plain path.
+        assert!(!conv.is_frozen_for(&x));
     }
 
     #[test]

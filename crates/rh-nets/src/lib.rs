@@ -19,6 +19,6 @@ pub mod teacher;
 pub use device::{Precision, Runtime};
 pub use dram::Dram;
 pub use joint_encoder::JointEncoder;
-pub use layers::{ResBlock, WnConv2d, leaky_relu};
+pub use layers::{Freeze, ResBlock, WnConv2d, leaky_relu};
 pub use student::Student;
 pub use teacher::OlatTeacher;

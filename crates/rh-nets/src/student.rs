@@ -28,7 +28,7 @@ use tch::Tensor;
 use tch::nn::{self, Module};
 
 use crate::joint_encoder::JointEncoder;
-use crate::layers::{WnConv2d, leaky_relu};
+use crate::layers::{Freeze, WnConv2d, leaky_relu};
 use crate::teacher::{LAMBDA_B, LAMBDA_S, resize};
 
 /// Lighting feature channels: diffuse 3 + specular 9.
@@ -53,6 +53,13 @@ pub struct Student {
 
 /// `4d = 1` on an unshadowed surface under a uniform map (see the module doc).
 pub const DIFFUSE_GAIN: f64 = 4.0;
+
+impl Freeze for Student {
+    fn freeze(&mut self, kind: tch::Kind) {
+        self.joint.freeze(kind);
+        self.layers.iter_mut().for_each(|c| c.freeze(kind));
+    }
+}
 
 impl Student {
     /// `uv` = U, the student feature resolution; `slab` = wS must be U, 2U or 4U (every preset's
@@ -127,12 +134,27 @@ pub fn decoder(path: &nn::Path, c_in: i64, c_out: i64, uv: i64, slab: i64) -> (V
 
 /// Runs the layers of [`decoder`] on `x` `[B, c_in, U, U]`: LeakyReLU 0.2 after every layer but
 /// the last, bilinear ×2 before the layers in `upsample_before`.
-pub fn decode(layers: &[WnConv2d], upsample_before: &[usize], mut x: Tensor) -> Tensor {
+pub fn decode(layers: &[WnConv2d], upsample_before: &[usize], x: Tensor) -> Tensor {
+    decode_via(layers, upsample_before, x, |conv, x| conv.forward(x))
+}
+
+/// [`decode`] through every layer's plain path ([`WnConv2d::forward_reference`]), whether or
+/// not the layers are frozen: the reference the frozen decoder is compared and timed against.
+pub fn decode_reference(layers: &[WnConv2d], upsample_before: &[usize], x: Tensor) -> Tensor {
+    decode_via(layers, upsample_before, x, |conv, x| conv.forward_reference(x))
+}
+
+fn decode_via(
+    layers: &[WnConv2d],
+    upsample_before: &[usize],
+    mut x: Tensor,
+    conv_forward: impl Fn(&WnConv2d, &Tensor) -> Tensor,
+) -> Tensor {
     for (i, conv) in layers.iter().enumerate() {
         if upsample_before.contains(&i) {
             x = resize(&x, 2.0);
         }
-        x = conv.forward(&x);
+        x = conv_forward(conv, &x);
         if i + 1 < layers.len() {
             x = leaky_relu(&x);
         }

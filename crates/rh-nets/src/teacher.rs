@@ -12,7 +12,7 @@ use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 use crate::joint_encoder::JointEncoder;
-use crate::layers::{WnConv2d, leaky_relu};
+use crate::layers::{Freeze, WnConv2d, leaky_relu};
 
 /// Colour scale and bias of the teacher output (0–255 scale).
 pub const LAMBDA_S: f64 = 25.0;
@@ -50,6 +50,19 @@ pub struct OlatTeacher {
     pub s: i64,
     /// Slab side `wS`.
     pub slab: i64,
+}
+
+impl Freeze for UNet {
+    fn freeze(&mut self, kind: tch::Kind) {
+        self.joint.freeze(kind);
+        self.encoder.iter_mut().chain(self.decoder.iter_mut()).for_each(|c| c.freeze(kind));
+    }
+}
+
+impl Freeze for OlatTeacher {
+    fn freeze(&mut self, kind: tch::Kind) {
+        self.unet.freeze(kind);
+    }
 }
 
 impl UNet {

@@ -36,7 +36,7 @@ use rh_infer::times::sync;
 use rh_infer::{EnvConfig, HandsFrame, InferTimes, Lighting, Method, Model, Renderer, TrainConfig};
 use rh_light::{DirectionalLight, EnvMap};
 use rh_nets::layers::channels_last;
-use rh_nets::student::decode;
+use rh_nets::student::{decode, decode_reference};
 use rh_nets::{Precision, Runtime, Student};
 use rh_stage::CaptureConfig;
 use rh_stage::capture::camera_rig;
@@ -152,10 +152,13 @@ struct Net {
 }
 
 impl Net {
-    fn random(method: Method, preset: &str, device: Device) -> Result<Net> {
+    fn random(method: Method, preset: &str, rt: &Runtime) -> Result<Net> {
+        let device = rt.device;
         let cfg = TrainConfig::preset(method, preset)?;
         let vs = nn::VarStore::new(device);
-        let model = Model::new(&vs, &cfg);
+        let mut model = Model::new(&vs, &cfg);
+        // Prepared for inference, as a loaded run is.
+        model.freeze(rt);
         Ok(Net { cfg, model, _vs: vs, weights: format!("random init at {preset}") })
     }
 
@@ -299,23 +302,25 @@ fn decoder_what_if(
     }
     let j = s.joint.forward_theta(&frame.theta.to_kind(rt.kind)).to_kind(x.kind());
     let cat = Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1);
-    let (mut plain, mut last) = (Vec::new(), Vec::new());
+    let (mut plain, mut last, mut unfrozen) = (Vec::new(), Vec::new(), Vec::new());
+    let input = || Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1);
     for _ in 0..reps.max(1) {
         let start = Instant::now();
-        sync(&decode(&s.layers, &s.upsample_before, Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1)));
+        sync(&decode(&s.layers, &s.upsample_before, input()));
         plain.push(start.elapsed().as_secs_f64());
         let start = Instant::now();
-        sync(&decode(
-            &s.layers,
-            &s.upsample_before,
-            channels_last(&Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1)),
-        ));
+        sync(&decode(&s.layers, &s.upsample_before, channels_last(&input())));
         last.push(start.elapsed().as_secs_f64());
+        let start = Instant::now();
+        sync(&decode_reference(&s.layers, &s.upsample_before, input()));
+        unfrozen.push(start.elapsed().as_secs_f64());
     }
     let mut m = Map::new();
     m.insert("concat_channels_last".into(), json!(rh_nets::layers::is_channels_last(&cat)));
     m.insert("as_model_ms".into(), json!(median(&plain) * 1e3));
     m.insert("channels_last_concat_ms".into(), json!(median(&last) * 1e3));
+    m.insert("frozen".into(), json!(s.layers.first().is_some_and(|c| c.is_frozen_for(&cat))));
+    m.insert("unfrozen_ms".into(), json!(median(&unfrozen) * 1e3));
     Ok(m)
 }
 
@@ -366,7 +371,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
             let p = n.cfg.preset.clone();
             (n, p)
         }
-        None => (Net::random(Method::Student, &a.preset, rt.device)?, a.preset.clone()),
+        None => (Net::random(Method::Student, &a.preset, &rt)?, a.preset.clone()),
     };
     let Model::Student(s) = &student.model else { unreachable!("checked or built as a student above") };
     let env = match &student.cfg.env {
@@ -390,7 +395,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         let trained = a.run.as_ref().map(|_| env.teacher.clone()).filter(|t| t.join("config.toml").exists());
         let mut n = match trained {
             Some(t) => Net::load(&t)?,
-            None => Net::random(Method::Teacher, &preset, rt.device)?,
+            None => Net::random(Method::Teacher, &preset, &rt)?,
         };
         n.cfg.env = Some(env.clone());
         Some(n)
@@ -398,7 +403,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
     let dram = if a.dram_frames == 0 {
         None
     } else {
-        let mut n = Net::random(Method::Dram, &preset, rt.device)?;
+        let mut n = Net::random(Method::Dram, &preset, &rt)?;
         n.cfg.env = Some(env.clone());
         Some(n)
     };
@@ -587,11 +592,13 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
     );
     if let Some(d) = &decoder_variants {
         println!(
-            "texture decoding, {} (what-if, same inputs, alternating): as Student::forward_raw (concat channels-last: {}) {:.1} ms; concat made channels-last {:.1} ms",
+            "texture decoding, {} (what-if, same inputs, alternating): as Student::forward_raw (concat channels-last: {}, frozen weights: {}) {:.1} ms; concat made channels-last {:.1} ms; weights normalised per call (unfrozen) {:.1} ms",
             cases[0].name.replace('_', " "),
             d["concat_channels_last"],
+            d["frozen"],
             ms(d, "as_model_ms"),
-            ms(d, "channels_last_concat_ms")
+            ms(d, "channels_last_concat_ms"),
+            ms(d, "unfrozen_ms")
         );
     }
     println!();
