@@ -54,6 +54,13 @@ fn bench_relight_json_has_every_stage() {
     let v: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(v["preset"], "tiny");
     assert!(["fp32", "bf16"].contains(&v["precision"].as_str().unwrap()));
+    // The machine is named with its vector units, which decide the precision `auto` picks.
+    let units = v["machine"]["vector_units"].as_array().unwrap();
+    let has = |u: &str| units.iter().any(|x| x == u);
+    if v["device"] == "cpu" {
+        assert_eq!(v["precision"] == "bf16", has("AMX-BF16") || has("AVX-512-BF16"), "{units:?}");
+    }
+    assert!(v["machine"]["cpu"].as_str().unwrap().ends_with(')'));
     assert_eq!(v["lights"], 32, "tiny: 4 × 8 environment lights");
     for section in ["one_hand", "two_hands"] {
         let mut largest = 0.0f64;

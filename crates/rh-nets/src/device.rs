@@ -46,6 +46,23 @@ fn cpu_flags() -> Vec<String> {
         .unwrap_or_default()
 }
 
+/// The vector and matrix units of this CPU that decide the networks' speed, by their
+/// /proc/cpuinfo flags, in the order of increasing capability (empty where unavailable).
+pub fn cpu_vector_units() -> Vec<&'static str> {
+    let flags = cpu_flags();
+    [
+        ("avx2", "AVX2"),
+        ("fma", "FMA"),
+        ("avx512f", "AVX-512"),
+        ("avx512_bf16", "AVX-512-BF16"),
+        ("amx_bf16", "AMX-BF16"),
+    ]
+    .into_iter()
+    .filter(|(flag, _)| flags.iter().any(|f| f == flag))
+    .map(|(_, name)| name)
+    .collect()
+}
+
 /// Whether this CPU has native bf16 matrix or dot-product units.
 pub fn cpu_has_native_bf16() -> bool {
     cpu_flags().iter().any(|f| f == "amx_bf16" || f == "avx512_bf16")

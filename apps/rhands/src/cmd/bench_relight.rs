@@ -488,7 +488,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         o.insert("device".into(), json!(device));
         o.insert(
             "machine".into(),
-            json!({"cpu": cpu, "cores": cores, "threads": threads, "load_average": load, "omp_wait_policy": omp}),
+            json!({"cpu": cpu, "vector_units": rh_nets::device::cpu_vector_units(), "cores": cores, "threads": threads, "load_average": load, "omp_wait_policy": omp}),
         );
         o.insert("weights".into(), json!(student.weights));
         o.insert("env".into(), json!(env_name));

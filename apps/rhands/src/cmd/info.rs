@@ -7,8 +7,17 @@ use rh_nets::device::{self, Precision, Runtime};
 #[derive(clap::Args)]
 pub struct Args {}
 
-/// The CPU model name and logical core count (Linux /proc/cpuinfo; "unknown" elsewhere).
+/// The CPU model name with its vector units (e.g. "AMD EPYC (AVX2, FMA)") and the logical core
+/// count, as every benchmark table names the machine (Linux /proc/cpuinfo; "unknown" elsewhere).
 pub fn machine() -> (String, usize) {
+    let (model, cores) = cpu_model();
+    let units = device::cpu_vector_units();
+    let units = if units.is_empty() { "no AVX2".to_string() } else { units.join(", ") };
+    (format!("{model} ({units})"), cores)
+}
+
+/// The CPU model name and logical core count.
+fn cpu_model() -> (String, usize) {
     let model = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|s| {
@@ -22,12 +31,13 @@ pub fn machine() -> (String, usize) {
 }
 
 pub fn run(_args: Args) -> Result<()> {
-    let (cpu, cores) = machine();
+    let (cpu, cores) = cpu_model();
     let auto = Runtime::resolve(Precision::Auto);
     let info = serde_json::json!({
         "rhands": env!("CARGO_PKG_VERSION"),
         "cpu": cpu,
         "cores": cores,
+        "cpu_vector_units": device::cpu_vector_units(),
         "cpu_native_bf16": device::cpu_has_native_bf16(),
         "torch": device::TORCH_VERSION,
         "torch_lib": device::torch_lib_dir(),
