@@ -9,6 +9,27 @@ use serde::{Deserialize, Serialize};
 
 use crate::{CoreError, Ray, Result};
 
+/// The largest image side a camera may have, in pixels.
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+/// The largest image a camera may have, in pixels (4096²: 64 MiB of linear RGB `f32`, hours of
+/// light-stage rendering on a CPU). Sizes come from scene and calibration files, so they are
+/// checked before anything is allocated.
+pub const MAX_IMAGE_PIXELS: u64 = 4096 * 4096;
+
+/// Checks an image size against [`MAX_IMAGE_SIDE`] and [`MAX_IMAGE_PIXELS`].
+pub fn check_image_size(width: u32, height: u32) -> Result<()> {
+    if width == 0 || height == 0 {
+        return Err(CoreError::invalid("camera.width/height", "image size must be positive"));
+    }
+    if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE || width as u64 * height as u64 > MAX_IMAGE_PIXELS {
+        return Err(CoreError::invalid(
+            "camera.width/height",
+            format!("{width}×{height} exceeds the limit ({MAX_IMAGE_SIDE} per side, {MAX_IMAGE_PIXELS} pixels)"),
+        ));
+    }
+    Ok(())
+}
+
 /// A pinhole camera: intrinsics, world-to-camera rotation and translation, image size in pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Camera {
@@ -38,9 +59,7 @@ impl Camera {
         if !(0.0..180.0).contains(&fov_x_deg) || fov_x_deg == 0.0 {
             return Err(CoreError::invalid("camera.fov_x_deg", format!("{fov_x_deg} is not in (0, 180)")));
         }
-        if width == 0 || height == 0 {
-            return Err(CoreError::invalid("camera.width/height", "image size must be positive"));
-        }
+        check_image_size(width, height)?;
         let z = forward.normalize();
         let x = z.cross(up);
         if x.length() < 1e-6 {
@@ -81,8 +100,12 @@ impl Camera {
             return Err(CoreError::invalid("world_to_camera", "rotation part is not a proper rotation"));
         }
         let t = Vec3::new(world_to_camera[0][3], world_to_camera[1][3], world_to_camera[2][3]);
-        if width == 0 || height == 0 || !(k[0][0] > 0.0 && k[1][1] > 0.0) {
-            return Err(CoreError::invalid("K", "focal lengths and image size must be positive"));
+        check_image_size(width, height)?;
+        if !(k[0][0].is_finite() && k[1][1].is_finite() && k[0][0] > 0.0 && k[1][1] > 0.0) {
+            return Err(CoreError::invalid("K", "focal lengths must be finite and positive"));
+        }
+        if !(k[0][2].is_finite() && k[1][2].is_finite() && t.is_finite()) {
+            return Err(CoreError::invalid("K", "principal point and translation must be finite"));
         }
         Ok(Camera { fx: k[0][0], fy: k[1][1], cx: k[0][2], cy: k[1][2], rotation: r, translation: t, width, height })
     }
@@ -131,6 +154,23 @@ impl Camera {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn image_sizes_are_bounded_before_anything_is_allocated() {
+        let rt = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]];
+        let k = |w: u32, h: u32| [[100.0, 0.0, w as f32 / 2.0], [0.0, 100.0, h as f32 / 2.0], [0.0, 0.0, 1.0]];
+        for (w, h) in [(1_000_000_000, 64), (u32::MAX, u32::MAX), (65_536, 65_536), (8192, 8192), (0, 16)] {
+            let a = Camera::look_at(Vec3::Z, Vec3::ZERO, Vec3::Y, 40.0, w, h).unwrap_err().to_string();
+            let b = Camera::from_k_rt(k(w, h), &rt, w, h).unwrap_err().to_string();
+            assert!(a.contains("width/height") && b.contains("width/height"), "{w}×{h}: {a} / {b}");
+        }
+        // The limits themselves are accepted.
+        assert!(Camera::look_at(Vec3::Z, Vec3::ZERO, Vec3::Y, 40.0, 4096, 4096).is_ok());
+        assert!(Camera::look_at(Vec3::Z, Vec3::ZERO, Vec3::Y, 40.0, MAX_IMAGE_SIDE, 1024).is_ok());
+        let mut bad_k = k(64, 64);
+        bad_k[0][2] = f32::NAN;
+        assert!(Camera::from_k_rt(bad_k, &rt, 64, 64).is_err());
+    }
 
     #[test]
     fn look_at_projects_target_to_centre_and_up_to_top() {

@@ -31,6 +31,19 @@ impl Default for AdamWConfig {
     }
 }
 
+/// Largest primitives per side `w` a config may ask for (the paper uses 64).
+pub const MAX_W: usize = 256;
+/// Largest voxels per primitive side `S` (the paper uses 8).
+pub const MAX_S: usize = 32;
+/// Largest slab side `w·S` in voxels (the paper's is 512): bounds every tensor a run allocates.
+pub const MAX_SLAB: usize = 2048;
+/// Largest deep-shadow resolution (rays per side).
+pub const MAX_SHADOW_RESOLUTION: usize = 4096;
+/// Largest map-light grid: rows (columns are at most twice as many).
+pub const MAX_MAP_ROWS: u32 = 64;
+/// Largest number of map draws (and of procedural maps) of a distillation set.
+pub const MAX_DRAWS: usize = 100_000;
+
 /// Which model a run trains.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -317,8 +330,17 @@ impl TrainConfig {
     /// Checks the values (the error names the field).
     pub fn validate(&self, path: &Path) -> Result<()> {
         let bad = |field: &str, what: &str| Err(InferError::config(path, format!("{field}: {what}")));
-        if self.s < 2 {
-            return bad("s", "must be ≥ 2");
+        if self.s < 2 || self.s > MAX_S {
+            return bad("s", &format!("must be in 2..={MAX_S}"));
+        }
+        if self.w > MAX_W || self.w * self.s > MAX_SLAB {
+            return bad("w", &format!("must be ≤ {MAX_W} with w·S ≤ {MAX_SLAB} (the slab side in voxels)"));
+        }
+        if self.threads > 4096 {
+            return bad("threads", "must be ≤ 4096");
+        }
+        if self.shadow_resolution > MAX_SHADOW_RESOLUTION {
+            return bad("shadow_resolution", &format!("must be ≤ {MAX_SHADOW_RESOLUTION}"));
         }
         if self.w == 0 || !self.slab().is_multiple_of(8) {
             return bad("w", "w·S must be a positive multiple of 8 (the U-Net halves the slab three times)");
@@ -372,6 +394,23 @@ impl TrainConfig {
                 }
                 if e.draws == 0 || e.cameras_per_frame == 0 || e.shadow_resolution == 0 || e.light_chunk == 0 {
                     return bad("env", "draws, cameras_per_frame, shadow_resolution and light_chunk must be ≥ 1");
+                }
+                if e.rows > MAX_MAP_ROWS || e.cols > 2 * MAX_MAP_ROWS {
+                    return bad(
+                        "env.rows",
+                        &format!("the light grid must be at most {MAX_MAP_ROWS} × {}", 2 * MAX_MAP_ROWS),
+                    );
+                }
+                if e.draws > MAX_DRAWS || e.procedural > MAX_DRAWS {
+                    return bad("env.draws", &format!("draws and procedural maps must be ≤ {MAX_DRAWS} each"));
+                }
+                if e.cameras_per_frame > 256 || e.light_chunk > 4096 || e.shadow_resolution > MAX_SHADOW_RESOLUTION {
+                    return bad(
+                        "env",
+                        &format!(
+                            "cameras_per_frame ≤ 256, light_chunk ≤ 4096, shadow_resolution ≤ {MAX_SHADOW_RESOLUTION}"
+                        ),
+                    );
                 }
             }
             (None, false) => {}
@@ -456,6 +495,27 @@ mod tests {
         );
         assert_eq!((a.lr, a.lambda_ssim, a.lambda_neg), (b.lr, b.lambda_ssim, b.lambda_neg));
         assert_eq!((b.w, b.s, b.warmup_steps), (64, 8, 1000));
+    }
+
+    #[test]
+    fn absurd_sizes_are_refused_before_anything_is_allocated() {
+        let dir = std::env::temp_dir().join(format!("rh-infer-config-sizes-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("config.toml");
+        let text = TrainConfig::preset(Method::Student, "tiny").unwrap().to_toml().unwrap();
+        for (from, to, field) in [
+            ("w = 8", "w = 1000000", "w:"),
+            ("s = 4", "s = 18446744073709551615", "s:"),
+            ("shadow_resolution = 32\n", "shadow_resolution = 100000000\n", "shadow_resolution"),
+            ("rows = 4", "rows = 100000", "env.rows"),
+            ("draws = 8", "draws = 1000000000", "env.draws"),
+        ] {
+            assert!(text.contains(from), "{from} in {text}");
+            std::fs::write(&p, text.replacen(from, to, 1)).unwrap();
+            let e = TrainConfig::load(&p).unwrap_err().to_string();
+            assert!(e.contains("config.toml") && e.contains(field), "{to}: {e}");
+        }
+        std::fs::remove_dir_all(dir).ok();
     }
 
     #[test]

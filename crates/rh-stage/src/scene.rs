@@ -398,6 +398,7 @@ impl Scene {
                     None,
                 )?;
                 let mesh = TriMesh::uv_sphere(c, s.radius, SPHERE_RINGS, SPHERE_SEGMENTS);
+                check_extent(&mesh, &field)?;
                 objects.push(SceneObject { name: format!("{field} (sphere)"), mesh, material, hand: None });
             } else if let Some(m) = &o.mesh {
                 let mesh = crate::obj::read_obj(&base.join(m))?;
@@ -406,6 +407,7 @@ impl Scene {
                     &format!("{field}.material"),
                     None,
                 )?;
+                check_extent(&mesh, &field)?;
                 objects.push(SceneObject { name: format!("{field} (mesh {m})"), mesh, material, hand: None });
             } else if let Some(h) = &o.hand {
                 let subject = if h.subject.ends_with(".glb") || h.subject.ends_with(".gltf") {
@@ -435,6 +437,7 @@ impl Scene {
                 };
                 let mesh = model.pose(&pose, &root);
                 let hand = Some(PosedHand { subject: h.subject.clone(), model, pose, root });
+                check_extent(&mesh, &field)?;
                 objects.push(SceneObject { name: format!("{field} (hand)"), mesh, material, hand });
             }
         }
@@ -513,4 +516,20 @@ pub fn render_unlit_albedo(
     let geom = scene.geometry()?;
     let r = render_unlit_albedo_geometry(&geom, camera, spp, scene.seed);
     Ok((r.image, r.mask))
+}
+
+/// Largest distance from the origin of any scene vertex, in metres: the light stage images hands
+/// about a metre away, and its subsurface sampling spaces points by the mesh's own scale, so a
+/// mesh near 10³⁸ m would never finish.
+pub const MAX_EXTENT: f32 = 1.0e4;
+
+/// Refuses a mesh with a non-finite vertex or one farther than [`MAX_EXTENT`] from the origin.
+fn check_extent(mesh: &TriMesh, field: &str) -> Result<()> {
+    match mesh.positions.iter().position(|p| !p.is_finite() || p.abs().max_element() > MAX_EXTENT) {
+        Some(i) => Err(StageError::invalid(
+            field,
+            format!("vertex {i} at {} is not finite or beyond {MAX_EXTENT} m from the origin", mesh.positions[i]),
+        )),
+        None => Ok(()),
+    }
 }

@@ -134,6 +134,12 @@ fn bad_scene_files_give_errors_naming_the_file_and_field() {
         (good.replace("\"radius\": 0.03", "\"radius_m\": 0.03"), "unknown field `radius_m`"),
         (good.replace(", \"radius\": 0.03", ""), "missing field `radius`"),
         (good.replace("\"width\": 24, ", ""), "missing field `width`"),
+        (good.replace("\"width\": 24", "\"width\": 1000000000"), "camera.width/height"),
+        (
+            good.replace("\"width\": 24", "\"width\": 65536").replace("\"height\": 24", "\"height\": 65536"),
+            "camera.width/height",
+        ),
+        (good.replace("\"radius\": 0.03", "\"radius\": 1e30"), "objects[0]"),
         (good.replace("\"pose\": \"fist\"", "\"pose\": [0, 0, 0]"), "objects[2].hand.pose"),
         (good.replace("\"pose\": \"fist\"", "\"pose\": \"wave\""), "objects[2].hand.pose"),
         (good.replace("\"radius\": 0.03", "\"radius\": NaN"), "line"),
@@ -169,6 +175,10 @@ fn bad_scene_files_give_errors_naming_the_file_and_field() {
     std::fs::write(&path, &good).unwrap();
     let e = Scene::load(&path).err().unwrap().to_string();
     assert!(e.contains("cube.obj:3") && e.contains("out of range"), "{e}");
+    // A mesh far beyond the stage (coordinates near 10³⁸ m) is refused instead of sampled forever.
+    std::fs::write(dir.join("cube.obj"), CUBE.replace("v 1 ", "v 3e38 ")).unwrap();
+    let e = Scene::load(&path).err().unwrap().to_string();
+    assert!(e.contains("objects[1]") && e.contains("beyond"), "{e}");
     std::fs::write(dir.join("cube.obj"), CUBE).unwrap();
     std::fs::write(dir.join("broken.hdr"), b"#?RADIANCE\n\ngarbage").unwrap();
     let text = good.replace(&envmaps().join("studio.hdr").display().to_string(), "broken.hdr");
