@@ -36,8 +36,10 @@ fn bench_relight_json_has_every_stage() {
         "relight",
         "--preset",
         "tiny",
+        // One timed frame: its medians are that frame's times, so the frame's wall time bounds the
+        // sum of its stages exactly (medians of several frames need not add up).
         "--frames",
-        "2",
+        "1",
         "--warmup",
         "1",
         "--teacher-frames",
