@@ -24,7 +24,7 @@ pub fn dir() -> Option<PathBuf> {
     }
     let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets");
     if built.is_dir() {
-        return Some(std::path::absolute(&built).unwrap_or(built));
+        return Some(built.canonicalize().unwrap_or(built));
     }
     let exe = std::env::current_exe().ok()?;
     exe.ancestors().skip(1).take(4).map(|d| d.join("assets")).find(|d| d.is_dir())

@@ -54,6 +54,10 @@ pub const WEBXR_JOINTS: [&str; 25] = [
     "pinky-finger-tip",
 ];
 
+/// Largest vertex coordinate a hand file may hold, in its own units (a hand in metres is about
+/// 0.2; in millimetres 200): beyond it the file is refused rather than skinned and sampled.
+pub const MAX_COORDINATE: f32 = 1.0e4;
+
 /// Raw skinned mesh as stored in the file (mesh space), before merging and canonicalisation.
 #[derive(Clone, Debug)]
 pub struct RawSkinnedMesh {
@@ -72,11 +76,52 @@ fn fmt_err(path: &Path, field: &str, what: impl std::fmt::Display) -> HandError 
     HandError::format(path, field, what.to_string())
 }
 
-/// Checks that an accessor lies inside its buffer (the gltf crate trusts the file here).
+/// What an attribute's accessor must be: its element type and the component types that gltf's
+/// readers accept for it (they panic on any other).
+struct AccessorSpec {
+    dimensions: gltf::accessor::Dimensions,
+    data_types: &'static [gltf::accessor::DataType],
+}
+
+fn spec(field: &str) -> AccessorSpec {
+    use gltf::accessor::{DataType as D, Dimensions as N};
+    let (dimensions, data_types): (N, &'static [D]) = match field {
+        "POSITION" => (N::Vec3, &[D::F32]),
+        "TEXCOORD_0" => (N::Vec2, &[D::U8, D::U16, D::F32]),
+        "JOINTS_0" => (N::Vec4, &[D::U8, D::U16]),
+        "WEIGHTS_0" => (N::Vec4, &[D::U8, D::U16, D::F32]),
+        "indices" => (N::Scalar, &[D::U8, D::U16, D::U32]),
+        _ => (N::Mat4, &[D::F32]),
+    };
+    AccessorSpec { dimensions, data_types }
+}
+
+/// Checks an accessor against what its reader assumes (the gltf crate trusts the file here and
+/// panics otherwise): the element and component type of its attribute, at least one element, a
+/// stride no smaller than an element, and every element inside its view and the view inside its
+/// buffer, with no arithmetic overflow.
 fn check_accessor(path: &Path, acc: &gltf::Accessor, buffers: &[gltf::buffer::Data], field: &str) -> Result<()> {
+    let want = spec(field);
+    if acc.dimensions() != want.dimensions || !want.data_types.contains(&acc.data_type()) {
+        return Err(fmt_err(
+            path,
+            field,
+            format!(
+                "{:?} of {:?}, expected {:?} of one of {:?}",
+                acc.dimensions(),
+                acc.data_type(),
+                want.dimensions,
+                want.data_types
+            ),
+        ));
+    }
+    if acc.sparse().is_some() {
+        return Err(fmt_err(path, field, "sparse accessors are not supported"));
+    }
     let view = acc.view().ok_or_else(|| fmt_err(path, field, "sparse or view-less accessors are not supported"))?;
     let buf = buffers.get(view.buffer().index()).ok_or_else(|| fmt_err(path, field, "buffer missing"))?;
-    let view_end = view.offset().checked_add(view.length()).ok_or_else(|| fmt_err(path, field, "overflow"))?;
+    let overflow = || fmt_err(path, field, "offsets overflow");
+    let view_end = view.offset().checked_add(view.length()).ok_or_else(overflow)?;
     if view_end > buf.len() {
         return Err(fmt_err(
             path,
@@ -86,11 +131,19 @@ fn check_accessor(path: &Path, acc: &gltf::Accessor, buffers: &[gltf::buffer::Da
     }
     let elem = acc.size();
     let stride = view.stride().unwrap_or(elem);
-    if acc.count() > 0 {
-        let need = acc.offset() + stride * (acc.count() - 1) + elem;
-        if need > view.length() {
-            return Err(fmt_err(path, field, format!("accessor needs {need} bytes, view has {}", view.length())));
-        }
+    if stride < elem {
+        return Err(fmt_err(path, field, format!("byteStride {stride} is smaller than an element ({elem} bytes)")));
+    }
+    if acc.count() == 0 {
+        return Err(fmt_err(path, field, "no elements"));
+    }
+    let need = stride
+        .checked_mul(acc.count() - 1)
+        .and_then(|n| n.checked_add(acc.offset()))
+        .and_then(|n| n.checked_add(elem))
+        .ok_or_else(overflow)?;
+    if need > view.length() {
+        return Err(fmt_err(path, field, format!("accessor needs {need} bytes, view has {}", view.length())));
     }
     Ok(())
 }
@@ -101,10 +154,9 @@ pub fn read_skinned_mesh(path: &Path) -> Result<RawSkinnedMesh> {
     let is_gltf_text = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("gltf"));
     let imported = if is_gltf_text { gltf::import(path) } else { gltf::import_slice(&bytes) };
     let (doc, buffers, _images) = imported.map_err(|e| fmt_err(path, "glTF", e))?;
-    // The reader indexes buffers with offsets from the file; guard against any panic on data
-    // that passed validation but is still inconsistent.
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_document(path, &doc, &buffers)))
-        .unwrap_or_else(|_| Err(fmt_err(path, "glTF", "inconsistent buffer data")))
+    // Every accessor is checked against what gltf's readers assume before they run
+    // (`check_accessor`), so reading cannot panic; the mutation tests hold it to that.
+    read_document(path, &doc, &buffers)
 }
 
 fn read_document(path: &Path, doc: &gltf::Document, buffers: &[gltf::buffer::Data]) -> Result<RawSkinnedMesh> {
@@ -164,6 +216,7 @@ fn read_document(path: &Path, doc: &gltf::Document, buffers: &[gltf::buffer::Dat
         return Err(fmt_err(path, "indices", format!("index {bad} past {n} vertices")));
     }
     let triangles: Vec<[u32; 3]> = indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    check_uvs(path, &uvs, &triangles)?;
     let joint_names: Vec<String> =
         skin.joints().map(|j| j.name().map(str::to_string).unwrap_or_else(|| format!("node{}", j.index()))).collect();
     let ibms: Vec<Mat4> =
@@ -187,10 +240,40 @@ fn read_document(path: &Path, doc: &gltf::Document, buffers: &[gltf::buffer::Dat
             return Err(fmt_err(path, &format!("JOINTS_0[{v}]"), "joint index past the skin's joints"));
         }
     }
-    if let Some(v) = positions.iter().position(|p| !p.is_finite()) {
-        return Err(fmt_err(path, &format!("POSITION[{v}]"), "not finite"));
+    if let Some(v) = positions.iter().position(|p| !p.is_finite() || p.abs().max_element() > MAX_COORDINATE) {
+        return Err(fmt_err(path, &format!("POSITION[{v}]"), format!("not finite or beyond ±{MAX_COORDINATE}")));
     }
     Ok(RawSkinnedMesh { positions, uvs, triangles, joints, weights, joint_names, joint_positions })
+}
+
+/// How many times the triangles' UV bounding boxes may cover the atlas, summed: a hand's atlas is
+/// covered about once; corrupt coordinates make triangles span the whole atlas, and painting the
+/// skin maps over them would take hours.
+pub const MAX_UV_COVERAGE: f32 = 16.0;
+
+/// Texture coordinates must be finite and inside the atlas (with a small margin), and the
+/// triangles must not cover it more than [`MAX_UV_COVERAGE`] times.
+fn check_uvs(path: &Path, uvs: &[Vec2], triangles: &[[u32; 3]]) -> Result<()> {
+    let inside = |u: &Vec2| u.is_finite() && u.min_element() >= -0.01 && u.max_element() <= 1.01;
+    if let Some(v) = uvs.iter().position(|u| !inside(u)) {
+        return Err(fmt_err(path, &format!("TEXCOORD_0[{v}]"), format!("{} is not in the atlas [0, 1]²", uvs[v])));
+    }
+    let coverage: f32 = triangles
+        .iter()
+        .map(|t| {
+            let c = t.map(|i| uvs[i as usize]);
+            let (lo, hi) = (c[0].min(c[1]).min(c[2]), c[0].max(c[1]).max(c[2]));
+            (hi - lo).x * (hi - lo).y
+        })
+        .sum();
+    if coverage > MAX_UV_COVERAGE {
+        return Err(fmt_err(
+            path,
+            "TEXCOORD_0",
+            format!("the triangles' UV boxes cover the atlas {coverage:.0} times (corrupt texture coordinates)"),
+        ));
+    }
+    Ok(())
 }
 
 fn reader_ibm(skin: &gltf::Skin, buffers: &[gltf::buffer::Data]) -> Option<Vec<Mat4>> {

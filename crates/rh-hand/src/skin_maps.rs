@@ -72,7 +72,7 @@ fn value_noise(p: Vec3, seed: u64) -> f32 {
         let w = (if a == 1 { s.x } else { 1.0 - s.x })
             * (if b == 1 { s.y } else { 1.0 - s.y })
             * (if d == 1 { s.z } else { 1.0 - s.z });
-        acc += w * hash3(i + a, j + b, k + d, seed);
+        acc += w * hash3(i.wrapping_add(a), j.wrapping_add(b), k.wrapping_add(d), seed);
     }
     acc
 }
