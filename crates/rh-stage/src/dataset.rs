@@ -213,9 +213,9 @@ pub struct Capture {
 }
 
 impl Capture {
-    /// Opens `dir`: parses every JSON file, checks them against each other and checks that every
-    /// image and mask exists (the first missing or malformed file is named in the error).
-    pub fn open(dir: &Path) -> Result<Capture> {
+    /// Only `DIR/capture.json` (what was captured: preset, subject, sizes), checked for its
+    /// version, without reading or validating the rest of the capture.
+    pub fn read_info(dir: &Path) -> Result<CaptureInfo> {
         let layout = Layout { dir: dir.to_path_buf() };
         let info: CaptureInfo = read_json(&layout.info())?;
         if info.version != CAPTURE_VERSION {
@@ -224,6 +224,14 @@ impl Capture {
                 format!("version {} (expected {CAPTURE_VERSION})", info.version),
             ));
         }
+        Ok(info)
+    }
+
+    /// Opens `dir`: parses every JSON file, checks them against each other and checks that every
+    /// image and mask exists (the first missing or malformed file is named in the error).
+    pub fn open(dir: &Path) -> Result<Capture> {
+        let layout = Layout { dir: dir.to_path_buf() };
+        let info = Capture::read_info(dir)?;
         let calibration: Calibration = read_json(&layout.calibration())?;
         let cal_path = layout.calibration();
         if calibration.cameras.is_empty() {

@@ -447,8 +447,8 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
             .cfg
             .capture
             .as_ref()
-            .and_then(|c| rh_stage::Capture::open(c).ok())
-            .map_or_else(|| "procedural".to_string(), |c| c.info.subject),
+            .and_then(|c| rh_stage::Capture::read_info(c).ok())
+            .map_or_else(|| "procedural".to_string(), |info| info.subject),
     };
     let subject = if subject.ends_with(".glb") || subject.ends_with(".gltf") {
         abs(Path::new(&subject))?.to_string_lossy().into_owned()
@@ -460,11 +460,7 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
     if size == 0 || size > 8192 {
         bail!("--size: {size} is not in 1..=8192");
     }
-    // "cpu" is one of the capture's presets, so the fallback cannot fail.
-    let rig = match CaptureConfig::preset(&run.cfg.preset) {
-        Ok(r) => r,
-        Err(_) => CaptureConfig::preset("cpu")?,
-    };
+    let rig = CaptureConfig::preset(preset.name)?;
     let cam = rh_stage::capture::camera_rig(1, rig.camera_distance, rig.fov_x_deg, size, size)?;
     let origin = cam[0].origin();
     let objects: Vec<_> = roots
