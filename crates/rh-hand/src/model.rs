@@ -91,7 +91,14 @@ impl HandModel {
     /// [`crate::gltf_import`]).
     pub fn from_gltf(path: &Path, side: Side) -> Result<HandModel> {
         let g = load_gltf(path)?;
-        Self::from_parts(g.name, side, g.rig, g.mesh, g.weights, g.skin)
+        // The parts' own checks (mesh, weights, rig) name a field; say which file it is in.
+        Self::from_parts(g.name, side, g.rig, g.mesh, g.weights, g.skin).map_err(|e| match e {
+            HandError::Invalid { field, what } => HandError::Format { path: path.to_path_buf(), field, what },
+            HandError::Core(e) => {
+                HandError::Format { path: path.to_path_buf(), field: "mesh".into(), what: e.to_string() }
+            }
+            other => other,
+        })
     }
 
     /// "procedural" (subject 0), "procedural:N" (preset N) or a path to a .glb/.gltf file.

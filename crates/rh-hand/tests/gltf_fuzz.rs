@@ -155,6 +155,7 @@ fn mutated_glb_hands_load_or_fail_cleanly_without_panicking() {
         }
     }
     std::panic::set_hook(previous);
+    eprintln!("glTF mutations: {cases} cases, {loaded} loaded, {refused} refused with an error naming the file");
     std::fs::remove_dir_all(&dir).ok();
     assert!(failures.is_empty(), "{} of {cases} cases failed:\n{}", failures.len(), failures.join("\n"));
     assert!(refused > 0, "the mutations must hit something ({loaded} loaded)");
