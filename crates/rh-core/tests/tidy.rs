@@ -420,7 +420,7 @@ fn outside_reference(line: &str) -> Option<&'static str> {
     }
     let starts_word = |k: usize| !lower[..k].chars().next_back().is_some_and(char::is_alphanumeric);
     let digit = |s: &str| s.starts_with(|c: char| c.is_ascii_digit());
-    // `session 4`, `session-4`, `session4`, `session-N note`
+    // The word for a work session followed by a number (with a space, a hyphen or nothing), or by `-N`.
     for (k, word) in lower.match_indices(concat!("sess", "ion")).filter(|(k, _)| starts_word(*k)) {
         let after = &lower[k + word.len()..];
         let rest = after.strip_prefix(['-', ' ']).unwrap_or(after);
@@ -428,7 +428,7 @@ fn outside_reference(line: &str) -> Option<&'static str> {
             return Some("a work session");
         }
     }
-    // `issue 6`, `issue #7`, `issues #3`, `issue#5`
+    // The word for a tracker issue (or its plural) followed by a number, with or without `#`.
     for (k, word) in lower.match_indices(concat!("iss", "ue")).filter(|(k, _)| starts_word(*k)) {
         let rest = &lower[k + word.len()..];
         let rest = rest.strip_prefix('s').unwrap_or(rest);
