@@ -132,3 +132,40 @@ pub fn env_factor(lights: &[DirectionalLight], s: usize, device: Device) -> Tens
     let e = mean_irradiance(lights) / REFERENCE_IRRADIANCE;
     Tensor::from_slice(&e.to_array()).repeat([s as i64]).view([1, 3 * s as i64, 1, 1]).to_device(device)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_uniform_map_normalises_to_the_white_lambertian_reference() {
+        // A uniform map: Ē = πL, exposure makes a white Lambertian surface ½.
+        let uniform = EnvMap::constant(Vec3::splat(2.0), 64, 32).unwrap();
+        let l = map_lights(&uniform, 8, 16).unwrap();
+        assert!((mean_irradiance(&l) - Vec3::splat(std::f32::consts::PI * 2.0)).abs().max_element() < 1e-3);
+        assert!((exposure(&l) * 2.0 - 0.5).abs() < 1e-4);
+        // Hand-local input of a uniform map is 1/π everywhere (radiance L over Ē = πL), rotated or
+        // mirrored.
+        let q = Quat::from_rotation_z(0.7) * Quat::from_rotation_x(0.3);
+        let v = local_env(&uniform, &[(Side::Right, q), (Side::Left, Quat::IDENTITY)], 4, 8).unwrap();
+        assert_eq!(v.len(), 3 * 4 * 16);
+        let want = 1.0 / std::f32::consts::PI;
+        assert!(v.iter().all(|x| (x - want).abs() < 0.35 * want), "{v:?}");
+        let mean = v.iter().sum::<f32>() / v.len() as f32;
+        assert!((mean - want).abs() < 0.05 * want, "{mean}");
+    }
+
+    #[test]
+    fn local_env_rotates_with_the_hand() {
+        // A map bright in one direction: the hand-local input finds it at R⁻¹·d, and rotating
+        // map and hand together leaves it unchanged.
+        let map = &EnvMap::load(&rh_core::assets::require("envmaps/apartment.hdr").unwrap()).unwrap();
+        let q = Quat::from_rotation_y(0.9);
+        let a = local_env(map, &[(Side::Right, Quat::IDENTITY)], 8, 16).unwrap();
+        let rotated = map.clone().with_rotation_deg(0.9f32.to_degrees()).unwrap();
+        let b = local_env(&rotated, &[(Side::Right, q)], 8, 16).unwrap();
+        let (sa, sb): (f32, f32) = (a.iter().sum(), b.iter().sum());
+        let diff: f32 = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum();
+        assert!(diff < 0.15 * sa.max(sb), "local maps differ by {diff} of {sa}");
+    }
+}

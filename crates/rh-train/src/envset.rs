@@ -150,16 +150,14 @@ pub fn procedural_map(seed: u64, rows: u32, cols: u32) -> Result<EnvMap> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use glam::Quat;
-    use rh_hand::Side;
-    use rh_infer::env::{exposure, local_env, map_lights as lights, mean_irradiance};
+    use rh_infer::env::map_lights as lights;
 
     fn builtin() -> PathBuf {
         rh_core::assets::require("envmaps").unwrap()
     }
 
     #[test]
-    fn split_draws_and_normalisation() {
+    fn split_and_seeded_draws() {
         let set = EnvSet::open(&builtin()).unwrap();
         assert_eq!((set.train.len(), set.test.len()), (7, 3));
         let held: Vec<&str> = set.test.iter().map(|&i| set.names[i].as_str()).collect();
@@ -168,20 +166,6 @@ mod tests {
         assert!(d.iter().all(|d| set.train.contains(&d.map) && (0.0..360.0).contains(&d.rotation_deg)));
         assert_eq!(d, set.draws(EnvSplit::Train, 14, 1).unwrap(), "seeded");
         assert!(set.draws(EnvSplit::Test, 3, 1).unwrap().iter().all(|d| set.test.contains(&d.map)));
-        // A uniform map: Ē = πL, exposure makes a white Lambertian surface ½.
-        let uniform = EnvMap::constant(Vec3::splat(2.0), 64, 32).unwrap();
-        let l = lights(&uniform, 8, 16).unwrap();
-        assert!((mean_irradiance(&l) - Vec3::splat(std::f32::consts::PI * 2.0)).abs().max_element() < 1e-3);
-        assert!((exposure(&l) * 2.0 - 0.5).abs() < 1e-4);
-        // Hand-local input of a uniform map is 1/π everywhere (radiance L over Ē = πL), rotated or
-        // mirrored.
-        let q = Quat::from_rotation_z(0.7) * Quat::from_rotation_x(0.3);
-        let v = local_env(&uniform, &[(Side::Right, q), (Side::Left, Quat::IDENTITY)], 4, 8).unwrap();
-        assert_eq!(v.len(), 3 * 4 * 16);
-        let want = 1.0 / std::f32::consts::PI;
-        assert!(v.iter().all(|x| (x - want).abs() < 0.35 * want), "{v:?}");
-        let mean = v.iter().sum::<f32>() / v.len() as f32;
-        assert!((mean - want).abs() < 0.05 * want, "{mean}");
     }
 
     #[test]
@@ -210,20 +194,5 @@ mod tests {
         // From nearly uniform to a dominant sun.
         ratios.sort_by(f32::total_cmp);
         assert!(ratios[0] < 6.0 && ratios[15] > 20.0, "peak / mean cell irradiance {ratios:?}");
-    }
-
-    #[test]
-    fn local_env_rotates_with_the_hand() {
-        // A map bright in one direction: the hand-local input finds it at R⁻¹·d, and rotating
-        // map and hand together leaves it unchanged.
-        let set = EnvSet::open(&builtin()).unwrap();
-        let map = &set.maps[set.train[0]];
-        let q = Quat::from_rotation_y(0.9);
-        let a = local_env(map, &[(Side::Right, Quat::IDENTITY)], 8, 16).unwrap();
-        let rotated = map.clone().with_rotation_deg(0.9f32.to_degrees()).unwrap();
-        let b = local_env(&rotated, &[(Side::Right, q)], 8, 16).unwrap();
-        let (sa, sb): (f32, f32) = (a.iter().sum(), b.iter().sum());
-        let diff: f32 = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum();
-        assert!(diff < 0.15 * sa.max(sb), "local maps differ by {diff} of {sa}");
     }
 }
