@@ -19,6 +19,8 @@ pub struct DemoPlan {
     /// Capture and network size preset (tiny for `--quick`).
     pub preset: String,
     pub subjects: usize,
+    /// Training seeds of the teacher and GGX per subject.
+    pub seeds: u64,
     pub teacher_steps: u64,
     pub ggx_steps: u64,
     pub student_steps: u64,
@@ -33,11 +35,12 @@ pub struct DemoPlan {
 }
 
 impl DemoPlan {
-    pub fn new(preset: &str, quick: bool, subjects: usize) -> DemoPlan {
+    pub fn new(preset: &str, quick: bool, subjects: usize, seeds: u64) -> DemoPlan {
         if quick {
             DemoPlan {
                 preset: "tiny".into(),
                 subjects,
+                seeds,
                 teacher_steps: 60,
                 ggx_steps: 60,
                 student_steps: 40,
@@ -52,6 +55,7 @@ impl DemoPlan {
             DemoPlan {
                 preset: preset.into(),
                 subjects,
+                seeds,
                 // Fewer GGX steps than teacher steps, to fit the 45-minute budget: measured on
                 // subject 0, GGX at 800 steps is ~10 % worse than at 1200 (held-out MSE right
                 // 20.6 vs 18.2 ×10⁻³); with equal steps (3000 each) the teacher's MSE was
@@ -158,6 +162,22 @@ pub fn eval_olat(out: &Path, capture: &Path, runs: &[PathBuf]) -> Result<bool> {
     Ok(true)
 }
 
+/// Folds the per-seed evaluations `metrics` into `out/metrics.json` and `out/table.md` (mean ±
+/// standard deviation per cell, [`rh_eval::olat_eval::over_seeds`]); always rewritten (cheap).
+pub fn fold_seeds(metrics: &[PathBuf], out: &Path) -> Result<()> {
+    let reports = metrics
+        .iter()
+        .map(|p| {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            serde_json::from_str::<EvalReport>(&text).with_context(|| format!("parsing {}", p.display()))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let folded = rh_eval::olat_eval::over_seeds(&reports)?;
+    io::write_atomic(&out.join("metrics.json"), serde_json::to_string_pretty(&folded)?.as_bytes())?;
+    io::write_atomic(&out.join("table.md"), rh_eval::olat_eval::table(&folded).as_bytes())?;
+    Ok(())
+}
+
 /// The env-map evaluation of the student, DRAM and teacher against the stage's ground truth.
 pub fn eval_env(out: &Path, capture: &Path, envmaps: &Path, runs: &[PathBuf], plan: &DemoPlan) -> Result<bool> {
     if eval_current(&out.join("env").join("metrics.json"), runs) {
@@ -213,7 +233,7 @@ pub fn turntable(dir: &Path, run: &Path, capture: &Path, map: &rh_light::EnvMap,
     for i in 0..frames {
         let m = map.clone().with_rotation_deg(map.rotation_deg() + 360.0 * i as f32 / frames as f32)?;
         let mut times = rh_infer::InferTimes::default();
-        let (img, _) = renderer.render(&hands, &cap.cameras[0], &rh_infer::Lighting::Env(&m), &mut times)?;
+        let (img, _) = renderer.render(&hands, cap.camera(0, frame, 0), &rh_infer::Lighting::Env(&m), &mut times)?;
         let display = rh_core::tonemap::tonemap(&rh_infer::renderer::tensor_image(&img)?, exposure);
         io::write_png_display(&dir.join(format!("frame_{i:03}.png")), &display, 8)?;
         images.push(display);

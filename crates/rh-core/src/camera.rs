@@ -151,6 +151,81 @@ impl Camera {
     }
 }
 
+/// A look-at camera placement: what [`Camera::look_at`] takes, apart from the image size.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Framing {
+    pub origin: Vec3,
+    pub target: Vec3,
+    pub up: Vec3,
+    /// Full horizontal field of view, degrees.
+    pub fov_x_deg: f32,
+}
+
+impl Framing {
+    /// Frames `points` from `direction` (unit vector from the subject toward the camera) at
+    /// `distance` metres from their bounding-box centre: the camera is re-aimed at the centre of
+    /// the points' angular extent (three passes), then the field of view is the narrowest whose
+    /// image (`aspect` = width / height) holds every point with `margin` (a fraction of the
+    /// half-extent, e.g. 0.08) to spare on the tighter axis. Errors if a point lies within 1 cm
+    /// of the camera plane or behind it, or if the field of view would reach 170°.
+    pub fn fit(direction: Vec3, distance: f32, up: Vec3, points: &[Vec3], margin: f32, aspect: f32) -> Result<Framing> {
+        if points.is_empty() || !points.iter().all(|p| p.is_finite()) {
+            return Err(CoreError::invalid("framing", "needs at least one finite point"));
+        }
+        if !(direction.is_finite() && direction.length() > 1e-6 && distance.is_finite() && distance > 0.0) {
+            return Err(CoreError::invalid("framing", "direction and distance must be finite and non-zero"));
+        }
+        if !(margin.is_finite() && (0.0..1.0).contains(&margin) && aspect.is_finite() && aspect > 0.0) {
+            return Err(CoreError::invalid("framing", "margin must be in [0, 1) and aspect positive"));
+        }
+        let (lo, hi) = points
+            .iter()
+            .fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
+        let centre = 0.5 * (lo + hi);
+        let origin = centre + distance * direction.normalize();
+        let mut target = centre;
+        let mut half = (0.0f32, 0.0f32);
+        for pass in 0..4 {
+            let z = (target - origin).normalize();
+            let x = z.cross(up);
+            if x.length() < 1e-6 {
+                return Err(CoreError::invalid("framing", "up is parallel to the viewing direction"));
+            }
+            let x = x.normalize();
+            let y = z.cross(x);
+            let (mut tx, mut ty) = ((f32::INFINITY, f32::NEG_INFINITY), (f32::INFINITY, f32::NEG_INFINITY));
+            for p in points {
+                let d = *p - origin;
+                let depth = d.dot(z);
+                if depth < 0.01 {
+                    return Err(CoreError::invalid("framing", "a point lies behind or at the camera"));
+                }
+                let (u, v) = (d.dot(x) / depth, d.dot(y) / depth);
+                tx = (tx.0.min(u), tx.1.max(u));
+                ty = (ty.0.min(v), ty.1.max(v));
+            }
+            half = (0.5 * (tx.1 - tx.0), 0.5 * (ty.1 - ty.0));
+            if pass == 3 {
+                break;
+            }
+            // Re-aim at the centre of the angular extent (a unit-depth point on that ray).
+            let (cu, cv) = (0.5 * (tx.0 + tx.1), 0.5 * (ty.0 + ty.1));
+            target = origin + (z + cu * x + cv * y).normalize() * (centre - origin).length();
+        }
+        let tan_x = half.0.max(half.1 * aspect) * (1.0 + margin);
+        let fov_x_deg = 2.0 * tan_x.atan().to_degrees();
+        if !(fov_x_deg > 0.0 && fov_x_deg < 170.0) {
+            return Err(CoreError::invalid("framing", format!("field of view {fov_x_deg}° is not in (0, 170)")));
+        }
+        Ok(Framing { origin, target, up, fov_x_deg })
+    }
+
+    /// The camera of this placement at `width` × `height`.
+    pub fn camera(&self, width: u32, height: u32) -> Result<Camera> {
+        Camera::look_at(self.origin, self.target, self.up, self.fov_x_deg, width, height)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -202,5 +277,34 @@ mod tests {
         assert!(back.rotation.abs_diff_eq(cam.rotation, 1e-6));
         let bad = [[1.0, 0.0, 0.0, 0.0], [0.0, 2.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]];
         assert!(Camera::from_k_rt(cam.k(), &bad, 32, 32).is_err());
+    }
+
+    #[test]
+    fn framing_holds_every_point_with_the_margin_and_fills_the_tighter_axis() {
+        let mut rng = crate::rng::SplitMix64::new(7);
+        let points: Vec<Vec3> = (0..200)
+            .map(|_| Vec3::new(0.04 * rng.next_f32() + 0.1, 0.18 * rng.next_f32() - 0.02, 0.03 * rng.next_f32()))
+            .collect();
+        for (dir, aspect) in [(Vec3::Z, 1.0), (Vec3::new(0.8, 0.3, -0.5).normalize(), 1.5), (Vec3::X, 0.75)] {
+            let f = Framing::fit(dir, 0.6, Vec3::Y, &points, 0.1, aspect).unwrap();
+            let (w, h) = ((96.0 * aspect) as u32, 96);
+            let cam = f.camera(w, h).unwrap();
+            let (mut lo, mut hi) = (Vec2::splat(f32::INFINITY), Vec2::splat(f32::NEG_INFINITY));
+            for p in &points {
+                let q = cam.project(*p).unwrap();
+                lo = lo.min(q);
+                hi = hi.max(q);
+            }
+            // Inside the image, centred, and the tighter axis spans 1/(1 + margin) of it.
+            assert!(lo.x > 0.0 && lo.y > 0.0 && hi.x < w as f32 && hi.y < h as f32, "{lo} {hi}");
+            let centre = 0.5 * (lo + hi);
+            assert!((centre - Vec2::new(w as f32, h as f32) / 2.0).length() < 0.5, "{centre}");
+            let fill = ((hi.x - lo.x) / w as f32).max((hi.y - lo.y) / h as f32);
+            assert!((fill - 1.0 / 1.1).abs() < 0.01, "fill {fill}");
+            assert!(((cam.origin() - f.origin).length()) < 1e-5);
+        }
+        assert!(Framing::fit(Vec3::Z, 0.01, Vec3::Y, &points, 0.1, 1.0).is_err(), "points behind the camera");
+        assert!(Framing::fit(Vec3::Z, 0.6, Vec3::Y, &[], 0.1, 1.0).is_err());
+        assert!(Framing::fit(Vec3::Z, 0.6, Vec3::Y, &[Vec3::NAN], 0.1, 1.0).is_err());
     }
 }

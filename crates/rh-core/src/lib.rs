@@ -23,7 +23,7 @@ pub mod rng;
 pub mod tonemap;
 
 pub use bvh::{Hit, TriangleBvh};
-pub use camera::Camera;
+pub use camera::{Camera, Framing};
 pub use error::{CoreError, Result};
 pub use geometry::{Aabb, Ray};
 pub use glam::{Affine3A, Mat3, Mat4, Quat, Vec2, Vec3, Vec4};

@@ -4,11 +4,11 @@
 //! error; nothing falls back to another preset. The reasoning behind the numbers is in
 //! `docs/ARCHITECTURE.md`, "Presets".
 //!
-//! | preset | w | S | slab | student UV | image | capture (lights, cameras, poses, spp) | map lights |
+//! | preset | w | S | slab | student UV | image | capture (lights, cameras, poses, spp, held-out spp) | map lights |
 //! | --- | --- | --- | --- | --- | --- | --- | --- |
-//! | `tiny` | 8 | 4 | 32² | 8² | 32² | 8, 2, 3, 2 | 4 × 8 |
-//! | `cpu` (default) | 32 | 4 | 128² | 32² | 128² | 32, 6, 8, 4 | 8 × 16 |
-//! | `paper` | 64 | 8 | 512² | 128² | 512² | 64, 8, 16, 4 | 16 × 32 |
+//! | `tiny` | 8 | 4 | 32² | 8² | 32² | 8, 2, 3, 2, 8 | 4 × 8 |
+//! | `cpu` (default) | 32 | 4 | 128² | 32² | 128² | 32, 6, 8, 4, 32 | 8 × 16 |
+//! | `paper` | 64 | 8 | 512² | 128² | 512² | 64, 8, 16, 4, 32 | 16 × 32 |
 //!
 //! The slab side is `w·S` for one hand (two hands sit side by side). The joint-angle tiling
 //! resolution is `slab / 8`: the teacher U-Net halves the slab three times before its
@@ -27,8 +27,11 @@ pub struct CaptureSizes {
     pub cameras: usize,
     /// Frames per sequence.
     pub poses: usize,
-    /// Samples per pixel of the stage's renders.
+    /// Samples per pixel of the stage's training renders.
     pub samples_per_pixel: u32,
+    /// Samples per pixel of the held-out (evaluation) images: enough that their own noise is
+    /// negligible next to any model's error (the capture measures it against 4× as many).
+    pub eval_samples_per_pixel: u32,
 }
 
 /// Step counts of training at one scale.
@@ -91,7 +94,14 @@ pub const PRESETS: [Preset; 3] = [
         slab: 32,
         student_uv: 8,
         image: 32,
-        capture: CaptureSizes { image: 32, lights: 8, cameras: 2, poses: 3, samples_per_pixel: 2 },
+        capture: CaptureSizes {
+            image: 32,
+            lights: 8,
+            cameras: 2,
+            poses: 3,
+            samples_per_pixel: 2,
+            eval_samples_per_pixel: 8,
+        },
         train: TrainSizes { olat_steps: 60, warmup_steps: 10, env_steps: 40, checkpoint_every: 20 },
         env: EnvSizes { rows: 4, draws: 8, procedural: 4, cameras_per_frame: 1, shadow_resolution: 32, light_chunk: 8 },
     },
@@ -102,7 +112,14 @@ pub const PRESETS: [Preset; 3] = [
         slab: 128,
         student_uv: 32,
         image: 128,
-        capture: CaptureSizes { image: 128, lights: 32, cameras: 6, poses: 8, samples_per_pixel: 4 },
+        capture: CaptureSizes {
+            image: 128,
+            lights: 32,
+            cameras: 6,
+            poses: 8,
+            samples_per_pixel: 4,
+            eval_samples_per_pixel: 32,
+        },
         train: TrainSizes { olat_steps: 3000, warmup_steps: 200, env_steps: 2000, checkpoint_every: 250 },
         env: EnvSizes {
             rows: 8,
@@ -120,7 +137,14 @@ pub const PRESETS: [Preset; 3] = [
         slab: 512,
         student_uv: 128,
         image: 512,
-        capture: CaptureSizes { image: 512, lights: 64, cameras: 8, poses: 16, samples_per_pixel: 4 },
+        capture: CaptureSizes {
+            image: 512,
+            lights: 64,
+            cameras: 8,
+            poses: 16,
+            samples_per_pixel: 4,
+            eval_samples_per_pixel: 32,
+        },
         train: TrainSizes { olat_steps: 100_000, warmup_steps: 1000, env_steps: 100_000, checkpoint_every: 1000 },
         env: EnvSizes {
             rows: 16,

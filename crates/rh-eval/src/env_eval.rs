@@ -11,10 +11,14 @@
 //!   (`envset::exposure`: a white Lambertian surface under a uniform map of the same power → ½),
 //!   MSE and SSIM (rh_core::metrics) within the ground truth's mask (coverage > 0.5); means per
 //!   method and sequence; MSE × 10⁻³.
+//! - **Noise floor**: the ground truth (2× the capture's training spp by default) of each
+//!   sequence's first item against a render with 4× its samples at other positions, scored the
+//!   same way: the row "noise floor (ground truth N spp vs 4N spp)", what a perfect model scores.
 //! - **Outputs** under `EVAL/env/`: `metrics.json`, `table.md`, the PNGs
 //!   `images/<seq>/<frame>_<cam>_<map>_r<deg>_{pred_<method>,gt,mask}.png`, the ground truth as
 //!   linear EXR under `gt/` with its binary mask (reused by later runs of the same evaluation,
-//!   which therefore score exactly as the first did), and the grid
+//!   which therefore score exactly as the first did; the file name carries a hash of the camera,
+//!   light count, spp and seed), and the grid
 //!   `grids/env.png` (one row per map draw: the map's thumbnail, then for two frames the ground
 //!   truth followed by each method in the order of `--run`), described in `grids/README.md`.
 
@@ -44,7 +48,7 @@ pub struct EnvEvalOptions {
     pub cameras_per_draw: usize,
     /// Size of the ground truth's light set.
     pub gt_lights: usize,
-    /// Ground-truth samples per pixel (the capture's by default).
+    /// Ground-truth samples per pixel (default: twice the capture's training spp, 8 at cpu).
     pub spp: Option<u32>,
     pub seed: u64,
 }
@@ -52,6 +56,26 @@ pub struct EnvEvalOptions {
 impl Default for EnvEvalOptions {
     fn default() -> EnvEvalOptions {
         EnvEvalOptions { draws: 3, cameras_per_draw: 2, gt_lights: 1024, spp: None, seed: 0 }
+    }
+}
+
+/// Seed offset of the noise-floor render (other sample positions than the ground truth's).
+const NOISE_SEED: u64 = 0x4E01_5E00_F100_0002;
+
+/// 64-bit FNV-1a over 64-bit words.
+struct Fnv(u64);
+
+impl Default for Fnv {
+    fn default() -> Fnv {
+        Fnv(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Fnv {
+    fn add(&mut self, v: u64) {
+        for b in v.to_le_bytes() {
+            self.0 = (self.0 ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3);
+        }
     }
 }
 
@@ -87,9 +111,11 @@ pub fn evaluate_env(
     }
     let root = out.join("env");
     let (images, gt_dir, grid_dir) = (root.join("images"), root.join("gt"), root.join("grids"));
-    let cams = capture.cameras.len();
+    let cams = capture.camera_count();
     let per = opts.cameras_per_draw.clamp(1, cams);
-    let spp = opts.spp.unwrap_or(capture.info.samples_per_pixel);
+    let spp = opts.spp.unwrap_or(2 * capture.info.samples_per_pixel).clamp(1, 1024);
+    let floor_name = crate::olat_eval::noise_floor_name(spp, 4 * spp);
+    let mut floor_sums: BTreeMap<String, (f64, f64, usize)> = BTreeMap::new();
     let mut groups = Vec::new();
     let mut next = 0;
     for (si, seq) in capture.frames.sequences.iter().enumerate() {
@@ -116,6 +142,7 @@ pub fn evaluate_env(
         ),
         methods: BTreeMap::new(),
         runs: BTreeMap::new(),
+        floors: BTreeMap::new(),
     };
     for r in &loaded {
         report.runs.insert(r.cfg.method.name().into(), (r.dir.display().to_string(), r.step));
@@ -127,6 +154,7 @@ pub fn evaluate_env(
     let mut sums: BTreeMap<(String, String), (f64, f64, usize, f64)> = BTreeMap::new();
     let mut grid_rows: HashMap<usize, Vec<RgbImage>> = HashMap::new();
     let mut grid_frames: HashMap<usize, usize> = HashMap::new();
+    let mut grid_names: HashMap<usize, Vec<String>> = HashMap::new();
     for (seq, frame, d, cam_list) in groups {
         let draw = &draws[d];
         let map = envs.map(draw)?;
@@ -140,6 +168,18 @@ pub fn evaluate_env(
                 draw.rotation_deg
             )
         };
+        // The cache name also carries what the ground truth depends on besides the frame and the
+        // draw: the camera, the light count, spp and seed (another capture's or setting's ground
+        // truth is never reused).
+        let cached_stem = |cam: usize| {
+            let c = capture.camera(seq, frame, cam);
+            let mut h = Fnv::default();
+            c.k().iter().flatten().chain(c.world_to_camera().iter().flatten()).for_each(|v| h.add(v.to_bits() as u64));
+            [opts.gt_lights as u64, spp as u64, opts.seed, c.width as u64, c.height as u64]
+                .iter()
+                .for_each(|v| h.add(*v));
+            format!("{}_{:016x}", stem_of(cam), h.0)
+        };
         let model_lights = map_lights(&map, 16, 32)?;
         let exposure = exposure(&model_lights);
         // Ground truth (cached as EXR) and its mask, binarised before it is cached: an 8-bit
@@ -149,8 +189,8 @@ pub fn evaluate_env(
         let mut lit: Option<(StageGeometry, Vec<Light>)> = None;
         for &cam in &cam_list {
             let (gp, mp) = (
-                gt_dir.join(&seq_name).join(format!("{}.exr", stem_of(cam))),
-                gt_dir.join(&seq_name).join(format!("{}_inside.png", stem_of(cam))),
+                gt_dir.join(&seq_name).join(format!("{}.exr", cached_stem(cam))),
+                gt_dir.join(&seq_name).join(format!("{}_inside.png", cached_stem(cam))),
             );
             let cached = match (io::read_rgb(&gp), io::read_gray(&mp)) {
                 (Ok(i), Ok(m)) if i.width == capture.info.width && i.height == capture.info.height => Some((i, m)),
@@ -165,7 +205,7 @@ pub fn evaluate_env(
                         lit = Some((geom, l));
                     }
                     let (geom, l) = lit.as_ref().ok_or_else(|| TrainError::invalid("ground truth", "no scene"))?;
-                    let r = LitScene::prepare(geom, l).render(&capture.cameras[cam], spp, opts.seed);
+                    let r = LitScene::prepare(geom, l).render(capture.camera(seq, frame, cam), spp, opts.seed);
                     let inside = inside_mask(&r.mask)?;
                     mkdir(&gt_dir.join(&seq_name))?;
                     io::write_rgb(&gp, &r.image)?;
@@ -173,7 +213,39 @@ pub fn evaluate_env(
                     (r.image, inside)
                 }
             };
-            gts.push((tonemap::tonemap(&img, exposure), inside_mask(&mask)?));
+            let mask = inside_mask(&mask)?;
+            // The noise floor: the first (frame, draw) of each sequence, its first camera, against
+            // a render with 4× the samples at other positions (cached beside the ground truth).
+            if cam == cam_list[0] && !floor_sums.contains_key(&seq_name) {
+                let np = gt_dir.join(&seq_name).join(format!("{}_noise.json", cached_stem(cam)));
+                let cached: Option<(f64, f64)> =
+                    std::fs::read_to_string(&np).ok().and_then(|t| serde_json::from_str(&t).ok());
+                let (mse, ssim) = match cached {
+                    Some(x) => x,
+                    None => {
+                        if lit.is_none() {
+                            let geom = capture.frame_geometry(seq, frame)?;
+                            let l =
+                                map.ground_truth_lights(opts.gt_lights).into_iter().map(Light::Directional).collect();
+                            lit = Some((geom, l));
+                        }
+                        let (geom, l) = lit.as_ref().ok_or_else(|| TrainError::invalid("ground truth", "no scene"))?;
+                        let r = LitScene::prepare(geom, l).render(
+                            capture.camera(seq, frame, cam),
+                            4 * spp,
+                            opts.seed ^ NOISE_SEED,
+                        );
+                        let (a, b) = (tonemap::tonemap(&img, exposure), tonemap::tonemap(&r.image, exposure));
+                        let x = (metrics::mse(&a, &b, Some(&mask))?, metrics::ssim(&a, &b, Some(&mask))?);
+                        let text =
+                            serde_json::to_string(&x).map_err(|e| TrainError::invalid("noise", e.to_string()))?;
+                        io::write_atomic(&np, text.as_bytes())?;
+                        x
+                    }
+                };
+                floor_sums.insert(seq_name.clone(), (mse, ssim, 1));
+            }
+            gts.push((tonemap::tonemap(&img, exposure), mask));
         }
         let dir = images.join(&seq_name);
         mkdir(&dir)?;
@@ -185,6 +257,7 @@ pub fn evaluate_env(
         let add_to_grid = *in_grid < 2;
         if add_to_grid {
             *in_grid += 1;
+            grid_names.entry(d).or_default().push(format!("{seq_name} {frame_name}"));
             let row = grid_rows.entry(d).or_default();
             if row.is_empty() {
                 let h = capture.info.height / 2;
@@ -200,7 +273,7 @@ pub fn evaluate_env(
                 let t0 = Instant::now();
                 let mut times = InferTimes::default();
                 let (img, _) =
-                    renderer.render(&frame_hands, &capture.cameras[cam], &Lighting::Env(&map), &mut times)?;
+                    renderer.render(&frame_hands, capture.camera(seq, frame, cam), &Lighting::Env(&map), &mut times)?;
                 let seconds = t0.elapsed().as_secs_f64();
                 let pred = tonemap::tonemap(&tensor_image(&img)?, exposure);
                 io::write_png_display(&dir.join(format!("{}_pred_{name}.png", stem_of(cam))), &pred, 8)?;
@@ -217,10 +290,14 @@ pub fn evaluate_env(
         }
     }
     for ((method, seq), (mse, ssim, n, _)) in &sums {
-        let m = SeqMetrics { mse_e3: mse / *n as f64 * 1e3, ssim: ssim / *n as f64, images: *n };
+        let m = SeqMetrics::new(mse / *n as f64 * 1e3, ssim / *n as f64, *n);
         report.methods.entry(method.clone()).or_default().insert(seq.clone(), m);
     }
     mkdir(&root)?;
+    for (seq, (mse, ssim, n)) in floor_sums {
+        let m = SeqMetrics::new(mse * 1e3, ssim, n);
+        report.floors.entry(floor_name.clone()).or_default().insert(seq, m);
+    }
     let json = serde_json::to_string_pretty(&report).map_err(|e| TrainError::invalid("metrics.json", e.to_string()))?;
     io::write_atomic(&root.join("metrics.json"), json.as_bytes())?;
     let mut text = table(&report);
@@ -238,9 +315,34 @@ pub fn evaluate_env(
     mkdir(&grid_dir)?;
     let mut keys: Vec<usize> = grid_rows.keys().copied().collect();
     keys.sort();
-    let rows: Vec<Vec<RgbImage>> = keys.iter().map(|k| grid_rows[k].clone()).collect();
-    io::write_png_display(&grid_dir.join("env.png"), &figure::compose(&rows), 8)?;
     let order: Vec<&str> = loaded.iter().map(|r| r.cfg.method.name()).collect();
+    let rows: Vec<(String, Vec<RgbImage>)> = keys
+        .iter()
+        .map(|k| {
+            let name = format!(
+                "{} at {:.0}°: {}",
+                draws[*k].name.trim_end_matches(".hdr").trim_end_matches(".exr"),
+                draws[*k].rotation_deg,
+                grid_names.get(k).map(|n| n.join(" | ")).unwrap_or_default()
+            );
+            (name, grid_rows[k].clone())
+        })
+        .collect();
+    let shown = |m: &str| {
+        if m == "ggx" {
+            "GGX".to_string()
+        } else if m == "dram" {
+            "DRAM".to_string()
+        } else {
+            m.to_string()
+        }
+    };
+    let mut columns = vec!["map".to_string()];
+    for _ in 0..2 {
+        columns.push("GT".into());
+        columns.extend(order.iter().map(|m| shown(m)));
+    }
+    io::write_png_display(&grid_dir.join("env.png"), &figure::labelled(&columns, &rows, 2), 8)?;
     let readme = format!(
         "# env.png\n\nOne row per held-out map draw ({}). Columns: the map (lat-long, tone-mapped), then for each of two \
          held-out frames: ground truth, {}.\n",

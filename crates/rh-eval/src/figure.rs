@@ -1,7 +1,10 @@
 //! Qualitative figure grids (PNG) like the paper's Figures 1–9: tiles of tone-mapped images in
-//! rows, with a thin dark border, an optional dot marking a projected point light, and an
-//! environment map's thumbnail at the start of a row.
+//! rows, with a thin dark border, an optional dot marking a projected point light, an
+//! environment map's thumbnail at the start of a row, error maps, and labels drawn into the image
+//! ([`labelled`]: column names in a strip above the columns, each row's name in a strip above
+//! the row) with the 8×8 bitmap font of the `font8x8` crate (public-domain glyphs, MIT).
 
+use font8x8::UnicodeFonts;
 use glam::{Vec2, Vec3};
 use rh_core::{RgbImage, tonemap};
 use rh_light::EnvMap;
@@ -79,6 +82,132 @@ pub fn env_thumbnail(map: &EnvMap, h: u32, exposure: f32) -> RgbImage {
     tonemap::tonemap(&out, exposure)
 }
 
+/// Height of one line of text at scale 1, in pixels.
+pub const GLYPH: u32 = 8;
+/// Colour of label text (display values).
+const TEXT_COLOUR: Vec3 = Vec3::splat(0.95);
+
+fn glyph(c: char) -> [u8; 8] {
+    let c = match c {
+        '−' | '–' | '—' => '-',
+        '×' => 'x',
+        _ => c,
+    };
+    font8x8::BASIC_FONTS
+        .get(c)
+        .or_else(|| font8x8::LATIN_FONTS.get(c))
+        .unwrap_or(font8x8::BASIC_FONTS.get('?').unwrap_or([0; 8]))
+}
+
+/// Width in pixels of `text` drawn at `scale`.
+pub fn text_width(text: &str, scale: u32) -> u32 {
+    text.chars().count() as u32 * GLYPH * scale
+}
+
+/// Draws `text` with its top-left corner at (`x`, `y`), each font pixel a `scale` × `scale`
+/// block; what falls off the image is clipped.
+pub fn draw_text(img: &mut RgbImage, x: u32, y: u32, text: &str, scale: u32, colour: Vec3) {
+    for (i, c) in text.chars().enumerate() {
+        let rows = glyph(c);
+        let x0 = x + i as u32 * GLYPH * scale;
+        for (ry, bits) in rows.iter().enumerate() {
+            for rx in 0..8u32 {
+                if bits & (1 << rx) == 0 {
+                    continue;
+                }
+                for dy in 0..scale {
+                    for dx in 0..scale {
+                        let (px, py) = (x0 + rx * scale + dx, y + ry as u32 * scale + dy);
+                        if px < img.width && py < img.height {
+                            img.set(px, py, colour);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `img` enlarged `k`× by pixel replication (what a person sees is the rendered pixels, larger).
+pub fn upscale(img: &RgbImage, k: u32) -> RgbImage {
+    let k = k.max(1);
+    let mut out = RgbImage::new(img.width * k, img.height * k);
+    for y in 0..out.height {
+        for x in 0..out.width {
+            out.set(x, y, img.get(x / k, y / k));
+        }
+    }
+    out
+}
+
+/// The absolute error of two display images (mean over channels) × `gain`, as a heat map:
+/// black (0) → red → yellow → white (≥ 1).
+pub fn error_map(pred: &RgbImage, gt: &RgbImage, gain: f32) -> RgbImage {
+    let mut out = RgbImage::new(gt.width, gt.height);
+    for y in 0..gt.height.min(pred.height) {
+        for x in 0..gt.width.min(pred.width) {
+            let e = ((pred.get(x, y) - gt.get(x, y)).abs().element_sum() / 3.0 * gain).clamp(0.0, 1.0);
+            out.set(
+                x,
+                y,
+                Vec3::new((3.0 * e).min(1.0), (3.0 * e - 1.0).clamp(0.0, 1.0), (3.0 * e - 2.0).clamp(0.0, 1.0)),
+            );
+        }
+    }
+    out
+}
+
+/// The largest text scale (≤ `scale`, ≥ 1) at which `text` fits in `width` pixels.
+fn fitting_scale(text: &str, width: u32, scale: u32) -> u32 {
+    (1..=scale.max(1)).rev().find(|&s| text_width(text, s) <= width).unwrap_or(1)
+}
+
+/// A grid of tiles with its labels drawn in: a strip above the columns names each column
+/// (centred), and a strip above each row names the row (left-aligned), at text `scale` (shrunk
+/// where a name is wider than its column). Rows may have fewer tiles than there are columns.
+pub fn labelled(columns: &[String], rows: &[(String, Vec<RgbImage>)], scale: u32) -> RgbImage {
+    let tiles: Vec<Vec<RgbImage>> = rows.iter().map(|(_, r)| r.clone()).collect();
+    let n = columns.len().max(tiles.iter().map(|r| r.len()).max().unwrap_or(0));
+    let col_w: Vec<u32> =
+        (0..n).map(|c| tiles.iter().filter_map(|r| r.get(c)).map(|t| t.width).max().unwrap_or(0)).collect();
+    let line = GLYPH * scale + 2 * GAP;
+    let width = col_w.iter().sum::<u32>() + GAP * (n as u32 + 1);
+    let row_h: Vec<u32> = tiles.iter().map(|r| r.iter().map(|t| t.height).max().unwrap_or(0)).collect();
+    let height = line + row_h.iter().map(|h| h + line + GAP).sum::<u32>() + GAP;
+    let mut out = RgbImage::filled(width, height, GAP_COLOUR);
+    let mut x0 = GAP;
+    for (c, name) in columns.iter().enumerate() {
+        let s = fitting_scale(name, col_w[c], scale);
+        let tw = text_width(name, s);
+        draw_text(
+            &mut out,
+            x0 + col_w[c].saturating_sub(tw) / 2,
+            GAP + (GLYPH * (scale - s)) / 2,
+            name,
+            s,
+            TEXT_COLOUR,
+        );
+        x0 += col_w[c] + GAP;
+    }
+    let mut y0 = line;
+    for (r, (name, row)) in rows.iter().enumerate() {
+        let s = fitting_scale(name, width - 2 * GAP, scale);
+        draw_text(&mut out, GAP, y0 + GAP, name, s, TEXT_COLOUR);
+        y0 += line;
+        let mut x0 = GAP;
+        for (c, tile) in row.iter().enumerate() {
+            for y in 0..tile.height {
+                for x in 0..tile.width {
+                    out.set(x0 + x, y0 + y, tile.get(x, y));
+                }
+            }
+            x0 += col_w[c] + GAP;
+        }
+        y0 += row_h[r] + GAP;
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -102,5 +231,37 @@ mod tests {
         let t = env_thumbnail(&uniform, 8, 1.0);
         assert_eq!((t.width, t.height), (16, 8));
         assert!((t.get(3, 3) - tonemap::tonemap_pixel(Vec3::splat(0.25), 1.0)).abs().max_element() < 1e-6);
+    }
+
+    #[test]
+    fn labels_are_drawn_above_their_columns_and_rows() {
+        let tile = RgbImage::filled(40, 20, Vec3::splat(0.5));
+        let cols = vec!["GT".to_string(), "teacher".to_string()];
+        let rows = vec![
+            ("right cam00".to_string(), vec![tile.clone(), tile.clone()]),
+            ("left".to_string(), vec![tile.clone()]),
+        ];
+        let g = labelled(&cols, &rows, 1);
+        let line = GLYPH + 2 * GAP;
+        assert_eq!((g.width, g.height), (3 * GAP + 80, line + 2 * (line + 20 + GAP) + GAP));
+        // Some text pixels in the header over each column, none over the tiles themselves.
+        let lit = |x0: u32, x1: u32, y0: u32, y1: u32| {
+            (y0..y1).flat_map(|y| (x0..x1).map(move |x| (x, y))).filter(|&(x, y)| g.get(x, y) == TEXT_COLOUR).count()
+        };
+        assert!(lit(GAP, GAP + 40, 0, line) > 10 && lit(2 * GAP + 40, 2 * GAP + 80, 0, line) > 10);
+        assert!(lit(0, g.width, line, 2 * line) > 10, "the first row's name");
+        assert_eq!(lit(GAP, GAP + 40, 2 * line, 2 * line + 20), 0);
+        assert_eq!(g.get(GAP + 3, 2 * line + 3), Vec3::splat(0.5));
+        // A name wider than its column is drawn smaller rather than over the neighbour.
+        assert_eq!(fitting_scale("teacher", 40, 2), 1);
+        assert_eq!(fitting_scale("GT", 40, 2), 2);
+        // Error maps: zero error is black, large error white; upscaling replicates pixels.
+        let a = RgbImage::filled(2, 2, Vec3::splat(0.2));
+        assert_eq!(error_map(&a, &a, 4.0).get(1, 1), Vec3::ZERO);
+        assert_eq!(error_map(&a, &RgbImage::filled(2, 2, Vec3::ONE), 4.0).get(0, 0), Vec3::ONE);
+        let mut b = RgbImage::new(2, 1);
+        b.set(1, 0, Vec3::ONE);
+        let u = upscale(&b, 3);
+        assert_eq!((u.width, u.height, u.get(2, 2), u.get(3, 0)), (6, 3, Vec3::ZERO, Vec3::ONE));
     }
 }

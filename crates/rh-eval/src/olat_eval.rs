@@ -11,14 +11,17 @@
 //!
 //! Outputs: `EVAL/metrics.json`, `EVAL/table.md`, and the tone-mapped PNGs
 //! `EVAL/images/<seq>/<frame>_<cam>_<light>_{pred_<method>,gt,mask}.png` (8-bit; the mask is
-//! the binary mask the metrics used), so anyone can recompute the numbers; and the qualitative
-//! grids `EVAL/grids/olat_{directional,nearfield}.png` ([`crate::olat_figures`]). Student and DRAM
+//! the binary mask the metrics used), so anyone can recompute the numbers; the qualitative
+//! grids `EVAL/grids/olat_{directional,nearfield}.png` ([`crate::olat_figures`]); and
+//! `EVAL/grids/side_by_side.png`, ground truth, each method and its error map for one held-out
+//! image per sequence, labelled and at least 256 pixels a side ([`ERROR_GAIN`]). When the
+//! capture has a `noise.json`, its noise floor rows join the table ([`noise_rows`]). Student and DRAM
 //! runs are skipped here (they relight environment maps only: see [`crate::env_eval`]).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use rh_core::{GrayImage, io, metrics, tonemap};
+use rh_core::{GrayImage, RgbImage, io, metrics, tonemap};
 use rh_infer::renderer::tensor_image;
 use rh_infer::{LoadedRun, load_run};
 use rh_stage::Capture;
@@ -38,6 +41,82 @@ pub struct SeqMetrics {
     pub ssim: f64,
     /// Number of images.
     pub images: usize,
+    /// Over several seeds ([`over_seeds`]): `mse_e3` and `ssim` are then the means of the seeds'
+    /// values, and this holds their spread.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spread: Option<Spread>,
+}
+
+/// The spread of a metric over training seeds: sample standard deviations (n − 1).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Spread {
+    pub seeds: usize,
+    pub mse_std_e3: f64,
+    pub ssim_std: f64,
+}
+
+impl SeqMetrics {
+    /// One evaluation's mean metrics (no spread).
+    pub fn new(mse_e3: f64, ssim: f64, images: usize) -> SeqMetrics {
+        SeqMetrics { mse_e3, ssim, images, spread: None }
+    }
+
+    /// "mean" or "mean ± std" of the MSE × 10³, with `digits` decimals.
+    pub fn mse_cell(&self, digits: usize) -> String {
+        match &self.spread {
+            Some(s) => format!("{:.digits$} ± {:.digits$}", self.mse_e3, s.mse_std_e3),
+            None => format!("{:.digits$}", self.mse_e3),
+        }
+    }
+
+    /// "mean" or "mean ± std" of the SSIM, with `digits` decimals.
+    pub fn ssim_cell(&self, digits: usize) -> String {
+        match &self.spread {
+            Some(s) => format!("{:.digits$} ± {:.digits$}", self.ssim, s.ssim_std),
+            None => format!("{:.digits$}", self.ssim),
+        }
+    }
+}
+
+/// Evaluations of the same methods and sequences trained with different seeds, folded into one
+/// report: each cell the mean over the seeds with their sample standard deviation ([`Spread`]).
+/// Floor rows (the capture's noise, the same for every seed) are taken from the first report.
+/// Errors when the reports do not hold the same methods and sequences.
+pub fn over_seeds(reports: &[EvalReport]) -> Result<EvalReport> {
+    let first = reports.first().ok_or_else(|| TrainError::invalid("seeds", "no evaluation to fold"))?;
+    let cells = |r: &EvalReport| -> Vec<(String, String)> {
+        r.methods.iter().flat_map(|(m, per)| per.keys().map(move |q| (m.clone(), q.clone()))).collect()
+    };
+    if reports.iter().any(|r| cells(r) != cells(first)) {
+        return Err(TrainError::invalid("seeds", "the evaluations differ in methods or sequences"));
+    }
+    let n = reports.len();
+    let mut methods: BTreeMap<String, BTreeMap<String, SeqMetrics>> = BTreeMap::new();
+    for (method, q) in cells(first) {
+        let values: Vec<&SeqMetrics> = reports.iter().map(|r| &r.methods[&method][&q]).collect();
+        let stat = |f: &dyn Fn(&SeqMetrics) -> f64| {
+            let mean = values.iter().map(|m| f(m)).sum::<f64>() / n as f64;
+            let var =
+                if n > 1 { values.iter().map(|m| (f(m) - mean).powi(2)).sum::<f64>() / (n - 1) as f64 } else { 0.0 };
+            (mean, var.sqrt())
+        };
+        let ((mse, mse_std), (ssim, ssim_std)) = (stat(&|m| m.mse_e3), stat(&|m| m.ssim));
+        let images = values.iter().map(|m| m.images).sum();
+        let spread = Some(Spread { seeds: n, mse_std_e3: mse_std, ssim_std });
+        methods.entry(method).or_default().insert(q, SeqMetrics { mse_e3: mse, ssim, images, spread });
+    }
+    let mut runs = BTreeMap::new();
+    for (i, r) in reports.iter().enumerate() {
+        for (m, run) in &r.runs {
+            runs.insert(if i == 0 { m.clone() } else { format!("{m} (seed run {i})") }, run.clone());
+        }
+    }
+    Ok(EvalReport {
+        protocol: format!("{}; each cell: mean ± sample standard deviation over {n} training seeds", first.protocol),
+        methods,
+        runs,
+        floors: first.floors.clone(),
+    })
 }
 
 /// `EVAL/metrics.json`.
@@ -49,6 +128,30 @@ pub struct EvalReport {
     pub methods: BTreeMap<String, BTreeMap<String, SeqMetrics>>,
     /// Run folder and checkpoint step per method.
     pub runs: BTreeMap<String, (String, u64)>,
+    /// Rows that are not models, per name, per sequence: the ground truth's own noise (what a
+    /// perfect model would score) and the training images' noise, from the capture's
+    /// `noise.json` ([`noise_rows`]).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub floors: BTreeMap<String, BTreeMap<String, SeqMetrics>>,
+}
+
+/// Name of the noise-floor row for ground truth at `eval` spp measured against `reference` spp.
+pub fn noise_floor_name(eval: u32, reference: u32) -> String {
+    format!("noise floor (ground truth {eval} spp vs {reference} spp)")
+}
+
+/// The floor rows of a capture's `noise.json`: the held-out images' noise (the noise floor) and
+/// the training images'.
+pub fn noise_rows(noise: &rh_stage::dataset::NoiseFile) -> BTreeMap<String, BTreeMap<String, SeqMetrics>> {
+    let mut rows: BTreeMap<String, BTreeMap<String, SeqMetrics>> = BTreeMap::new();
+    let floor = noise_floor_name(noise.eval_spp, noise.reference_spp);
+    let training = format!("training images ({} spp vs {} spp)", noise.training_spp, noise.reference_spp);
+    for (seq, n) in &noise.sequences {
+        let m = |mse_e3, ssim| SeqMetrics::new(mse_e3, ssim, n.images);
+        rows.entry(floor.clone()).or_default().insert(seq.clone(), m(n.eval_mse_e3, n.eval_ssim));
+        rows.entry(training.clone()).or_default().insert(seq.clone(), m(n.training_mse_e3, n.training_ssim));
+    }
+    rows
 }
 
 /// Evaluates `runs` on the capture in `capture_dir`, writing into `out`; `progress(n)` counts
@@ -82,8 +185,12 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
             .into(),
         methods: BTreeMap::new(),
         runs: BTreeMap::new(),
+        floors: capture.noise.as_ref().map(noise_rows).unwrap_or_default(),
     };
     let mut sums: BTreeMap<(String, String), (f64, f64, usize)> = BTreeMap::new();
+    // The side-by-side figure's candidates: camera 0 of each sequence's first held-out frame,
+    // every held-out light (ground truth, and each method's prediction), tone-mapped.
+    let mut lead: BTreeMap<(usize, usize), LeadImage> = BTreeMap::new();
     for run in &loaded {
         let name = run.cfg.method.name().to_string();
         report.runs.insert(name.clone(), (run.dir.display().to_string(), run.step));
@@ -113,6 +220,11 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
             io::write_png_display(&dir.join(format!("{stem}_pred_{name}.png")), &pred, 8)?;
             io::write_png_display(&dir.join(format!("{stem}_gt.png")), &gt, 8)?;
             io::write_gray_png(&dir.join(format!("{stem}_mask.png")), &mask)?;
+            let first_test = capture.splits.test_frames.get(&seq.name).and_then(|v| v.first()) == Some(&k.frame);
+            if first_test && k.cam == 0 {
+                let entry = lead.entry((k.seq, k.light)).or_insert_with(|| (stem.clone(), gt.clone(), BTreeMap::new()));
+                entry.2.insert(name.clone(), pred.clone());
+            }
             let mse = metrics::mse(&pred, &gt, Some(&mask))?;
             let ssim = metrics::ssim(&pred, &gt, Some(&mask))?;
             let e = sums.entry((name.clone(), seq.name.clone())).or_insert((0.0, 0.0, 0));
@@ -121,14 +233,65 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
         }
     }
     for ((method, seq), (mse, ssim, n)) in sums {
-        let m = SeqMetrics { mse_e3: mse / n as f64 * 1e3, ssim: ssim / n as f64, images: n };
+        let m = SeqMetrics::new(mse / n as f64 * 1e3, ssim / n as f64, n);
         report.methods.entry(method).or_default().insert(seq, m);
     }
     let json = serde_json::to_string_pretty(&report).map_err(|e| TrainError::invalid("metrics.json", e.to_string()))?;
     io::write_atomic(&out.join("metrics.json"), json.as_bytes())?;
     io::write_atomic(&out.join("table.md"), table(&report).as_bytes())?;
     crate::olat_figures::olat_figures(&loaded, &capture, &out.join("grids"))?;
+    side_by_side(&capture, &lead, &out.join("grids"))?;
     Ok(report)
+}
+
+/// A candidate of the side-by-side figure: its file stem, the ground truth and each method's
+/// prediction (tone-mapped).
+type LeadImage = (String, RgbImage, BTreeMap<String, RgbImage>);
+
+/// Gain of the error columns of the side-by-side figure (display-value error × this).
+pub const ERROR_GAIN: f32 = 4.0;
+
+/// `EVAL/grids/side_by_side.png`: per sequence, the best-lit held-out light (largest mean ground
+/// truth) of camera 0 on the first held-out frame: ground truth, each method, and each method's
+/// error map, enlarged to at least 256 pixels a side, every column and row labelled.
+fn side_by_side(capture: &Capture, lead: &BTreeMap<(usize, usize), LeadImage>, dir: &Path) -> Result<()> {
+    let mut best: BTreeMap<usize, &LeadImage> = BTreeMap::new();
+    for ((seq, _), entry) in lead {
+        let mean = |i: &RgbImage| i.data.iter().map(|p| p.element_sum() as f64).sum::<f64>();
+        if best.get(seq).is_none_or(|b| mean(&entry.1) > mean(&b.1)) {
+            best.insert(*seq, entry);
+        }
+    }
+    let Some(first) = best.values().next() else { return Ok(()) };
+    let order = |m: &str| match m {
+        "teacher" => 0,
+        "ggx" => 1,
+        _ => 2,
+    };
+    let mut methods: Vec<&String> = first.2.keys().collect();
+    methods.sort_by_key(|m| (order(m), m.to_string()));
+    let k = 256u32.div_ceil(first.1.width.max(1)).max(1);
+    let label = |m: &str| if m == "ggx" { "GGX".to_string() } else { m.to_string() };
+    let mut columns = vec!["ground truth".to_string()];
+    columns.extend(methods.iter().map(|m| label(m)));
+    columns.extend(methods.iter().map(|m| format!("{} error x{ERROR_GAIN}", label(m))));
+    let rows: Vec<(String, Vec<RgbImage>)> = best
+        .iter()
+        .map(|(seq, (stem, gt, preds))| {
+            let mut tiles = vec![crate::figure::upscale(gt, k)];
+            tiles.extend(methods.iter().filter_map(|m| preds.get(*m)).map(|p| crate::figure::upscale(p, k)));
+            tiles.extend(
+                methods
+                    .iter()
+                    .filter_map(|m| preds.get(*m))
+                    .map(|p| crate::figure::upscale(&crate::figure::error_map(p, gt, ERROR_GAIN), k)),
+            );
+            (format!("{} {}", capture.frames.sequences[*seq].name, stem.replace('_', " ")), tiles)
+        })
+        .collect();
+    std::fs::create_dir_all(dir).map_err(|source| TrainError::Io { path: dir.into(), source })?;
+    io::write_png_display(&dir.join("side_by_side.png"), &crate::figure::labelled(&columns, &rows, 2), 8)?;
+    Ok(())
 }
 
 /// The report laid out like the paper's Table 1.
@@ -137,12 +300,51 @@ pub fn table(r: &EvalReport) -> String {
     let mut s = String::from(
         "| method | MSE ×10⁻³ right | left | both | SSIM right | left | both |\n| --- | --- | --- | --- | --- | --- | --- |\n",
     );
-    for (method, per) in &r.methods {
+    for (method, per) in r.methods.iter().chain(&r.floors) {
         let cell = |f: &dyn Fn(&SeqMetrics) -> String, q: &str| per.get(q).map_or_else(|| "n/a".to_string(), f);
-        let mse: Vec<String> = seqs.iter().map(|q| cell(&|m| format!("{:.2}", m.mse_e3), q)).collect();
-        let ssim: Vec<String> = seqs.iter().map(|q| cell(&|m| format!("{:.3}", m.ssim), q)).collect();
+        let mse: Vec<String> = seqs.iter().map(|q| cell(&|m| m.mse_cell(2), q)).collect();
+        let ssim: Vec<String> = seqs.iter().map(|q| cell(&|m| m.ssim_cell(3), q)).collect();
         s.push_str(&format!("| {method} | {} | {} |\n", mse.join(" | "), ssim.join(" | ")));
     }
     s.push_str(&format!("\n{}\n", r.protocol));
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(teacher_mse: f64, ssim: f64) -> EvalReport {
+        let per = |mse: f64| -> BTreeMap<String, SeqMetrics> {
+            [("right".to_string(), SeqMetrics::new(mse, ssim, 48))].into_iter().collect()
+        };
+        EvalReport {
+            protocol: "p".into(),
+            methods: [("teacher".to_string(), per(teacher_mse)), ("ggx".to_string(), per(3.0 * teacher_mse))]
+                .into_iter()
+                .collect(),
+            runs: [("teacher".to_string(), ("runs/t".to_string(), 10))].into_iter().collect(),
+            floors: BTreeMap::new(),
+        }
+    }
+
+    #[test]
+    fn seeds_fold_into_mean_and_sample_deviation() {
+        let r = over_seeds(&[report(3.0, 0.90), report(5.0, 0.94), report(4.0, 0.92)]).unwrap();
+        let t = &r.methods["teacher"]["right"];
+        let s = t.spread.unwrap();
+        assert!((t.mse_e3 - 4.0).abs() < 1e-12 && (s.mse_std_e3 - 1.0).abs() < 1e-12, "{t:?}");
+        assert!((t.ssim - 0.92).abs() < 1e-12 && (s.ssim_std - 0.02).abs() < 1e-12, "{t:?}");
+        assert_eq!((s.seeds, t.images), (3, 144));
+        assert!((r.methods["ggx"]["right"].spread.unwrap().mse_std_e3 - 3.0).abs() < 1e-12);
+        let text = table(&r);
+        assert!(text.contains("| teacher | 4.00 ± 1.00 | n/a | n/a | 0.920 ± 0.020 |"), "{text}");
+        assert!(text.contains("over 3 training seeds"));
+        assert_eq!(r.runs.len(), 3, "every seed's run is named");
+        // Evaluations of different methods do not fold.
+        let mut other = report(4.0, 0.9);
+        other.methods.remove("ggx");
+        assert!(over_seeds(&[report(3.0, 0.9), other]).is_err());
+        assert!(over_seeds(&[]).is_err());
+    }
 }

@@ -45,9 +45,9 @@ pub fn olat_figures(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result
     for (si, seq) in capture.frames.sequences.iter().enumerate() {
         let Some(&frame) = capture.splits.test_frames.get(&seq.name).and_then(|v| v.first()) else { continue };
         names.push(format!("{} {}", seq.name, seq.frames[frame].name));
-        let camera = capture.cameras[0];
+        let camera = *capture.camera(si, frame, 0);
         let geom = capture.frame_geometry(si, frame)?;
-        let to_cam = camera.origin().normalize();
+        let to_cam = (camera.origin() - geom.mesh.bounds().center()).normalize();
         let right = Vec3::Y.cross(to_cam).normalize_or(Vec3::X);
         let key = (to_cam + 0.8 * Vec3::Y - 0.8 * right).normalize();
         let rim = (-to_cam + 0.5 * Vec3::Y + 0.3 * right).normalize();
@@ -92,17 +92,29 @@ pub fn olat_figures(runs: &[LoadedRun], capture: &Capture, dir: &Path) -> Result
         directional.push(row_d);
         near.push(row_n);
     }
-    let write = |name: &str, rows: &[Vec<RgbImage>]| io::write_png_display(&dir.join(name), &figure::compose(rows), 8);
-    write("olat_directional.png", &directional)?;
-    write("olat_nearfield.png", &near)?;
     let methods: Vec<&str> = runs.iter().map(|r| r.cfg.method.name()).collect();
+    let shown = |m: &&str| if *m == "ggx" { "GGX".to_string() } else { m.to_string() };
+    let columns = |light: &str| -> Vec<String> {
+        std::iter::once(format!("{light}GT")).chain(methods.iter().map(|m| format!("{light}{}", shown(m)))).collect()
+    };
+    let write = |file: &str, columns: Vec<String>, rows: &[Vec<RgbImage>]| {
+        let rows: Vec<(String, Vec<RgbImage>)> = names.iter().cloned().zip(rows.iter().cloned()).collect();
+        io::write_png_display(&dir.join(file), &figure::labelled(&columns, &rows, 2), 8)
+    };
+    write("olat_directional.png", [columns("key: "), columns("rim: ")].concat(), &directional)?;
+    write("olat_nearfield.png", columns("near: "), &near)?;
     let cols = format!("ground truth, {}", methods.join(", "));
     let readme = format!(
         "# OLAT grids\n\nRows: {}.\n\n- `olat_directional.png`: key light (from the camera's upper left), then rim light \
          (from behind); for each: {cols}.\n- `olat_nearfield.png`: a point light {} cm from the fingertip (yellow dot: \
-         its projected position), {cols}.\n\nTone map: srgb(clamp(radiance, 0, 1)) (exposure 1).\n",
+         its projected position), {cols}.\n- `side_by_side.png` (written by the evaluation): for each sequence one held-out \
+         image (camera 0 of the first held-out frame, its best-lit held-out light): ground truth, {}, and each method's \
+         absolute error ×4 as a heat map (black 0, red, yellow, white ≥ 0.25), enlarged by pixel replication to at \
+         least 256 pixels a side.\n\nColumn and row names are drawn in the images. Tone map: srgb(clamp(radiance, 0, \
+         1)) (exposure 1).\n",
         names.join("; "),
-        NEAR_DISTANCE * 100.0
+        NEAR_DISTANCE * 100.0,
+        methods.join(", ")
     );
     io::write_atomic(&dir.join("README.md"), readme.as_bytes())?;
     Ok(())

@@ -62,6 +62,15 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
         assert!((mse * 1e3 - m.mse_e3).abs() < 0.02 * m.mse_e3 + 0.05, "{method}: {} vs {}", mse * 1e3, m.mse_e3);
         assert!((ssim - m.ssim).abs() < 0.01, "{method}: {ssim} vs {}", m.ssim);
     }
+    // The noise-floor rows come from the capture's noise.json: held-out images (8 spp) are
+    // closer to the 32-spp reference than the 2-spp training images, and the table shows both.
+    let floor = rh_eval::olat_eval::noise_floor_name(8, 32);
+    for q in ["right", "left", "both"] {
+        let (f, t) = (&report.floors[&floor][q], &report.floors["training images (2 spp vs 32 spp)"][q]);
+        assert!(f.mse_e3 < t.mse_e3 && f.ssim > t.ssim, "{q}: {f:?} vs {t:?}");
+    }
+    assert!(table.contains(&format!("| {floor} |")), "{table}");
+    assert_eq!(json.floors, report.floors);
     // A run without checkpoints is named.
     let empty = run_dir("eval-empty");
     Trainer::new(config(Method::Ggx, 4), &capture(), &empty).unwrap();

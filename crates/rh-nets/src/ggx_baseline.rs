@@ -1,13 +1,19 @@
 //! The GGX baseline (paper Table 1; `docs/ARCHITECTURE.md`, "GGX baseline"): the teacher's U-Net predicts only the shadow
 //! logit per voxel; a material decoder predicts per-voxel albedo, roughness and normal from the
 //! pose; the colour is shaded with the GGX BRDF under the same light:
-//! `C = σ(shadow) · f(A, R, N; l, v) · max(0, N·l) · intensity`, on the 0–255 scale.
+//! `C = 255 · π · σ(shadow) · f(A, R, N; l, v) · max(0, N·l)` per unit light factor, on the 0–255
+//! scale. The factor π is the reference irradiance the networks' colours are predicted for
+//! (radiance = f · cos · E with E = π W/m² per unit light factor): without it a white Lambert
+//! surface facing the light would reach only 255/π, and the decoder would saturate every albedo
+//! channel at 1 trying to reach the skin's brightness (a grey hand).
 //!
 //! Material decoder: the joint feature (64 × wS/8²) → three ×2 bilinear upsamplings with
 //! weight-normalised convs (128, 64, 32 channels) → 7S outputs per slice `z`: albedo
 //! `255·σ(·)` (3; the 0–255 scale of the teacher), roughness `r = σ(·)` mapped to **α = r²**
 //! (clamped to ≥ 0.02), and a normal `normalize((0, 0, 1) + ·)` in the primitive's local frame
 //! (the frame of the light and view features). Specular f0 is the dielectric 0.04 (skin).
+
+use std::f64::consts::PI;
 
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
@@ -101,7 +107,7 @@ impl GgxBaseline {
         let (l, v) = (dirs(0), dirs(3 * s));
         let m = self.material(theta, features.kind());
         let f0 = Tensor::from_slice(&[F0]).to_kind(features.kind()).to_device(features.device());
-        let shaded = ggx::shade(&m.normal, &l, &v, &m.alpha, &f0, &(m.albedo / 255.0), 1) * 255.0;
+        let shaded = ggx::shade(&m.normal, &l, &v, &m.alpha, &f0, &(m.albedo / 255.0), 1) * (255.0 * PI);
         let vis = match transmittance {
             Some(t) => t.to_kind(features.kind()),
             None => self.shadow.forward(features, theta).sigmoid(),
@@ -145,5 +151,37 @@ mod tests {
         let norms = (&m.normal * &m.normal).sum_dim_intlist(&[1i64][..], false, Kind::Float);
         assert!((norms - 1.0).abs().max().double_value(&[]) < 1e-5);
         assert!(m.alpha.min().double_value(&[]) >= MIN_ALPHA - 1e-7);
+    }
+
+    #[test]
+    fn a_white_lambert_voxel_facing_a_unit_light_reads_255() {
+        // The networks' unit: under the reference irradiance a white Lambert surface facing the
+        // light has radiance 1, i.e. 255. Make the decoder output albedo 1 (σ(20)), α = 1 and
+        // the +z normal everywhere, then light and view along +z: C = 255 (diffuse) + 255π·F·D·G/4
+        // with F = 0.04, D = 1/π, G = 1, i.e. 255 + 2.55.
+        tch::manual_seed(3);
+        let vs = VarStore::new(Device::Cpu);
+        let (s, slab) = (2, 16);
+        let g = GgxBaseline::new(&vs.root(), s, slab);
+        let out = g.material.last().unwrap();
+        tch::no_grad(|| {
+            let _ = out.g.shallow_clone().fill_(0.0);
+            let b = out.bias.size();
+            let per_slice = Tensor::from_slice(&[20.0f32, 20.0, 20.0, 20.0, 0.0, 0.0, 0.0]);
+            let bias = per_slice.repeat([s]).view([7 * s, 1, 1]).expand(&b[..], false);
+            out.bias.shallow_clone().copy_(&bias);
+        });
+        let mut ch = Vec::new();
+        for _ in 0..2 * s {
+            ch.extend_from_slice(&[0.0f32, 0.0, 1.0]);
+        }
+        ch.extend(std::iter::repeat_n(0.0f32, s as usize));
+        let features = Tensor::from_slice(&ch).view([1, 7 * s, 1, 1]).expand([1, 7 * s, slab, slab], false);
+        let ones = Tensor::ones([1, s, slab, slab], (Kind::Float, Device::Cpu));
+        let theta = Tensor::zeros([1, 25], (Kind::Float, Device::Cpu));
+        let c = g.colour(&features.contiguous(), &theta, Some(&ones));
+        let want = 255.0 + 255.0 * F0 / 4.0;
+        let (lo, hi) = (c.min().double_value(&[]), c.max().double_value(&[]));
+        assert!((lo - want).abs() < 0.05 && (hi - want).abs() < 0.05, "{lo}..{hi} vs {want}");
     }
 }

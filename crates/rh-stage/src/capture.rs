@@ -10,10 +10,18 @@
 //!
 //! Poses: `rh_hand::sequence(kind, poses·KEY_INTERVAL, seed)` sampled at its keyframes (named and
 //! random poses alternate). Held-out poses: frames with index % 4 == 3 (at least the last frame
-//! when there are ≥ 2). Cameras: a ring around the origin (where the sequences put the palm),
-//! camera `i` at azimuth 360°·i/N from +z (the palm side) and elevation +20° / −20° alternating,
-//! at `camera_distance`, looking at the origin with +y up. Lights: the Fibonacci stage rig with
-//! its held-out lights ([`rh_light::StageRig`]).
+//! when there are ≥ 2). Cameras: a ring of directions, camera `i` at azimuth 360°·i/N from +z (the
+//! palm side) and elevation +20° / −20° alternating, +y up; per frame each camera is **framed on
+//! the posed hands** ([`rh_core::Framing::fit`]): it sits `camera_distance` from the centre of the
+//! hands' bounds along its direction, aims at the centre of their angular extent and takes the
+//! narrowest field of view that holds every vertex with `framing_margin` to spare, so one hand
+//! covers about 28 % of the image on average (cpu preset) whatever its pose. The framed cameras
+//! of every frame are stored in `calibration.json` (version 2). Lights: the Fibonacci stage rig
+//! with its held-out lights ([`rh_light::StageRig`]).
+//!
+//! Held-out images (held-out frames × held-out lights) and held-out frames' masks use primary
+//! hits at `eval_samples_per_pixel`; the rest at `samples_per_pixel`. Last, `noise.json`
+//! measures both against renders at 4× the held-out spp (see `CAPTURE.md`).
 
 use std::collections::BTreeMap;
 use std::collections::HashMap;
@@ -21,7 +29,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use glam::Vec3;
-use rh_core::{Camera, RgbImage, io};
+use rh_core::{Camera, Framing, GrayImage, RgbImage, io, metrics, tonemap};
 use rh_hand::{Frame, HandModel, SequenceKind, Side, sequence};
 use rh_light::{Light, StageRig};
 
@@ -42,20 +50,24 @@ pub struct CaptureConfig {
     pub cameras: usize,
     /// Frames per sequence.
     pub poses: usize,
+    /// Samples per pixel of the training images.
     pub samples_per_pixel: u32,
+    /// Samples per pixel of the held-out images (held-out frames × held-out lights).
+    pub eval_samples_per_pixel: u32,
     pub sequences: Vec<SequenceKind>,
     pub seed: u64,
-    /// Metres from the origin.
+    /// Metres from the centre of the posed hands' bounds.
     pub camera_distance: f32,
-    /// Full horizontal field of view.
-    pub fov_x_deg: f32,
+    /// Free border of the framed cameras, as a fraction of the hands' half-extent on the tighter
+    /// image axis.
+    pub framing_margin: f32,
 }
 
 impl CaptureConfig {
     /// The capture sizes of preset `name` (`rh_core::preset`: `tiny` 32², 8 lights, 2 cameras, 3
-    /// poses, 2 spp; `cpu` 128², 32 lights, 6 cameras, 8 poses, 4 spp; `paper` 512², 64 lights, 8
-    /// cameras, 16 poses, 4 spp); all capture the right-hand sequence of the procedural subject
-    /// with seed 0 unless overridden.
+    /// poses, 2 spp (held-out images 8); `cpu` 128², 32 lights, 6 cameras, 8 poses, 4 spp (32);
+    /// `paper` 512², 64 lights, 8 cameras, 16 poses, 4 spp (32)); all capture the right-hand
+    /// sequence of the procedural subject with seed 0 unless overridden.
     pub fn preset(name: &str) -> Result<CaptureConfig> {
         let c = rh_core::Preset::named(name)?.capture;
         let (size, lights, cameras, poses, spp) = (c.image, c.lights, c.cameras, c.poses, c.samples_per_pixel);
@@ -68,10 +80,11 @@ impl CaptureConfig {
             cameras,
             poses,
             samples_per_pixel: spp,
+            eval_samples_per_pixel: c.eval_samples_per_pixel,
             sequences: vec![SequenceKind::Right],
             seed: 0,
             camera_distance: 0.6,
-            fov_x_deg: 36.0,
+            framing_margin: FRAMING_MARGIN,
         })
     }
 }
@@ -85,15 +98,48 @@ pub fn sequence_name(kind: SequenceKind) -> &'static str {
     }
 }
 
-/// The capture camera ring (see the module doc).
-pub fn camera_rig(count: usize, distance: f32, fov_x_deg: f32, width: u32, height: u32) -> Result<Vec<Camera>> {
+/// The default free border of framed cameras ([`CaptureConfig::framing_margin`]).
+pub const FRAMING_MARGIN: f32 = 0.05;
+/// Field of view of the nominal ring ([`nominal_rig`]), degrees.
+pub const NOMINAL_FOV_X_DEG: f32 = 36.0;
+
+/// Unit directions of the camera ring, from the subject toward each camera (see the module doc).
+pub fn rig_directions(count: usize) -> Vec<Vec3> {
     (0..count)
         .map(|i| {
             let az = std::f32::consts::TAU * i as f32 / count as f32;
             let el = if i % 2 == 0 { 20f32 } else { -20.0 }.to_radians();
-            let origin = distance * Vec3::new(el.cos() * az.sin(), el.sin(), el.cos() * az.cos());
-            Ok(Camera::look_at(origin, Vec3::ZERO, Vec3::Y, fov_x_deg, width, height)?)
+            Vec3::new(el.cos() * az.sin(), el.sin(), el.cos() * az.cos())
         })
+        .collect()
+}
+
+/// The ring looking at the origin with a fixed field of view: what captures of layout version 1
+/// used for every frame, and the nominal cameras `calibration.json` lists by name.
+pub fn nominal_rig(count: usize, distance: f32, width: u32, height: u32) -> Result<Vec<Camera>> {
+    rig_directions(count)
+        .into_iter()
+        .map(|d| Ok(Camera::look_at(distance * d, Vec3::ZERO, Vec3::Y, NOMINAL_FOV_X_DEG, width, height)?))
+        .collect()
+}
+
+/// The ring's placements framed on `points` (the posed hands' vertices; see the module doc).
+pub fn framed_rig(count: usize, distance: f32, margin: f32, points: &[Vec3], aspect: f32) -> Result<Vec<Framing>> {
+    rig_directions(count).into_iter().map(|d| Ok(Framing::fit(d, distance, Vec3::Y, points, margin, aspect)?)).collect()
+}
+
+/// The ring's cameras framed on a stage geometry's vertices at `width` × `height`.
+pub fn framed_cameras(
+    count: usize,
+    distance: f32,
+    margin: f32,
+    geom: &StageGeometry,
+    width: u32,
+    height: u32,
+) -> Result<Vec<Camera>> {
+    framed_rig(count, distance, margin, &geom.mesh.positions, width as f32 / height as f32)?
+        .iter()
+        .map(|f| Ok(f.camera(width, height)?))
         .collect()
 }
 
@@ -110,6 +156,16 @@ pub fn held_out_frames(n: usize) -> Vec<usize> {
         t.push(n - 1);
     }
     t
+}
+
+/// The posed vertices of a frame's hands (what the framed cameras fit).
+pub fn frame_points(models: &HashMap<Side, Arc<HandModel>>, frame: &Frame) -> Result<Vec<Vec3>> {
+    let mut points = Vec::new();
+    for h in &frame.hands {
+        let model = models.get(&h.side).ok_or_else(|| StageError::invalid("hand", "no model for this side"))?;
+        points.extend(model.pose(&h.pose, &h.root).positions);
+    }
+    Ok(points)
 }
 
 /// Posed skin-wearing hands of a frame, merged into stage geometry.
@@ -174,6 +230,13 @@ pub fn capture(dir: &Path, cfg: &CaptureConfig, progress: &(dyn Fn(u64) + Sync))
     if cfg.lights == 0 || cfg.cameras == 0 || cfg.poses == 0 || cfg.sequences.is_empty() {
         return Err(StageError::invalid("capture", "lights, cameras, poses and sequences must be non-empty"));
     }
+    for (what, n) in
+        [("samples_per_pixel", cfg.samples_per_pixel), ("eval_samples_per_pixel", cfg.eval_samples_per_pixel)]
+    {
+        if !(1..=1024).contains(&n) {
+            return Err(StageError::invalid(what, format!("{n} is not in 1..=1024")));
+        }
+    }
     let layout = Layout { dir: dir.to_path_buf() };
     let info = CaptureInfo {
         version: CAPTURE_VERSION,
@@ -182,6 +245,7 @@ pub fn capture(dir: &Path, cfg: &CaptureConfig, progress: &(dyn Fn(u64) + Sync))
         width: cfg.width,
         height: cfg.height,
         samples_per_pixel: cfg.samples_per_pixel,
+        eval_samples_per_pixel: Some(cfg.eval_samples_per_pixel),
         seed: cfg.seed,
         sequences: cfg.sequences.iter().map(|k| sequence_name(*k).to_string()).collect(),
     };
@@ -190,12 +254,12 @@ pub fn capture(dir: &Path, cfg: &CaptureConfig, progress: &(dyn Fn(u64) + Sync))
         if old != info {
             return Err(StageError::file(
                 layout.info(),
-                "holds a different capture (preset, size, subject, seed or sequences differ); use another --out",
+                "holds a different capture (layout version, preset, size, subject, seed or sequences differ); use another --out",
             ));
         }
     }
-    let cameras = camera_rig(cfg.cameras, cfg.camera_distance, cfg.fov_x_deg, cfg.width, cfg.height)?;
-    let cam_names: Vec<String> = (0..cameras.len()).map(|i| format!("cam{i:02}")).collect();
+    let nominal = nominal_rig(cfg.cameras, cfg.camera_distance, cfg.width, cfg.height)?;
+    let cam_names: Vec<String> = (0..nominal.len()).map(|i| format!("cam{i:02}")).collect();
     let rig = StageRig::fibonacci(cfg.lights, StageRig::DEFAULT_RADIUS, Vec3::ZERO, Vec3::splat(std::f32::consts::PI))?;
     let light_names: Vec<String> = (0..rig.len()).map(|i| format!("light{i:03}")).collect();
     let mut models = HashMap::new();
@@ -215,18 +279,38 @@ pub fn capture(dir: &Path, cfg: &CaptureConfig, progress: &(dyn Fn(u64) + Sync))
     }
     let sequences: Vec<(SequenceKind, Vec<Frame>)> =
         cfg.sequences.iter().map(|&k| (k, capture_frames(k, cfg.poses, cfg.seed))).collect();
+    // Per sequence, per frame: the ring framed on the posed hands.
+    let framed: Vec<Vec<Vec<Camera>>> = sequences
+        .iter()
+        .map(|(_, frames)| {
+            frames
+                .iter()
+                .map(|f| {
+                    let points = frame_points(&models, f)?;
+                    framed_rig(
+                        cfg.cameras,
+                        cfg.camera_distance,
+                        cfg.framing_margin,
+                        &points,
+                        cfg.width as f32 / cfg.height as f32,
+                    )?
+                    .iter()
+                    .map(|p| Ok(p.camera(cfg.width, cfg.height)?))
+                    .collect::<Result<Vec<_>>>()
+                })
+                .collect::<Result<Vec<_>>>()
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let entries = |cams: &[Camera]| -> Vec<CameraEntry> {
+        cams.iter().zip(&cam_names).map(|(c, n)| CameraEntry::of(n, c)).collect()
+    };
     // Metadata first (atomic writes), so a reader sees a consistent description at any time.
     let calibration = Calibration {
-        cameras: cameras
+        cameras: entries(&nominal),
+        framed: sequences
             .iter()
-            .zip(&cam_names)
-            .map(|(c, n)| CameraEntry {
-                name: n.clone(),
-                k: c.k(),
-                world_to_camera: c.world_to_camera(),
-                width: c.width,
-                height: c.height,
-            })
+            .zip(&framed)
+            .map(|((k, _), per_frame)| (sequence_name(*k).to_string(), per_frame.iter().map(|c| entries(c)).collect()))
             .collect(),
     };
     let lights_file = LightsFile {
@@ -287,10 +371,11 @@ pub fn capture(dir: &Path, cfg: &CaptureConfig, progress: &(dyn Fn(u64) + Sync))
 
     let (w, h) = (cfg.width, cfg.height);
     let mut summary = CaptureSummary::default();
-    for (kind, frames) in &sequences {
+    for ((kind, frames), framed) in sequences.iter().zip(&framed) {
         let seq = sequence_name(*kind);
         for (fi, frame) in frames.iter().enumerate() {
             let fname = format!("frame{fi:03}");
+            let cameras = &framed[fi];
             // Which (camera, light) images still need rendering.
             let existing: Vec<Vec<Option<RgbImage>>> = cam_names
                 .iter()
@@ -312,7 +397,19 @@ pub fn capture(dir: &Path, cfg: &CaptureConfig, progress: &(dyn Fn(u64) + Sync))
             let seed = cfg.seed ^ (fi as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
             let gbuffers: Vec<GBuffer> =
                 cameras.iter().map(|c| GBuffer::trace(&geom, c, cfg.samples_per_pixel, seed)).collect();
-            for (ci, g) in gbuffers.iter().enumerate() {
+            // Held-out frames: the held-out lights' images (what the evaluation scores) and the
+            // mask come from primary hits at the evaluation's samples per pixel.
+            let held_out_frame = splits.test_frames[seq].contains(&fi);
+            let eval_gbuffers: Vec<GBuffer> = if held_out_frame {
+                cameras.iter().map(|c| GBuffer::trace(&geom, c, cfg.eval_samples_per_pixel, seed)).collect()
+            } else {
+                vec![]
+            };
+            let gbuffer = |ci: usize, li: usize| {
+                if held_out_frame && rig.held_out.contains(&li) { &eval_gbuffers[ci] } else { &gbuffers[ci] }
+            };
+            let mask_gbuffers = if held_out_frame { &eval_gbuffers } else { &gbuffers };
+            for (ci, g) in mask_gbuffers.iter().enumerate() {
                 if mask_ok[ci] {
                     summary.images_skipped += 1;
                 } else {
@@ -332,7 +429,7 @@ pub fn capture(dir: &Path, cfg: &CaptureConfig, progress: &(dyn Fn(u64) + Sync))
                             img.clone()
                         }
                         (None, Some(lit)) => {
-                            let img = lit.shade(&gbuffers[ci]);
+                            let img = lit.shade(gbuffer(ci, li));
                             io::write_exr(
                                 &layout.olat(seq, &fname, &cam_names[ci], &light_names[li]),
                                 &img,
@@ -360,5 +457,69 @@ pub fn capture(dir: &Path, cfg: &CaptureConfig, progress: &(dyn Fn(u64) + Sync))
             }
         }
     }
+    let noise = NoiseFile {
+        training_spp: cfg.samples_per_pixel,
+        eval_spp: cfg.eval_samples_per_pixel,
+        reference_spp: 4 * cfg.eval_samples_per_pixel,
+        sequences: BTreeMap::new(),
+    };
+    let done = read_json::<NoiseFile>(&layout.noise()).ok();
+    if done.as_ref().is_none_or(|d| {
+        (d.training_spp, d.eval_spp, d.reference_spp) != (noise.training_spp, noise.eval_spp, noise.reference_spp)
+    }) {
+        let mut noise = noise;
+        for ((kind, frames), framed) in sequences.iter().zip(&framed) {
+            let seq = sequence_name(*kind);
+            let Some(&fi) = splits.test_frames[seq].first() else { continue };
+            let geom = frame_geometry(&models, &frames[fi])?;
+            let seed = cfg.seed ^ (fi as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ NOISE_SEED;
+            // Two cameras half the ring apart (palm and back) where there are two.
+            let ring = framed[fi].len();
+            let cams: Vec<usize> = if ring > 1 { vec![0, ring / 2] } else { vec![0] };
+            let fname = format!("frame{fi:03}");
+            let (mut sums, mut n) = ([0.0f64; 4], 0usize);
+            for &li in &rig.held_out {
+                let lit = LitScene::prepare(&geom, &[Light::Point(rig.lights[li])]);
+                for &ci in &cams {
+                    let cam = &framed[fi][ci];
+                    let stored_path = layout.olat(seq, &fname, &cam_names[ci], &light_names[li]);
+                    let stored = io::read_rgb(&stored_path)?;
+                    let coverage = io::read_gray(&layout.mask(seq, &fname, &cam_names[ci]))?;
+                    let mask = GrayImage::from_data(
+                        coverage.width,
+                        coverage.height,
+                        coverage.data.iter().map(|&m| if m > 0.5 { 1.0 } else { 0.0 }).collect(),
+                    )?;
+                    let reference = lit.shade(&GBuffer::trace(&geom, cam, noise.reference_spp, seed));
+                    let training = lit.shade(&GBuffer::trace(&geom, cam, cfg.samples_per_pixel, seed ^ 1));
+                    let tm = |i: &RgbImage| tonemap::tonemap(i, 1.0);
+                    let r = tm(&reference);
+                    let (e, t) = (tm(&stored), tm(&training));
+                    sums[0] += metrics::mse(&e, &r, Some(&mask))?;
+                    sums[1] += metrics::ssim(&e, &r, Some(&mask))?;
+                    sums[2] += metrics::mse(&t, &r, Some(&mask))?;
+                    sums[3] += metrics::ssim(&t, &r, Some(&mask))?;
+                    n += 1;
+                }
+            }
+            if n > 0 {
+                let m = |i: usize| sums[i] / n as f64;
+                noise.sequences.insert(
+                    seq.to_string(),
+                    SequenceNoise {
+                        images: n,
+                        eval_mse_e3: m(0) * 1e3,
+                        eval_ssim: m(1),
+                        training_mse_e3: m(2) * 1e3,
+                        training_ssim: m(3),
+                    },
+                );
+            }
+        }
+        write_json(&layout.noise(), &noise)?;
+    }
     Ok(summary)
 }
+
+/// Seed offset of the noise measurement's renders (other sample positions than the stored ones).
+const NOISE_SEED: u64 = 0x4E01_5E00_F100_0001;

@@ -2,10 +2,12 @@
 //!
 //! ```text
 //! DIR/capture.json       what was captured (preset, subject, image size, spp, seed, sequences)
-//! DIR/calibration.json   cameras: name, K (3×3), world_to_camera (3×4, OpenCV), width, height
+//! DIR/calibration.json   cameras: name, K (3×3), world_to_camera (3×4, OpenCV), width, height (the
+//!                        nominal ring); framed: per sequence, per frame, the cameras as rendered
 //! DIR/lights.json        the stage rig: centre, radius, lights (name, position m, intensity W/sr), held_out
 //! DIR/frames.json        per sequence, per frame: the hands (side, θ[25] rad, root rotation xyzw + translation m)
 //! DIR/splits.json        train/test frame indices per sequence, train/test light indices
+//! DIR/noise.json         the measured noise of the ground truth (version 2; written last)
 //! DIR/images/<seq>/<frame>/<cam>/<light>.exr   OLAT image, linear RGB float
 //! DIR/images/<seq>/<frame>/<cam>/full.exr      every light on (the sum of the OLATs)
 //! DIR/masks/<seq>/<frame>/<cam>.png            coverage fraction (8-bit), the same for every light
@@ -22,8 +24,11 @@ use serde::{Deserialize, Serialize, de::DeserializeOwned};
 
 use crate::{Result, StageError};
 
-/// Layout version written to `capture.json`.
-pub const CAPTURE_VERSION: u32 = 1;
+/// Layout version written to `capture.json`: 2 stores the cameras framed on every frame's hands
+/// in `calibration.json`; 1 (still read) used the nominal ring for every frame.
+pub const CAPTURE_VERSION: u32 = 2;
+/// The oldest layout version [`Capture::open`] reads.
+pub const OLDEST_CAPTURE_VERSION: u32 = 1;
 
 /// `capture.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -34,10 +39,43 @@ pub struct CaptureInfo {
     pub subject: String,
     pub width: u32,
     pub height: u32,
+    /// Samples per pixel of the training images.
     pub samples_per_pixel: u32,
+    /// Layout version 2: samples per pixel of the held-out images (held-out frames × held-out
+    /// lights, and the masks of held-out frames); version 1 rendered those at `samples_per_pixel`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_samples_per_pixel: Option<u32>,
     pub seed: u64,
     /// Sequence names, in order ("right", "left", "both").
     pub sequences: Vec<String>,
+}
+
+/// The measured noise of a sequence's ground truth (`noise.json`, see [`NoiseFile`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SequenceNoise {
+    /// Images compared (held-out lights × the cameras measured, on the first held-out frame).
+    pub images: usize,
+    /// Held-out images as stored (`eval_spp`) against the same images at `reference_spp`: the
+    /// score a perfect model would get. Mean MSE × 10³ and SSIM, the evaluation's tone map and mask.
+    pub eval_mse_e3: f64,
+    pub eval_ssim: f64,
+    /// The same images at the training spp against `reference_spp`: the noise the networks
+    /// are trained through.
+    pub training_mse_e3: f64,
+    pub training_ssim: f64,
+}
+
+/// `noise.json`: how far the capture's images are from converged, measured by rendering a
+/// subset again with 4× the held-out samples per pixel and other sample positions.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseFile {
+    pub training_spp: u32,
+    pub eval_spp: u32,
+    pub reference_spp: u32,
+    /// Per sequence name.
+    pub sequences: BTreeMap<String, SequenceNoise>,
 }
 
 /// One camera of `calibration.json`.
@@ -52,11 +90,30 @@ pub struct CameraEntry {
     pub height: u32,
 }
 
+impl CameraEntry {
+    /// The entry of camera `c` named `name`.
+    pub fn of(name: &str, c: &Camera) -> CameraEntry {
+        CameraEntry {
+            name: name.into(),
+            k: c.k(),
+            world_to_camera: c.world_to_camera(),
+            width: c.width,
+            height: c.height,
+        }
+    }
+}
+
 /// `calibration.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Calibration {
+    /// The camera names, in order, with the nominal ring (layout version 1: the cameras of every
+    /// frame).
     pub cameras: Vec<CameraEntry>,
+    /// Layout version 2: per sequence name, per frame, the cameras as rendered (same names and
+    /// order as `cameras`).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub framed: BTreeMap<String, Vec<Vec<CameraEntry>>>,
 }
 
 /// One light of `lights.json`.
@@ -174,6 +231,9 @@ impl Layout {
     pub fn splits(&self) -> PathBuf {
         self.dir.join("splits.json")
     }
+    pub fn noise(&self) -> PathBuf {
+        self.dir.join("noise.json")
+    }
     pub fn olat(&self, seq: &str, frame: &str, cam: &str, light: &str) -> PathBuf {
         self.dir.join("images").join(seq).join(frame).join(cam).join(format!("{light}.exr"))
     }
@@ -203,13 +263,16 @@ pub struct Capture {
     pub layout: Layout,
     pub info: CaptureInfo,
     pub calibration: Calibration,
-    /// Cameras built from the calibration, in order.
-    pub cameras: Vec<Camera>,
+    /// Cameras built from the calibration, per sequence, per frame, per camera (see
+    /// [`Capture::camera`]).
+    cameras: Vec<Vec<Vec<Camera>>>,
     pub lights: LightsFile,
     /// The rig built from `lights.json`.
     pub rig: StageRig,
     pub frames: FramesFile,
     pub splits: Splits,
+    /// `noise.json` where the capture has one (layout version 2, once complete).
+    pub noise: Option<NoiseFile>,
 }
 
 impl Capture {
@@ -218,10 +281,10 @@ impl Capture {
     pub fn read_info(dir: &Path) -> Result<CaptureInfo> {
         let layout = Layout { dir: dir.to_path_buf() };
         let info: CaptureInfo = read_json(&layout.info())?;
-        if info.version != CAPTURE_VERSION {
+        if !(OLDEST_CAPTURE_VERSION..=CAPTURE_VERSION).contains(&info.version) {
             return Err(StageError::file(
                 layout.info(),
-                format!("version {} (expected {CAPTURE_VERSION})", info.version),
+                format!("version {} (expected {OLDEST_CAPTURE_VERSION} to {CAPTURE_VERSION})", info.version),
             ));
         }
         Ok(info)
@@ -232,20 +295,46 @@ impl Capture {
     pub fn open(dir: &Path) -> Result<Capture> {
         let layout = Layout { dir: dir.to_path_buf() };
         let info = Capture::read_info(dir)?;
+        match (info.version, info.eval_samples_per_pixel) {
+            (1, None) => {}
+            (1, Some(_)) => {
+                return Err(StageError::file(layout.info(), "eval_samples_per_pixel: not part of version 1"));
+            }
+            (_, Some(n)) if (1..=4096).contains(&n) => {}
+            (_, n) => {
+                return Err(StageError::file(
+                    layout.info(),
+                    format!("eval_samples_per_pixel: {n:?} is not in 1..=4096"),
+                ));
+            }
+        }
+        if !(1..=4096).contains(&info.samples_per_pixel) {
+            return Err(StageError::file(layout.info(), "samples_per_pixel: not in 1..=4096"));
+        }
         let calibration: Calibration = read_json(&layout.calibration())?;
         let cal_path = layout.calibration();
         if calibration.cameras.is_empty() {
             return Err(StageError::file(&cal_path, "cameras: empty"));
         }
-        let cameras = calibration
-            .cameras
-            .iter()
-            .enumerate()
-            .map(|(i, c)| {
-                Camera::from_k_rt(c.k, &c.world_to_camera, c.width, c.height)
-                    .map_err(|e| StageError::file(&cal_path, format!("cameras[{i}]: {e}")))
-            })
-            .collect::<Result<Vec<_>>>()?;
+        let build = |what: &str, list: &[CameraEntry]| -> Result<Vec<Camera>> {
+            list.iter()
+                .enumerate()
+                .map(|(i, c)| {
+                    if (c.width, c.height) != (info.width, info.height) {
+                        return Err(StageError::file(
+                            &cal_path,
+                            format!(
+                                "{what}[{i}]: {}×{} differs from the images' {}×{}",
+                                c.width, c.height, info.width, info.height
+                            ),
+                        ));
+                    }
+                    Camera::from_k_rt(c.k, &c.world_to_camera, c.width, c.height)
+                        .map_err(|e| StageError::file(&cal_path, format!("{what}[{i}]: {e}")))
+                })
+                .collect()
+        };
+        let nominal = build("cameras", &calibration.cameras)?;
         let lights: LightsFile = read_json(&layout.lights())?;
         let lp = layout.lights();
         let pl = lights
@@ -296,7 +385,55 @@ impl Capture {
         if splits.train_lights.iter().chain(&splits.test_lights).any(|&i| i >= rig.len()) {
             return Err(StageError::file(&sp, "light index out of range"));
         }
-        let capture = Capture { layout, info, calibration, cameras, lights, rig, frames, splits };
+        // Per sequence, per frame, per camera.
+        let cameras: Vec<Vec<Vec<Camera>>> = if info.version >= 2 {
+            let names: Vec<&str> = calibration.cameras.iter().map(|c| c.name.as_str()).collect();
+            if calibration.framed.len() != frames.sequences.len() {
+                return Err(StageError::file(&cal_path, "framed: one entry per sequence expected"));
+            }
+            frames
+                .sequences
+                .iter()
+                .map(|s| {
+                    let per_frame = calibration
+                        .framed
+                        .get(&s.name)
+                        .ok_or_else(|| StageError::file(&cal_path, format!("framed: no entry for {}", s.name)))?;
+                    if per_frame.len() != s.frames.len() {
+                        return Err(StageError::file(
+                            &cal_path,
+                            format!(
+                                "framed.{}: {} frames, frames.json has {}",
+                                s.name,
+                                per_frame.len(),
+                                s.frames.len()
+                            ),
+                        ));
+                    }
+                    per_frame
+                        .iter()
+                        .enumerate()
+                        .map(|(fi, list)| {
+                            let what = format!("framed.{}[{fi}]", s.name);
+                            if list.iter().map(|c| c.name.as_str()).ne(names.iter().copied()) {
+                                return Err(StageError::file(
+                                    &cal_path,
+                                    format!("{what}: camera names differ from `cameras`"),
+                                ));
+                            }
+                            build(&what, list)
+                        })
+                        .collect::<Result<Vec<_>>>()
+                })
+                .collect::<Result<Vec<_>>>()?
+        } else {
+            if !calibration.framed.is_empty() {
+                return Err(StageError::file(&cal_path, "framed: not part of layout version 1"));
+            }
+            frames.sequences.iter().map(|s| vec![nominal.clone(); s.frames.len()]).collect()
+        };
+        let noise = if layout.noise().exists() { Some(read_json::<NoiseFile>(&layout.noise())?) } else { None };
+        let capture = Capture { layout, info, calibration, cameras, lights, rig, frames, splits, noise };
         for s in &capture.frames.sequences {
             for f in &s.frames {
                 for c in &capture.calibration.cameras {
@@ -314,6 +451,18 @@ impl Capture {
             }
         }
         Ok(capture)
+    }
+
+    /// Number of cameras (the same for every frame).
+    pub fn camera_count(&self) -> usize {
+        self.calibration.cameras.len()
+    }
+
+    /// The camera `cam` as it rendered frame `frame` of sequence `seq` (framed on that frame's
+    /// hands; the nominal ring for layout version 1). Panics on indices out of range, like slice
+    /// indexing: sample keys come from [`Capture::open`]'s validated counts.
+    pub fn camera(&self, seq: usize, frame: usize, cam: usize) -> &Camera {
+        &self.cameras[seq][frame][cam]
     }
 
     fn names(&self, seq: usize, frame: usize, cam: usize) -> Result<(&str, &str, &str)> {

@@ -142,7 +142,7 @@ impl EnvSource {
 
     /// Training keys: train frames × `cameras_per_frame` cameras × draws (see the module doc).
     pub fn keys(&self, capture: &Capture) -> Vec<SampleKey> {
-        let cams = capture.cameras.len();
+        let cams = capture.camera_count();
         let per = self.cfg.cameras_per_frame.min(cams);
         let mut keys = Vec::new();
         let mut next = 0usize;
@@ -332,7 +332,7 @@ impl EnvSource {
                     v
                 }
             };
-            let origin = source.capture.cameras[key.cam].origin();
+            let origin = source.capture.camera(key.seq, key.frame, key.cam).origin();
             inputs.features(origin, &lights, &vis, device)?
         } else {
             let f = self.frame(source, key.seq, key.frame, cfg)?;

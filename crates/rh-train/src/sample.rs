@@ -223,7 +223,7 @@ impl SampleSource {
         let mut keys = Vec::new();
         for (si, seq) in capture.frames.sequences.iter().enumerate() {
             for &frame in frames.get(&seq.name).map(|v| v.as_slice()).unwrap_or(&[]) {
-                for cam in 0..capture.cameras.len() {
+                for cam in 0..capture.camera_count() {
                     for &light in lights {
                         keys.push(SampleKey { seq: si, frame, cam, light });
                     }
@@ -321,11 +321,10 @@ impl SampleSource {
             return Ok((v.clone(), true));
         }
         let f = self.frame(seq, frame)?;
-        let camera = *self
-            .capture
-            .cameras
-            .get(cam)
-            .ok_or_else(|| TrainError::invalid("camera", format!("{cam} out of range")))?;
+        if cam >= self.capture.camera_count() {
+            return Err(TrainError::invalid("camera", format!("{cam} out of range")));
+        }
+        let camera = *self.capture.camera(seq, frame, cam);
         let marcher = Marcher::new(&f.grid);
         let t0 = Instant::now();
         let plan = RenderPlan::build_silhouette(&marcher, &camera, self.min_weight, self.plan_rays);

@@ -246,7 +246,7 @@ fn render_matches_the_plain_plan_and_gradients_reach_the_teacher() {
 
     // The assembled features equal rh-volume's teacher features.
     let grid = t.source.grid(key.seq, key.frame).unwrap();
-    let camera = t.source.capture.cameras[key.cam];
+    let camera = *t.source.capture.camera(key.seq, key.frame, key.cam);
     let light = Light::Point(t.source.capture.rig.lights[key.light]);
     let shadow = DeepShadow::compute(&Marcher::new(&grid), &light, t.cfg.shadow_resolution).unwrap();
     let want = rh_volume::features::teacher_features(&grid, camera.origin(), &light, &shadow).unwrap();
@@ -399,7 +399,7 @@ fn env_loss_falls(method: Method, steps: u64, factor: f64) {
             let frame = t.source.hands_frame(k.seq, k.frame, &teacher.cfg).unwrap();
             let env = t.env.as_ref().unwrap();
             let map = env.envs.map(&env.draws[k.light]).unwrap();
-            let camera = t.source.capture.cameras[k.cam];
+            let camera = *t.source.capture.camera(k.seq, k.frame, k.cam);
             let (img, _) = r.render(&frame, &camera, &Lighting::Env(&map), &mut InferTimes::default()).unwrap();
             let lights = rh_infer::env::map_lights(&map, 4, 8).unwrap();
             let unit = rh_infer::env::mean_irradiance(&lights) / rh_infer::light::REFERENCE_IRRADIANCE;
@@ -450,7 +450,7 @@ fn distillation_targets_are_sums_of_teacher_olats() {
     )
     .unwrap();
     let frame = source.hands_frame(0, 0, &teacher.cfg).unwrap();
-    let camera = source.capture.cameras[0];
+    let camera = *source.capture.camera(0, 0, 0);
     let set = rh_train::envset::EnvSet::open(envmaps()).unwrap();
     let map = set.maps[set.train[1]].clone();
     let lights: Vec<Light> =
@@ -483,7 +483,7 @@ fn student_features_rotate_with_the_scene() {
     let frame = source.hands_frame(2, 0, &cfg).unwrap();
     let set = rh_train::envset::EnvSet::open(envmaps()).unwrap();
     let map = set.maps[set.train[0]].clone();
-    let cam = source.capture.cameras[1].origin();
+    let cam = source.capture.camera(2, 0, 1).origin();
     let angle = 70f32;
     let q = Quat::from_rotation_y(angle.to_radians());
     let rotate = |m: &rh_core::TriMesh| {

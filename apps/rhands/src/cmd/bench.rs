@@ -20,7 +20,7 @@ use glam::Vec3;
 use rh_core::metrics::median;
 use rh_hand::{HandModel, SequenceKind, Side};
 use rh_light::{EnvMap, Light, StageRig};
-use rh_stage::capture::{camera_rig, capture_frames, frame_geometry};
+use rh_stage::capture::{capture_frames, frame_geometry, frame_points, framed_rig};
 use rh_stage::{CaptureConfig, GBuffer, LitScene, render};
 
 /// Benchmarks (median of repeated runs, printed as a table).
@@ -84,7 +84,11 @@ fn bench_stage(a: &StageArgs) -> Result<()> {
     let model = HandModel::load(&cfg.subject, Side::Right)?;
     let frame = capture_frames(SequenceKind::Right, 1, cfg.seed).remove(0);
     let models = [(Side::Right, std::sync::Arc::new(model))].into_iter().collect();
-    let cameras = camera_rig(cfg.cameras, cfg.camera_distance, cfg.fov_x_deg, cfg.width, cfg.height)?;
+    let points = frame_points(&models, &frame)?;
+    let cameras = framed_rig(cfg.cameras, cfg.camera_distance, cfg.framing_margin, &points, 1.0)?
+        .iter()
+        .map(|f| Ok(f.camera(cfg.width, cfg.height)?))
+        .collect::<Result<Vec<_>>>()?;
     let rig = StageRig::fibonacci(a.lights.max(1), 1.0, Vec3::ZERO, Vec3::splat(std::f32::consts::PI))?;
     let lights: Vec<Light> = rig.lights.iter().map(|l| Light::Point(*l)).collect();
     let spp = cfg.samples_per_pixel;

@@ -39,7 +39,7 @@ use rh_nets::layers::channels_last;
 use rh_nets::student::{decode, decode_reference};
 use rh_nets::{Precision, Runtime, Student};
 use rh_stage::CaptureConfig;
-use rh_stage::capture::camera_rig;
+use rh_stage::capture::framed_rig;
 use rh_volume::{GridConfig, HandTemplate, PrimitiveGrid};
 use serde_json::{Map, Value, json};
 use tch::{Device, Kind, Tensor, nn};
@@ -198,10 +198,15 @@ impl Scene {
         let templates =
             models.iter().map(|(_, m)| Ok(rh_infer::frame::hand_template(m, w, s)?)).collect::<Result<Vec<_>>>()?;
         // Every 7th frame of the motion: distinct poses, still plausible.
-        let frames = rh_hand::sequence(kind, 7 * count, seed).into_iter().step_by(7).collect();
-        let cameras =
-            camera_rig(capture.cameras, capture.camera_distance, capture.fov_x_deg, capture.width, capture.height)?;
-        Ok(Scene { models, templates, frames, cameras })
+        let frames: Vec<rh_hand::Frame> = rh_hand::sequence(kind, 7 * count, seed).into_iter().step_by(7).collect();
+        // Frame i is seen by ring camera i mod N, framed on its posed hands as the capture does.
+        let mut scene = Scene { models, templates, frames, cameras: vec![] };
+        for i in 0..scene.frames.len() {
+            let points: Vec<glam::Vec3> = scene.pose(i)?.meshes.into_iter().flat_map(|m| m.positions).collect();
+            let ring = framed_rig(capture.cameras, capture.camera_distance, capture.framing_margin, &points, 1.0)?;
+            scene.cameras.push(ring[i % ring.len()].camera(capture.width, capture.height)?);
+        }
+        Ok(scene)
     }
 
     /// The templates of a posed frame's hands, in order.

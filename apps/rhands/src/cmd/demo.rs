@@ -50,6 +50,10 @@ pub struct Args {
     /// Number of built-in subjects (presets 0..N).
     #[arg(long, default_value_t = 2)]
     subjects: usize,
+    /// Training seeds of the teacher and GGX per subject (1..=8): with more than one, Table 1
+    /// reports each cell as mean ± standard deviation over the seeds (`eval_seeds/`).
+    #[arg(long, default_value_t = 1)]
+    seeds: u64,
 }
 
 /// The settings the demo resolved, saved as `config.toml` in the output folder.
@@ -69,12 +73,15 @@ pub fn run(args: Args) -> Result<()> {
     if args.subjects == 0 || args.preview_size < 16 {
         anyhow::bail!("--subjects must be ≥ 1 and --preview-size ≥ 16");
     }
+    if !(1..=8).contains(&args.seeds) {
+        anyhow::bail!("--seeds: {} is not in 1..=8", args.seeds);
+    }
     rh_core::Preset::named(&args.preset).map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let (envmaps, envmaps_what) = crate::defaults::envmaps(args.envmaps.as_deref(), rh_core::assets::dir(), out)?;
     tracing::info!("environment maps: {envmaps_what}");
-    let plan = DemoPlan::new(&args.preset, args.quick, args.subjects);
+    let plan = DemoPlan::new(&args.preset, args.quick, args.subjects, args.seeds);
     let subjects: Vec<SubjectParams> = (0..args.subjects).map(SubjectParams::preset).collect();
     let poses: Vec<String> = rh_hand::pose_names().iter().map(|s| s.to_string()).collect();
     let config = DemoConfig {
@@ -90,26 +97,53 @@ pub fn run(args: Args) -> Result<()> {
     let p = plan.preset.as_str();
     let mut olat_evals = Vec::new();
     let mut curves = Vec::new();
+    let mut lead = Vec::new();
     let mut figures =
         vec![("The built-in hands in every named pose (two subjects, right and left)".to_string(), sheet_path)];
     for (si, subject) in subjects.iter().enumerate() {
         let dir = out.join("subjects").join(&subject.name);
         let cap = dir.join("capture");
         times.run(&format!("capture {}", subject.name), || Ok(((), st::capture(&cap, p, si)?)))?;
-        let (teacher, ggx) = (dir.join("teacher"), dir.join("ggx"));
-        let tcfg = TrainConfig::preset(Method::Teacher, p)?;
-        times.run(&format!("teacher {}", subject.name), || {
-            Ok(((), st::train(&teacher, &cap, tcfg, plan.teacher_steps)?))
-        })?;
-        let gcfg = TrainConfig::preset(Method::Ggx, p)?;
-        times.run(&format!("ggx {}", subject.name), || Ok(((), st::train(&ggx, &cap, gcfg, plan.ggx_steps)?)))?;
+        // Seed 0 trains into teacher/ and ggx/ (what the student distils and the figures show);
+        // further seeds into teacher_seedK/, ggx_seedK/, evaluated into eval_seedK/.
+        let mut seed_evals = Vec::new();
+        for seed in 0..plan.seeds {
+            let suffix = if seed == 0 { String::new() } else { format!("_seed{seed}") };
+            let label = if seed == 0 { subject.name.clone() } else { format!("{} seed {seed}", subject.name) };
+            let (teacher, ggx) = (dir.join(format!("teacher{suffix}")), dir.join(format!("ggx{suffix}")));
+            let mut tcfg = TrainConfig::preset(Method::Teacher, p)?;
+            tcfg.seed = seed;
+            times
+                .run(&format!("teacher {label}"), || Ok(((), st::train(&teacher, &cap, tcfg, plan.teacher_steps)?)))?;
+            let mut gcfg = TrainConfig::preset(Method::Ggx, p)?;
+            gcfg.seed = seed;
+            times.run(&format!("ggx {label}"), || Ok(((), st::train(&ggx, &cap, gcfg, plan.ggx_steps)?)))?;
+            let eval = dir.join(format!("eval{suffix}"));
+            let runs = [teacher.clone(), ggx.clone()];
+            times.run(&format!("eval {label}"), || Ok(((), st::eval_olat(&eval, &cap, &runs)?)))?;
+            seed_evals.push(eval.join("metrics.json"));
+            if seed == 0 {
+                curves.push((format!("teacher ({})", subject.name), teacher.join("metrics.jsonl")));
+                curves.push((format!("GGX ({})", subject.name), ggx.join("metrics.jsonl")));
+            }
+        }
+        if plan.seeds > 1 {
+            let folded = dir.join("eval_seeds");
+            st::fold_seeds(&seed_evals, &folded)?;
+            olat_evals.push((subject.name.clone(), folded.join("metrics.json")));
+        } else {
+            olat_evals.push((subject.name.clone(), seed_evals[0].clone()));
+        }
         let eval = dir.join("eval");
-        let runs = [teacher.clone(), ggx.clone()];
-        times.run(&format!("eval {}", subject.name), || Ok(((), st::eval_olat(&eval, &cap, &runs)?)))?;
-        olat_evals.push((subject.name.clone(), eval.join("metrics.json")));
-        curves.push((format!("teacher ({})", subject.name), teacher.join("metrics.jsonl")));
-        curves.push((format!("GGX ({})", subject.name), ggx.join("metrics.jsonl")));
         let g = eval.join("grids");
+        lead.push((
+            format!(
+                "{}: one held-out pose and light per sequence: ground truth, teacher, GGX and their absolute \
+                 errors (×4, black 0 → white ≥ 0.25)",
+                subject.name
+            ),
+            g.join("side_by_side.png"),
+        ));
         figures.push((
             format!(
                 "{}: ground truth, teacher, GGX under a key and a rim directional light (held-out poses)",
@@ -166,7 +200,18 @@ pub fn run(args: Args) -> Result<()> {
                 plan.teacher_steps, plan.ggx_steps, plan.student_steps, plan.dram_steps
             ),
         ),
-        ("seeds".to_string(), "0 (captures, weights, samples, draws)".to_string()),
+        (
+            "seeds".to_string(),
+            if plan.seeds > 1 {
+                format!(
+                    "captures, student and DRAM 0; teacher and GGX 0..{} (Table 1: mean ± std over {} seeds; figures: seed 0)",
+                    plan.seeds - 1,
+                    plan.seeds
+                )
+            } else {
+                "0 (captures, weights, samples, draws)".to_string()
+            },
+        ),
     ];
     let made = made_times(&out.join("stage_times.json"), &times)?;
     for (name, secs, worked) in &times.0 {
@@ -191,6 +236,7 @@ pub fn run(args: Args) -> Result<()> {
         env: Some(eval.join("env").join("metrics.json")),
         bench: Some(bench),
         curves,
+        lead,
         figures,
         turntable: Some(tt.join("turntable.gif")),
         notes: vec![("Where we differ from the paper and why".to_string(), differences(&plan)?)],

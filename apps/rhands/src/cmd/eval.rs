@@ -63,7 +63,7 @@ pub fn run(a: Args) -> Result<()> {
             ..EnvEvalOptions::default()
         };
         let frames: usize = capture.splits.test_frames.values().map(|v| v.len()).sum();
-        let total = frames * opts.draws * opts.cameras_per_draw.min(capture.cameras.len()) * a.runs.len();
+        let total = frames * opts.draws * opts.cameras_per_draw.min(capture.camera_count()) * a.runs.len();
         let bar = super::progress(total as u64, "eval env");
         let report = rh_eval::env_eval::evaluate_env(&a.runs, &a.capture, envmaps, &a.out, &opts, &|n| bar.inc(n))
             .with_context(|| {

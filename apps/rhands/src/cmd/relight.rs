@@ -460,9 +460,15 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
     if size == 0 || size > 8192 {
         bail!("--size: {size} is not in 1..=8192");
     }
+    // The capture's first ring camera, framed on the posed hands as the capture frames its own.
     let rig = CaptureConfig::preset(preset.name)?;
-    let cam = rh_stage::capture::camera_rig(1, rig.camera_distance, rig.fov_x_deg, size, size)?;
-    let origin = cam[0].origin();
+    let mut points = Vec::new();
+    for ((side, t), pose) in roots.iter().zip(&poses) {
+        let model = rh_hand::HandModel::load(&subject, *side).with_context(|| format!("hand model {subject}"))?;
+        let root = rh_hand::RootTransform { rotation: glam::Quat::IDENTITY, translation: glam::Vec3::from_array(*t) };
+        points.extend(model.pose(pose, &root).positions);
+    }
+    let framing = rh_stage::capture::framed_rig(1, rig.camera_distance, rig.framing_margin, &points, 1.0)?[0];
     let objects: Vec<_> = roots
         .iter()
         .zip(&poses)
@@ -479,8 +485,8 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
         .collect();
     let text = serde_json::to_string_pretty(&json!({
         "camera": {
-            "origin": origin.to_array(), "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0],
-            "fov_x_deg": rig.fov_x_deg, "width": size, "height": size,
+            "origin": framing.origin.to_array(), "target": framing.target.to_array(), "up": framing.up.to_array(),
+            "fov_x_deg": framing.fov_x_deg, "width": size, "height": size,
         },
         "objects": objects,
         "lights": [{"env": {

@@ -141,6 +141,9 @@ pub(super) fn slug(s: &str) -> String {
         .collect()
 }
 
+/// Widest figure (px) shown inside the text column; wider ones break out of it.
+const WIDE_FIGURE: u32 = 896;
+
 const CSS: &str = "body{font-family:system-ui,-apple-system,'Segoe UI',Roboto,sans-serif;margin:0;background:#fafafa;color:#222;line-height:1.45}\
 main{max-width:1040px;margin:0 auto;padding:24px 32px;background:#fff}\
 h1{font-size:1.8em;margin-top:0}h2{border-bottom:1px solid #ccc;padding-bottom:4px;margin-top:2em}\
@@ -149,7 +152,7 @@ table{border-collapse:collapse;margin:8px 0 12px}th,td{border:1px solid #ccc;pad
 th{background:#f0f0f0}td.n{text-align:right;font-variant-numeric:tabular-nums}\
 pre{background:#f4f4f4;padding:8px;white-space:pre-wrap;font-size:.85em}\
 figure{margin:12px 0}figcaption{color:#555;font-size:.9em}\
-img{max-width:100%;image-rendering:pixelated}.frames img{width:128px;margin:2px}\
+img{max-width:100%;image-rendering:pixelated}figure.wide{position:relative;left:50%;transform:translateX(-50%);margin:16px 0}.frames img{width:128px;margin:2px}\
 details{margin:4px 0 16px}svg{max-width:100%;height:auto}";
 
 impl Doc {
@@ -246,8 +249,14 @@ impl Doc {
                         .filter(|w| *w > 0 && *w < 480)
                         .map(|w| format!(" width=\"{}\"", w * (480 / w).min(8)))
                         .unwrap_or_default();
+                    // Figures wider than the text column break out of it (centred, up to the
+                    // window's width), so that their tiles are seen at their own size.
+                    let wide = image_width(bytes)
+                        .filter(|w| *w > WIDE_FIGURE)
+                        .map(|w| format!(" class=\"wide\" style=\"width:min(96vw,{w}px)\""))
+                        .unwrap_or_default();
                     o.push_str(&format!(
-                        "<figure><img src=\"{}\" alt=\"{c}\"{width}><figcaption>{c}</figcaption></figure>\n",
+                        "<figure{wide}><img src=\"{}\" alt=\"{c}\"{width}><figcaption>{c}</figcaption></figure>\n",
                         data_uri(bytes),
                         c = esc(caption)
                     ));

@@ -37,6 +37,9 @@ pub struct ReportInputs {
     pub bench: Option<PathBuf>,
     /// Training curves: (label, e.g. "teacher (subject procedural)", RUN/metrics.jsonl).
     pub curves: Vec<(String, PathBuf)>,
+    /// The figures the report opens with, before any table (caption, PNG path): the side-by-side
+    /// comparisons a reader looks at first.
+    pub lead: Vec<(String, PathBuf)>,
     /// Qualitative figures: (caption, PNG path); a README.md beside a figure is shown with it.
     pub figures: Vec<(String, PathBuf)>,
     /// Turntable: an animated GIF, or a folder of `frame_*.png` (shown as a row of frames).
@@ -70,6 +73,20 @@ const MAX_FRAMES: usize = 48;
 pub fn write_report(inputs: &ReportInputs, out_dir: &Path) -> Result<(PathBuf, PathBuf)> {
     let mut doc = Doc::default();
     let mut assets: Vec<(String, Vec<u8>)> = Vec::new();
+
+    if !inputs.lead.is_empty() {
+        doc.h2("At a glance");
+        for (i, (caption, path)) in inputs.lead.iter().enumerate() {
+            let bytes = read_image(path)?;
+            let name = format!("lead_{:02}_{}.{}", i + 1, safe_stem(path), ext_of(&bytes));
+            doc.blocks.push(Block::Image {
+                caption: caption.clone(),
+                rel: format!("report/{name}"),
+                bytes: bytes.clone(),
+            });
+            assets.push((name, bytes));
+        }
+    }
 
     doc.h2("What was run");
     if inputs.run_info.is_empty() {
@@ -183,14 +200,15 @@ fn metrics_header(seqs: &[String]) -> Vec<String> {
 
 fn metrics_row(name: &str, per: &BTreeMap<String, SeqMetrics>, seqs: &[String]) -> Vec<String> {
     let mut row = vec![name.to_string()];
-    row.extend(seqs.iter().map(|s| per.get(s).map_or("—".into(), |m| format!("{:.2}", m.mse_e3))));
-    row.extend(seqs.iter().map(|s| per.get(s).map_or("—".into(), |m| format!("{:.3}", m.ssim))));
+    row.extend(seqs.iter().map(|s| per.get(s).map_or("—".into(), |m| m.mse_cell(2))));
+    row.extend(seqs.iter().map(|s| per.get(s).map_or("—".into(), |m| m.ssim_cell(3))));
     row
 }
 
 /// "a MSE / b MSE: right 0.43, left 0.40, both 0.30".
 fn ratio_line(r: &EvalReport, a: &str, b: &str, seqs: &[String]) -> Option<String> {
-    let (pa, pb) = (r.methods.get(a)?, r.methods.get(b)?);
+    let row = |n: &str| r.methods.get(n).or_else(|| r.floors.get(n));
+    let (pa, pb) = (row(a)?, row(b)?);
     let parts: Vec<String> = seqs
         .iter()
         .filter_map(|s| {
@@ -235,8 +253,17 @@ fn olat_section(doc: &mut Doc, olat: &[(String, PathBuf)]) -> Result<()> {
         let r = read_eval(path)?;
         let seqs = seqs_of(&r);
         doc.h3(&format!("Subject {subject}"));
+        let seeds = r.methods.values().flat_map(|p| p.values()).find_map(|m| m.spread.map(|s| s.seeds));
+        match seeds {
+            Some(n) => doc.para(&format!(
+                "Each cell: mean ± sample standard deviation over {n} training seeds of the teacher and GGX (same \
+                 capture)."
+            )),
+            None => doc.para("One training seed (seed 0); `rhands demo --seeds 3` reports mean ± std over seeds."),
+        }
         let mut rows: Vec<Vec<String>> =
             methods_of(&r, &["ggx", "teacher"]).into_iter().map(|m| metrics_row(m, &r.methods[m], &seqs)).collect();
+        rows.extend(r.floors.iter().map(|(name, per)| metrics_row(name, per, &seqs)));
         for (name, (mse, ssim)) in [("paper GGX (subject 1)", PAPER_GGX), ("paper ours (subject 1)", PAPER_OURS)] {
             let mut row = vec![name.to_string()];
             row.extend(
@@ -255,6 +282,11 @@ fn olat_section(doc: &mut Doc, olat: &[(String, PathBuf)]) -> Result<()> {
         match ratio_line(&r, "teacher", "ggx", &seqs) {
             Some(line) => doc.para(&format!("{line} (paper, subject 1: {}).", paper.join(", "))),
             None => doc.para("teacher MSE / GGX MSE: n/a (this evaluation lacks the teacher or GGX)."),
+        }
+        for floor in r.floors.keys() {
+            if let Some(line) = ratio_line(&r, "teacher", floor, &seqs) {
+                doc.para(&format!("{line}."));
+            }
         }
         provenance(doc, &r, &seqs);
     }
@@ -486,17 +518,17 @@ mod tests {
             let per = SEQS
                 .iter()
                 .enumerate()
-                .map(|(i, s)| {
-                    (
-                        s.to_string(),
-                        SeqMetrics { mse_e3: base * (1.0 + i as f64), ssim: 0.9 + 0.01 * i as f64, images: 12 },
-                    )
-                })
+                .map(|(i, s)| (s.to_string(), SeqMetrics::new(base * (1.0 + i as f64), 0.9 + 0.01 * i as f64, 12)))
                 .collect();
             m.insert(name.to_string(), per);
             runs.insert(name.to_string(), (format!("runs/{name}"), 500));
         }
-        EvalReport { protocol: "tone map t/(1+t), masked MSE and SSIM (11×11, σ 1.5)".into(), methods: m, runs }
+        EvalReport {
+            protocol: "tone map t/(1+t), masked MSE and SSIM (11×11, σ 1.5)".into(),
+            methods: m,
+            runs,
+            floors: BTreeMap::new(),
+        }
     }
 
     struct Fixture {
@@ -510,11 +542,11 @@ mod tests {
         let dir = scratch(name);
         let olat = dir.join("eval/metrics.json");
         let env = dir.join("eval_env/metrics.json");
-        rh_core::io::write_atomic(
-            &olat,
-            serde_json::to_string(&eval_report(&[("ggx", 15.0), ("teacher", 6.4821)])).unwrap().as_bytes(),
-        )
-        .unwrap();
+        let mut olat_r = eval_report(&[("ggx", 15.0), ("teacher", 6.4821)]);
+        let floor = rh_eval::olat_eval::noise_floor_name(32, 128);
+        let per = SEQS.iter().map(|s| (s.to_string(), SeqMetrics::new(0.0216, 0.9991, 8))).collect();
+        olat_r.floors.insert(floor, per);
+        rh_core::io::write_atomic(&olat, serde_json::to_string(&olat_r).unwrap().as_bytes()).unwrap();
         let env_r = eval_report(&[("student", 8.0), ("dram", 12.0), ("teacher", 6.0)]);
         rh_core::io::write_atomic(&env, serde_json::to_string_pretty(&env_r).unwrap().as_bytes()).unwrap();
         let jsonl = dir.join("run/metrics.jsonl");
@@ -544,7 +576,11 @@ mod tests {
         let png = dir.join("grids/directional.png");
         rh_core::io::write_png_display(&png, &img, 8).unwrap();
         rh_core::io::write_atomic(&dir.join("grids/README.md"), b"Rows: methods.\nColumns: lights.").unwrap();
-        let mut images = vec![std::fs::read(&png).unwrap()];
+        // A lead figure wider than the text column.
+        let lead = dir.join("grids/side_by_side.png");
+        rh_core::io::write_png_display(&lead, &rh_core::RgbImage::filled(1200, 4, rh_core::Vec3::splat(0.5)), 8)
+            .unwrap();
+        let mut images = vec![std::fs::read(&png).unwrap(), std::fs::read(&lead).unwrap()];
         let turntable = if gif {
             let p = dir.join("turntable.gif");
             rh_core::io::write_atomic(&p, &tiny_gif()).unwrap();
@@ -567,6 +603,7 @@ mod tests {
             env: Some(env),
             bench: Some(bench),
             curves: vec![("teacher (subject procedural)".into(), jsonl)],
+            lead: vec![("Side by side, held out".into(), lead)],
             figures: vec![("Directional light, held out".into(), png)],
             turntable: Some(turntable),
             notes: vec![(
@@ -618,6 +655,10 @@ mod tests {
                 "59.80",
                 "0.954",
                 "teacher MSE / ggx MSE: right 0.43",
+                "noise floor (ground truth 32 spp vs 128 spp)",
+                "0.02",
+                "0.999",
+                "teacher MSE / noise floor (ground truth 32 spp vs 128 spp) MSE: right 300.10",
                 "student MSE / teacher MSE: right 1.33",
                 "student MSE / dram MSE: right 0.67",
                 "| 1.50",
@@ -635,6 +676,16 @@ mod tests {
             }
         }
         assert!(html.contains("t/(1+t)"), "protocol shown");
+        // The lead figure opens the report, before any table, and breaks out of the text column.
+        for text in [&html, &md] {
+            let (lead, run, table) = (
+                text.find("At a glance").unwrap(),
+                text.find("What was run").unwrap(),
+                text.find("paper GGX").unwrap(),
+            );
+            assert!(lead < run && run < table, "lead figure first");
+        }
+        assert!(html.contains("<figure class=\"wide\" style=\"width:min(96vw,1200px)\">"));
 
         // The chart: one <svg>, balanced, with one raw + one smoothed line per run, inlined.
         let svg = std::fs::read_to_string(out.join("report/curves.svg")).unwrap();
@@ -682,6 +733,7 @@ mod tests {
             bench: None,
             turntable: None,
             curves: vec![],
+            lead: vec![],
             figures: vec![],
             notes: vec![],
             run_info: vec![],
