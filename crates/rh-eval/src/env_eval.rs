@@ -143,6 +143,7 @@ pub fn evaluate_env(
         methods: BTreeMap::new(),
         runs: BTreeMap::new(),
         floors: BTreeMap::new(),
+        regions: BTreeMap::new(),
     };
     for r in &loaded {
         report.runs.insert(r.cfg.method.name().into(), (r.dir.display().to_string(), r.step));

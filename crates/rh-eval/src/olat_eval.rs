@@ -22,6 +22,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use rh_core::{GrayImage, RgbImage, io, metrics, tonemap};
+
+use crate::regions::{REGIONS, RegionShare, RegionSums, classify, shares};
 use rh_infer::renderer::tensor_image;
 use rh_infer::{LoadedRun, load_run};
 use rh_stage::Capture;
@@ -116,6 +118,7 @@ pub fn over_seeds(reports: &[EvalReport]) -> Result<EvalReport> {
         methods,
         runs,
         floors: first.floors.clone(),
+        regions: first.regions.clone(),
     })
 }
 
@@ -133,6 +136,10 @@ pub struct EvalReport {
     /// `noise.json` ([`noise_rows`]).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub floors: BTreeMap<String, BTreeMap<String, SeqMetrics>>,
+    /// Per method, over every image of every sequence: where its squared error lives
+    /// ([`crate::regions`]).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub regions: BTreeMap<String, BTreeMap<String, RegionShare>>,
 }
 
 /// Name of the noise-floor row for ground truth at `eval` spp measured against `reference` spp.
@@ -186,7 +193,9 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
         methods: BTreeMap::new(),
         runs: BTreeMap::new(),
         floors: capture.noise.as_ref().map(noise_rows).unwrap_or_default(),
+        regions: BTreeMap::new(),
     };
+    let mut region_sums: BTreeMap<String, RegionSums> = BTreeMap::new();
     let mut sums: BTreeMap<(String, String), (f64, f64, usize)> = BTreeMap::new();
     // The side-by-side figure's candidates: camera 0 of each sequence's first held-out frame,
     // every held-out light (ground truth, and each method's prediction), tone-mapped.
@@ -225,6 +234,7 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
                 let entry = lead.entry((k.seq, k.light)).or_insert_with(|| (stem.clone(), gt.clone(), BTreeMap::new()));
                 entry.2.insert(name.clone(), pred.clone());
             }
+            region_sums.entry(name.clone()).or_default().add(&pred, &gt, &classify(&gt, &mask));
             let mse = metrics::mse(&pred, &gt, Some(&mask))?;
             let ssim = metrics::ssim(&pred, &gt, Some(&mask))?;
             let e = sums.entry((name.clone(), seq.name.clone())).or_insert((0.0, 0.0, 0));
@@ -232,6 +242,7 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
             progress(1);
         }
     }
+    report.regions = region_sums.iter().map(|(m, r)| (m.clone(), shares(r))).collect();
     for ((method, seq), (mse, ssim, n)) in sums {
         let m = SeqMetrics::new(mse / n as f64 * 1e3, ssim / n as f64, n);
         report.methods.entry(method).or_default().insert(seq, m);
@@ -306,7 +317,26 @@ pub fn table(r: &EvalReport) -> String {
         let ssim: Vec<String> = seqs.iter().map(|q| cell(&|m| m.ssim_cell(3), q)).collect();
         s.push_str(&format!("| {method} | {} | {} |\n", mse.join(" | "), ssim.join(" | ")));
     }
+    if !r.regions.is_empty() {
+        s.push_str(&format!("\n{}", region_table(r)));
+    }
     s.push_str(&format!("\n{}\n", r.protocol));
+    s
+}
+
+/// Where each method's error lives, as a Markdown table: per region its share of the squared
+/// error, its share of the pixels and its own MSE × 10³.
+pub fn region_table(r: &EvalReport) -> String {
+    let mut s = format!(
+        "Where the error lives (share of the squared error / share of the pixels / MSE ×10⁻³ within the region):\n\n\
+         | method | {} |\n| --- |{}\n",
+        REGIONS.join(" | "),
+        " --- |".repeat(REGIONS.len())
+    );
+    for (method, per) in &r.regions {
+        let cells: Vec<String> = REGIONS.iter().map(|g| per.get(*g).map_or("n/a".into(), |x| x.cell())).collect();
+        s.push_str(&format!("| {method} | {} |\n", cells.join(" | ")));
+    }
     s
 }
 
@@ -325,6 +355,7 @@ mod tests {
                 .collect(),
             runs: [("teacher".to_string(), ("runs/t".to_string(), 10))].into_iter().collect(),
             floors: BTreeMap::new(),
+            regions: BTreeMap::new(),
         }
     }
 

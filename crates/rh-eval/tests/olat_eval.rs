@@ -71,6 +71,22 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
     }
     assert!(table.contains(&format!("| {floor} |")), "{table}");
     assert_eq!(json.floors, report.floors);
+    // Where the error lives: every method split over the same pixels, shares summing to one.
+    let px = |m: &str| report.regions[m].values().map(|r| r.pixel_share).collect::<Vec<_>>();
+    assert_eq!(px("teacher"), px("ggx"));
+    for (m, per) in &report.regions {
+        for f in [|r: &rh_eval::regions::RegionShare| r.error_share, |r: &rh_eval::regions::RegionShare| r.pixel_share]
+        {
+            assert!((per.values().map(f).sum::<f64>() - 1.0).abs() < 1e-9, "{m}");
+        }
+    }
+    assert!(table.contains("Where the error lives") && table.contains("| teacher |"), "{table}");
+    for (m, per) in &report.regions {
+        for (g, r) in per {
+            let j = &json.regions[m][g];
+            assert!((j.error_share - r.error_share).abs() < 1e-12 && (j.mse_e3 - r.mse_e3).abs() < 1e-9 * r.mse_e3);
+        }
+    }
     // A run without checkpoints is named.
     let empty = run_dir("eval-empty");
     Trainer::new(config(Method::Ggx, 4), &capture(), &empty).unwrap();

@@ -288,6 +288,26 @@ fn olat_section(doc: &mut Doc, olat: &[(String, PathBuf)]) -> Result<()> {
                 doc.para(&format!("{line}."));
             }
         }
+        if !r.regions.is_empty() {
+            doc.para(
+                "Where the error lives, over every held-out image: each region's share of the squared error, its share \
+                 of the pixels, and the MSE ×10⁻³ within it (silhouette band: 2 px from the mask's edge; highlights: \
+                 the brightest 5 % of the rest; shadow boundaries: strong luminance gradients; interior: the rest).",
+            );
+            let header = std::iter::once("method".to_string())
+                .chain(rh_eval::regions::REGIONS.iter().map(|g| g.to_string()))
+                .collect();
+            let rows = r
+                .regions
+                .iter()
+                .map(|(m, per)| {
+                    std::iter::once(m.clone())
+                        .chain(rh_eval::regions::REGIONS.iter().map(|g| per.get(*g).map_or("—".into(), |x| x.cell())))
+                        .collect()
+                })
+                .collect();
+            doc.table(header, rows, 1);
+        }
         provenance(doc, &r, &seqs);
     }
     Ok(())
@@ -528,6 +548,7 @@ mod tests {
             methods: m,
             runs,
             floors: BTreeMap::new(),
+            regions: BTreeMap::new(),
         }
     }
 
