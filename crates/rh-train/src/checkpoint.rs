@@ -20,6 +20,16 @@ pub struct TrainState {
     pub rng: u64,
     /// Loss of the last step (for logs).
     pub loss: f64,
+    /// Factor on the scheduled learning rate: halved at every rollback after a divergence.
+    #[serde(default = "unit_scale")]
+    pub lr_scale: f64,
+    /// Rollbacks so far.
+    #[serde(default)]
+    pub rollbacks: u32,
+}
+
+fn unit_scale() -> f64 {
+    1.0
 }
 
 /// Saving and loading checkpoints in a run's `checkpoints/` folder.
@@ -133,7 +143,12 @@ mod tests {
         for k in 0..6 {
             losses.push(train_step(&mut opt, &w, &b, k));
             if k == 2 {
-                Checkpoint::save(&dir, &opt, &TrainState { step: 3, rng: 42, loss: losses[k as usize] }).unwrap();
+                Checkpoint::save(
+                    &dir,
+                    &opt,
+                    &TrainState { step: 3, rng: 42, loss: losses[k as usize], lr_scale: 1.0, rollbacks: 0 },
+                )
+                .unwrap();
             }
         }
         // A fresh model with other weights, restored from step 3, reproduces steps 4..6 exactly.

@@ -18,8 +18,8 @@ pub enum TrainError {
     Torch(#[from] tch::TchError),
     /// A non-finite or exploding loss; nothing was saved for this step, so `last_good` (the newest
     /// checkpoint, or "none") is intact.
-    #[error("training diverged at step {step}: loss {loss} ({why}); last good checkpoint: {last_good}")]
-    Diverged { step: u64, loss: f64, why: String, last_good: String },
+    #[error("training diverged at step {step}: loss {loss} ({why}); last good checkpoint: {last_good}{after}")]
+    Diverged { step: u64, loss: f64, why: String, last_good: String, after: String },
     /// A run's `config.toml` (or a config value) is malformed; `what` names the field.
     #[error("{path}: {what}")]
     Config { path: PathBuf, what: String },

@@ -14,11 +14,14 @@
 //! loss) and λ_neg = 0.01 (per unit of 0–255 colour below zero). AdamW (lr 5e-4). For the first
 //! `warmup_steps` the physical transmittance T replaces σ(shadow logit).
 //!
-//! A non-finite loss, or one above `explode_factor` × its running mean for `explode_patience`
-//! consecutive steps (armed after 20 steps), stops training before the update with
-//! [`TrainError::Diverged`]; nothing is written for that step, so the last checkpoint stays the
-//! last good one. Single spikes are trained on as usual (the guard never changes a trajectory, it
-//! only stops one), so a resumed run still reproduces the uninterrupted one exactly.
+//! A non-finite loss or gradient, or a loss above `explode_factor` × its running mean for
+//! `explode_patience` consecutive steps (armed after 20 steps), is a divergence, caught before the
+//! update: nothing is written for that step. [`Trainer::train`] then **rolls back**: it restores
+//! the last good checkpoint (weights, optimiser moments, sampler state, step), halves the learning
+//! rate from there on (`lr_scale`, saved in every later checkpoint) and continues; after
+//! [`MAX_ROLLBACKS`] rollbacks, or with no checkpoint to return to, it stops with
+//! [`TrainError::Diverged`] naming the last good checkpoint. Single spikes are trained on as usual,
+//! and a rollback is deterministic, so a resumed run still reproduces the uninterrupted one exactly.
 
 use rh_core::rng::SplitMix64;
 use std::path::{Path, PathBuf};
@@ -40,6 +43,9 @@ use rh_infer::{Model, TrainConfig};
 
 /// Steps after which the exploding-loss guard is armed.
 const GUARD_AFTER: u64 = 20;
+/// Rollbacks to the last good checkpoint (each halving the learning rate) before a diverging run
+/// stops.
+pub const MAX_ROLLBACKS: u32 = 3;
 
 /// Serialises seeding + network construction: libtorch's generator is global, and two runs in one
 /// process (tests) must each see their own seed's initial weights.
@@ -85,6 +91,8 @@ pub struct TrainSummary {
     pub recent_loss: f64,
     pub seconds: f64,
     pub checkpoint: Option<PathBuf>,
+    /// Rollbacks after divergences, over the run's whole history.
+    pub rollbacks: u32,
 }
 
 /// A training run: model, optimiser, samples, RNG and run folder.
@@ -109,6 +117,12 @@ pub struct Trainer {
     /// Consecutive steps above the explosion threshold.
     spikes: u64,
     last_loss: f64,
+    /// Factor on the scheduled learning rate (halved at each rollback).
+    pub lr_scale: f64,
+    /// Rollbacks so far.
+    pub rollbacks: u32,
+    /// Steps whose loss is made NaN once each ([`Trainer::inject_nan_at`]).
+    faults: Vec<u64>,
 }
 
 /// Tone-maps 0–255 linear values like `rh_core::tonemap` (clamp, then the sRGB curve),
@@ -159,12 +173,7 @@ impl Trainer {
         std::fs::create_dir_all(t.run.checkpoints())
             .map_err(|source| TrainError::Io { path: t.run.checkpoints(), source })?;
         if let Some(ck) = Checkpoint::latest(&t.run.checkpoints())? {
-            let state = Checkpoint::load(&ck, &mut t.opt)?;
-            t.step = state.step;
-            t.rng = SplitMix64::new(state.rng);
-            t.last_loss = state.loss;
-            t.ema = Some(state.loss);
-            t.last_checkpoint = Some(ck);
+            t.restore(&ck)?;
         }
         t.run.truncate_metrics(t.step)?;
         t.run.write_config(&t.cfg)?;
@@ -225,6 +234,9 @@ impl Trainer {
             ema: None,
             spikes: 0,
             last_loss: f64::NAN,
+            lr_scale: 1.0,
+            rollbacks: 0,
+            faults: Vec::new(),
         })
     }
 
@@ -274,6 +286,26 @@ impl Trainer {
         (colour, pred, shadow)
     }
 
+    /// Restores the checkpoint `ck`: weights, moments, step, sampler state, learning-rate scale.
+    fn restore(&mut self, ck: &Path) -> Result<()> {
+        let state = Checkpoint::load(ck, &mut self.opt)?;
+        self.step = state.step;
+        self.rng = SplitMix64::new(state.rng);
+        self.last_loss = state.loss;
+        self.ema = Some(state.loss);
+        self.spikes = 0;
+        self.lr_scale = state.lr_scale;
+        self.rollbacks = state.rollbacks;
+        self.last_checkpoint = Some(ck.to_path_buf());
+        Ok(())
+    }
+
+    /// Makes the loss of step `step` NaN, once (each call adds one such fault): how the tests
+    /// exercise the divergence guard and the rollback.
+    pub fn inject_nan_at(&mut self, step: u64) {
+        self.faults.push(step);
+    }
+
     fn last_good(&self) -> String {
         self.last_checkpoint.as_ref().map_or_else(|| "none".to_string(), |p| p.display().to_string())
     }
@@ -290,6 +322,10 @@ impl Trainer {
         let (mut total, l2, ssim, neg) = losses(&self.cfg, &pred, &colour, &sample);
         if let Some(vis) = shadow {
             total += shadow_loss(&vis, &sample.transmittance) * self.cfg.lambda_shadow;
+        }
+        if let Some(i) = self.faults.iter().position(|&f| f == self.step + 1) {
+            self.faults.remove(i);
+            total = total * f64::NAN;
         }
         let loss = total.double_value(&[]);
         let t2 = Instant::now();
@@ -308,12 +344,23 @@ impl Trainer {
             None
         };
         if let Some(why) = why {
-            return Err(TrainError::Diverged { step, loss, why, last_good: self.last_good() });
+            return Err(self.diverged(step, loss, why));
         }
         self.opt.zero_grad();
         total.backward();
+        let grad_sq: f64 = self
+            .opt
+            .params
+            .iter()
+            .map(|(_, p)| p.grad())
+            .filter(|g| g.defined())
+            .map(|g| g.square().sum(Kind::Float).double_value(&[]))
+            .sum();
+        if !grad_sq.is_finite() {
+            return Err(self.diverged(step, loss, "gradient not finite".into()));
+        }
         let t3 = Instant::now();
-        self.opt.config.lr = self.cfg.lr_at(self.step);
+        self.opt.config.lr = self.cfg.lr_at(self.step) * self.lr_scale;
         self.opt.step();
         let t4 = Instant::now();
         self.step = step;
@@ -336,10 +383,39 @@ impl Trainer {
         Ok(stats)
     }
 
+    fn diverged(&self, step: u64, loss: f64, why: String) -> TrainError {
+        let after = if self.rollbacks > 0 {
+            format!(" (after {} rollbacks to it, each halving the learning rate)", self.rollbacks)
+        } else {
+            String::new()
+        };
+        TrainError::Diverged { step, loss, why, last_good: self.last_good(), after }
+    }
+
+    /// Returns to the last good checkpoint with half the learning rate, when a rollback is left
+    /// and there is a checkpoint; `Ok(false)` otherwise.
+    fn roll_back(&mut self) -> Result<bool> {
+        let Some(ck) = self.last_checkpoint.clone() else { return Ok(false) };
+        if self.rollbacks >= MAX_ROLLBACKS {
+            return Ok(false);
+        }
+        let (scale, rollbacks) = (self.lr_scale * 0.5, self.rollbacks + 1);
+        self.restore(&ck)?;
+        (self.lr_scale, self.rollbacks) = (scale, rollbacks);
+        self.run.truncate_metrics(self.step)?;
+        Ok(true)
+    }
+
     /// Writes a checkpoint of the current state and prunes old ones.
     pub fn save(&mut self) -> Result<PathBuf> {
         let t0 = Instant::now();
-        let state = TrainState { step: self.step, rng: self.rng.state(), loss: self.last_loss };
+        let state = TrainState {
+            step: self.step,
+            rng: self.rng.state(),
+            loss: self.last_loss,
+            lr_scale: self.lr_scale,
+            rollbacks: self.rollbacks,
+        };
         let p = Checkpoint::save(&self.run.checkpoints(), &self.opt, &state)?;
         self.run.prune_checkpoints(self.cfg.keep_checkpoints)?;
         self.last_checkpoint = Some(p.clone());
@@ -355,7 +431,22 @@ impl Trainer {
         let first = self.step;
         let mut recent = Vec::new();
         while self.step < self.cfg.steps {
-            let s = self.step()?;
+            let s = match self.step() {
+                Ok(s) => s,
+                Err(e @ TrainError::Diverged { .. }) => {
+                    if self.roll_back()? {
+                        tracing::warn!(
+                            "{e}: rolled back to step {} with learning rate × {} (rollback {} of {MAX_ROLLBACKS})",
+                            self.step,
+                            self.lr_scale,
+                            self.rollbacks
+                        );
+                        continue;
+                    }
+                    return Err(e);
+                }
+                Err(e) => return Err(e),
+            };
             let rate = (self.step - first) as f64 / start.elapsed().as_secs_f64().max(1e-9);
             self.run.append_metrics(&[MetricsLine { step: s.step, loss: s.loss, l2: s.l2, ssim: s.ssim, rate }])?;
             recent.push(s.loss);
@@ -378,6 +469,7 @@ impl Trainer {
             recent_loss,
             seconds: start.elapsed().as_secs_f64(),
             checkpoint: self.last_checkpoint.clone(),
+            rollbacks: self.rollbacks,
         })
     }
 

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use rh_light::Light;
-use rh_train::trainer::losses;
+use rh_train::trainer::{MAX_ROLLBACKS, losses};
 use rh_train::{Checkpoint, Method, SampleSource, Split, TrainConfig, Trainer};
 use rh_volume::march::Marcher;
 use rh_volume::{DeepShadow, RenderPlan};
@@ -175,33 +175,80 @@ fn resume_continues_exactly() {
 }
 
 #[test]
-fn divergence_stops_and_keeps_the_last_good_checkpoint() {
+fn divergence_rolls_back_to_the_last_good_checkpoint_then_stops() {
     let mut cfg = config(Method::Ggx, 10);
     cfg.checkpoint_every = 3;
     let dir = run_dir("diverge");
-    let mut t = Trainer::new(cfg, capture(), &dir).unwrap();
+    let mut t = Trainer::new(cfg.clone(), capture(), &dir).unwrap();
     for _ in 0..3 {
         t.step().unwrap();
     }
     let good = t.save().unwrap();
     let before = std::fs::read(good.join("weights.safetensors")).unwrap();
-    // A NaN in one weight makes the next loss NaN.
+    // A NaN in one weight makes the next loss NaN: step() refuses the update and names the
+    // last good checkpoint, which stays intact.
     let (_, w) = t.opt.params.iter().find(|(n, _)| n.ends_with(".v")).unwrap();
     tch::no_grad(|| {
         let _ = w.shallow_clone().fill_(f64::NAN);
     });
-    let e = t.train(|_, _| {}).err().unwrap();
-    let msg = e.to_string();
+    let msg = t.step().err().unwrap().to_string();
     assert!(msg.contains("diverged at step 4") && msg.contains("not finite"), "{msg}");
     assert!(msg.contains(&good.display().to_string()), "{msg}");
-    assert_eq!(Checkpoint::latest(&t.run.checkpoints()).unwrap().unwrap(), good);
     assert_eq!(std::fs::read(good.join("weights.safetensors")).unwrap(), before);
-    assert_eq!(t.run.read_metrics().unwrap().len(), 0, "steps run by step() alone are not logged");
+    // train() rolls back to it (the NaN weight is gone), halves the learning rate and finishes.
+    let s = t.train(|_, _| {}).unwrap();
+    assert_eq!((s.steps, s.rollbacks, t.lr_scale), (10, 1, 0.5));
+    assert!(s.last_loss.is_finite());
+    let steps: Vec<u64> = t.run.read_metrics().unwrap().iter().map(|m| m.step).collect();
+    assert_eq!(steps, (4..=10).collect::<Vec<_>>(), "each step logged once");
     std::fs::remove_dir_all(&dir).ok();
-    // A loss above the running mean × factor for `patience` steps in a row also stops the run
-    // (factor 1.2, patience 2: the per-sample losses of the tiny capture vary far more than that).
+
+    // An injected fault: the rolled-back run is the uninterrupted run from the checkpoint on with
+    // half the learning rate, and the halved rate is saved, so a resumed run keeps it.
+    let mut a = Trainer::new(cfg.clone(), capture(), &dir).unwrap();
+    a.inject_nan_at(5);
+    let sa = a.train(|_, _| {}).unwrap();
+    assert_eq!(sa.rollbacks, 1);
+    let ck = Checkpoint::latest(&a.run.checkpoints()).unwrap().unwrap();
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ck.join("state.json")).unwrap()).unwrap();
+    assert_eq!((state["state"]["lr_scale"].as_f64(), state["state"]["rollbacks"].as_u64()), (Some(0.5), Some(1)));
+    let a_weights = std::fs::read(ck.join("weights.safetensors")).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    let mut b = Trainer::new(cfg.clone(), capture(), &dir).unwrap();
+    for _ in 0..3 {
+        b.step().unwrap();
+    }
+    b.save().unwrap();
+    b.lr_scale = 0.5;
+    b.train(|_, _| {}).unwrap();
+    let ck = Checkpoint::latest(&b.run.checkpoints()).unwrap().unwrap();
+    assert_eq!(std::fs::read(ck.join("weights.safetensors")).unwrap(), a_weights, "bit-exact");
+    std::fs::remove_dir_all(&dir).ok();
+
+    // A fault that comes back every time: three rollbacks, then a clear stop.
+    let mut c = Trainer::new(cfg, capture(), &dir).unwrap();
+    for _ in 0..=MAX_ROLLBACKS {
+        c.inject_nan_at(5);
+    }
+    let msg = c.train(|_, _| {}).err().unwrap().to_string();
+    assert!(msg.contains("diverged at step 5") && msg.contains("after 3 rollbacks"), "{msg}");
+    assert!(msg.contains("step_00000003"), "{msg}");
+    assert_eq!(c.lr_scale, 0.125);
+    std::fs::remove_dir_all(&dir).ok();
+
+    // Before any checkpoint there is nothing to return to: the run stops at once.
+    let mut d = Trainer::new(config(Method::Ggx, 10), capture(), &dir).unwrap();
+    d.inject_nan_at(2);
+    let msg = d.train(|_, _| {}).err().unwrap().to_string();
+    assert!(msg.contains("diverged at step 2") && msg.contains("last good checkpoint: none"), "{msg}");
+    std::fs::remove_dir_all(&dir).ok();
+
+    // A loss above the running mean × factor for `patience` steps in a row is a divergence too
+    // (factor 1.2, patience 2: the per-sample losses of the tiny capture vary far more than
+    // that); with no checkpoint yet it stops the run.
     let mut cfg = config(Method::Ggx, 60);
-    (cfg.explode_factor, cfg.explode_patience) = (1.2, 2);
+    (cfg.explode_factor, cfg.explode_patience, cfg.checkpoint_every) = (1.2, 2, 1000);
     let mut t = Trainer::new(cfg, capture(), &dir).unwrap();
     let msg = t.train(|_, _| {}).err().unwrap().to_string();
     assert!(msg.contains("2 consecutive steps above 1.2× the running mean"), "{msg}");
