@@ -41,6 +41,53 @@ pub enum ExrPrecision {
     F16,
 }
 
+/// An exclusive claim on an output folder for the life of one process ([`lock_dir`]).
+#[derive(Debug)]
+pub struct DirLock {
+    _file: std::fs::File,
+    pub path: PathBuf,
+}
+
+/// Name of the lock file [`lock_dir`] keeps in a folder.
+pub const LOCK_FILE: &str = ".rhands.lock";
+
+/// Claims `dir` (created if missing) for this process: an advisory lock on `dir/.rhands.lock`,
+/// which holds the owner's process id. A second process claiming the same folder gets an error
+/// naming the folder and the owner's pid; the operating system drops the lock when its process
+/// ends in any way (a SIGKILL included), so a killed run never leaves the folder stuck.
+pub fn lock_dir(dir: &Path) -> Result<DirLock> {
+    use std::io::{Read, Seek, Write};
+    std::fs::create_dir_all(dir).map_err(|e| CoreError::io(dir, e))?;
+    let path = dir.join(LOCK_FILE);
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(|e| CoreError::io(&path, e))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let mut owner = String::new();
+            file.read_to_string(&mut owner).ok();
+            let owner = owner.trim();
+            return Err(CoreError::Invalid {
+                field: dir.display().to_string(),
+                what: format!(
+                    "another rhands process{} is writing to this folder; wait for it or use another --out",
+                    if owner.is_empty() { String::new() } else { format!(" (pid {owner})") }
+                ),
+            });
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(CoreError::io(&path, e)),
+    }
+    file.set_len(0).map_err(|e| CoreError::io(&path, e))?;
+    file.rewind().map_err(|e| CoreError::io(&path, e))?;
+    writeln!(file, "{}", std::process::id()).map_err(|e| CoreError::io(&path, e))?;
+    Ok(DirLock { _file: file, path })
+}
+
 /// Writes `bytes` to `path` atomically (temporary file in the same folder, then rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = temp_path(path);
@@ -269,6 +316,19 @@ mod tests {
     fn ramp(w: u32, h: u32) -> RgbImage {
         let data = (0..w * h).map(|i| Vec3::new(i as f32 / (w * h) as f32, 0.5, 2.0 + (i % 7) as f32)).collect();
         RgbImage { width: w, height: h, data }
+    }
+
+    #[test]
+    fn a_locked_folder_refuses_a_second_claim_until_released() {
+        let dir = std::env::temp_dir().join(format!("rh-core-lock-{}", std::process::id()));
+        let first = lock_dir(&dir).unwrap();
+        let e = lock_dir(&dir).unwrap_err().to_string();
+        assert!(e.contains(&dir.display().to_string()) && e.contains(&format!("pid {}", std::process::id())), "{e}");
+        drop(first);
+        let again = lock_dir(&dir).unwrap();
+        assert_eq!(std::fs::read_to_string(&again.path).unwrap().trim(), std::process::id().to_string());
+        drop(again);
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

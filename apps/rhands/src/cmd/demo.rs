@@ -79,6 +79,7 @@ pub fn run(args: Args) -> Result<()> {
     rh_core::Preset::named(&args.preset).map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let _lock = super::lock_out(out)?;
     let (envmaps, envmaps_what) = crate::defaults::envmaps(args.envmaps.as_deref(), rh_core::assets::dir(), out)?;
     tracing::info!("environment maps: {envmaps_what}");
     let plan = DemoPlan::new(&args.preset, args.quick, args.subjects, args.seeds);

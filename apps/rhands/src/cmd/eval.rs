@@ -39,6 +39,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
+    let _lock = super::lock_out(&a.out)?;
     let capture = rh_stage::Capture::open(&a.capture).with_context(|| format!("opening {}", a.capture.display()))?;
     let olat: Vec<PathBuf> = a
         .runs

@@ -36,6 +36,12 @@ pub fn quiet() -> bool {
     QUIET.load(std::sync::atomic::Ordering::Relaxed)
 }
 
+/// Claims the output folder `dir` (`--out`) for this process (`rh_core::io::lock_dir`): a second
+/// rhands writing into the same folder at the same time refuses with the owner's pid.
+pub fn lock_out(dir: &std::path::Path) -> anyhow::Result<rh_core::io::DirLock> {
+    rh_core::io::lock_dir(dir).map_err(|e| anyhow::anyhow!("--out {e}"))
+}
+
 /// A progress bar with step/total, rate and ETA (hidden under `--quiet`).
 pub fn progress(total: u64, what: &str) -> ProgressBar {
     if quiet() {

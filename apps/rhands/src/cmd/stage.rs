@@ -138,6 +138,7 @@ fn run_capture(a: CaptureArgs) -> Result<()> {
     if let Some(n) = a.cameras {
         cfg.cameras = n;
     }
+    let _lock = crate::cmd::lock_out(&a.out)?;
     let t = Instant::now();
     let bar = crate::cmd::progress(image_count(&cfg), "capture");
     let summary =

@@ -57,6 +57,7 @@ pub fn run(a: Args) -> Result<()> {
     if !a.method.is_env() && (a.teacher.is_some() || a.envmaps.is_some()) {
         bail!("--teacher and --envmaps are for student and dram runs, not {}", a.method.name());
     }
+    let _lock = super::lock_out(&a.out)?;
     let mut trainer = if a.resume {
         if a.precision.is_some()
             || a.seed.is_some()

@@ -1,0 +1,162 @@
+//! A killed job and a doubled one, as a user meets them: `rhands stage capture` and `rhands train`
+//! killed with SIGKILL part-way resume to exactly the result of an uninterrupted run (capture:
+//! every file byte-identical; training: the same weights at the same step), nothing under a final
+//! name is incomplete in between, and a second process started on the same `--out` while the
+//! first runs refuses with a clear message (the lock is not left stuck by the killed process).
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{assert_clean_failure, fresh_path, rhands};
+
+fn spawn(args: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_rhands"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn rhands")
+}
+
+/// Every file under `dir` (relative path → bytes), without the lock file.
+fn files(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.file_name().unwrap() != ".rhands.lock" {
+                out.insert(p.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+/// Waits (at most `limit`) until `ready()` holds while `child` still runs; false if it exited.
+fn wait_for(child: &mut Child, limit: Duration, ready: impl Fn() -> bool) -> bool {
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        if child.try_wait().unwrap().is_some() {
+            return false;
+        }
+        if ready() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
+}
+
+fn count_files(dir: &Path, ext: &str) -> usize {
+    if !dir.exists() {
+        return 0;
+    }
+    let mut n = 0;
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == ext) {
+                n += 1;
+            }
+        }
+    }
+    n
+}
+
+#[test]
+fn a_killed_capture_resumes_byte_identical_and_a_second_writer_is_refused() {
+    let (reference, killed) = (fresh_path("kill", "capture-ref"), fresh_path("kill", "capture-killed"));
+    let args = |out: &Path| -> Vec<String> {
+        ["--quiet", "stage", "capture", "--preset", "cpu", "--poses", "2", "--lights", "8", "--cameras", "2", "--out"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain([out.display().to_string()])
+            .collect()
+    };
+    let run = |out: &Path| {
+        let a = args(out);
+        rhands(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let out = run(&reference);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    let a = args(&killed);
+    let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(
+        wait_for(&mut child, Duration::from_secs(120), || count_files(&killed, "exr") >= 6),
+        "the capture ended before it could be killed"
+    );
+    // While it runs, a second capture into the same folder refuses, naming the owner.
+    let second = run(&killed);
+    assert_clean_failure(&second, "another rhands process");
+    assert!(String::from_utf8_lossy(&second.stderr).contains(&format!("pid {}", child.id())));
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    // Every file under its final name is complete: the images decode at the capture's size.
+    for (path, _) in files(&killed) {
+        if path.extension().is_some_and(|x| x == "exr") {
+            let img = rh_core::io::read_rgb(&killed.join(&path)).unwrap();
+            assert_eq!((img.width, img.height), (128, 128), "{}", path.display());
+        }
+    }
+    // The lock died with its process: the rerun starts, completes, and matches the reference.
+    let out = run(&killed);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (a, b) = (files(&reference), files(&killed));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (k, v) in &a {
+        assert!(b[k] == *v, "{} differs after the resume", k.display());
+    }
+    std::fs::remove_dir_all(reference).ok();
+    std::fs::remove_dir_all(killed).ok();
+}
+
+#[test]
+fn a_killed_training_run_resumes_to_the_same_weights() {
+    let cap = fresh_path("kill", "train-capture");
+    rh_train::fixture::tiny_capture(&cap).unwrap();
+    let c = cap.to_str().unwrap();
+    let (reference, killed) = (fresh_path("kill", "train-ref"), fresh_path("kill", "train-killed"));
+    // A new run pins one thread (bit-reproducible); a resumed run keeps its config's.
+    let base = ["--quiet", "train", "teacher", "--capture", c];
+    let with = |extra: &[&str]| -> Vec<String> { base.iter().chain(extra).map(|s| s.to_string()).collect() };
+    let new_run = ["--preset", "tiny", "--threads", "1", "--steps", "60", "--out"];
+    let go = |a: Vec<String>| rhands(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let (r, k) = (reference.to_str().unwrap(), killed.to_str().unwrap());
+    let out = go(with(&[&new_run[..], &[r]].concat()));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    // Killed after its first checkpoint (tiny: every 20 steps), then resumed.
+    let a = with(&[&new_run[..], &[k]].concat());
+    let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let ck = killed.join("checkpoints");
+    assert!(
+        wait_for(&mut child, Duration::from_secs(300), || rh_train::Checkpoint::latest_step(&ck)
+            .ok()
+            .flatten()
+            .is_some_and(|s| s >= 20)),
+        "the run ended before it could be killed"
+    );
+    assert_clean_failure(&go(with(&["--out", k, "--resume"])), "another rhands process");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let out = go(with(&["--out", k, "--resume"]));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let weights = |run: &Path| std::fs::read(run.join("checkpoints/step_00000060/weights.safetensors")).unwrap();
+    assert!(weights(&reference) == weights(&killed), "the resumed run's weights differ");
+    let steps: Vec<u64> = rh_train::RunDir::new(&killed).read_metrics().unwrap().iter().map(|m| m.step).collect();
+    assert_eq!(steps, (1..=60).collect::<Vec<_>>(), "each step logged once");
+    for d in [cap, reference, killed] {
+        std::fs::remove_dir_all(d).ok();
+    }
+}
