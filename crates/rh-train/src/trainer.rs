@@ -325,7 +325,7 @@ impl Trainer {
         }
         if let Some(i) = self.faults.iter().position(|&f| f == self.step + 1) {
             self.faults.remove(i);
-            total = total * f64::NAN;
+            total *= f64::NAN;
         }
         let loss = total.double_value(&[]);
         let t2 = Instant::now();
