@@ -160,3 +160,81 @@ fn a_killed_training_run_resumes_to_the_same_weights() {
         std::fs::remove_dir_all(d).ok();
     }
 }
+
+/// A size-limited tmpfs mounted for one test, unmounted when dropped.
+struct SmallFs(PathBuf);
+
+impl SmallFs {
+    /// Mounts a tmpfs of `size` (e.g. "2m") at a fresh folder, or says why it cannot.
+    fn mount(name: &str, size: &str) -> Result<SmallFs, String> {
+        let dir = fresh_path("full", name);
+        std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+        let out = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&dir)
+            .output()
+            .map_err(|e| format!("mount: {e}"))?;
+        if !out.status.success() {
+            return Err(String::from_utf8_lossy(&out.stderr).into_owned());
+        }
+        Ok(SmallFs(dir))
+    }
+
+    fn resize(&self, size: &str) {
+        let out = Command::new("mount").args(["-o", &format!("remount,size={size}")]).arg(&self.0).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+}
+
+impl Drop for SmallFs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A capture that fills its disk stops with a clear error naming the file, leaves no partial or
+/// temporary file behind, and, once there is room, resumes to the uninterrupted result. Needs a
+/// tmpfs mount (root, or a container that allows it); where the mount is refused the test prints
+/// that it was skipped and why.
+#[test]
+fn a_full_disk_stops_the_capture_cleanly_and_it_resumes() {
+    let fs = match SmallFs::mount("capture", "1m") {
+        Ok(fs) => fs,
+        Err(why) => {
+            eprintln!("SKIPPED: this machine refuses a tmpfs mount ({why}); the full-disk path is not exercised here");
+            return;
+        }
+    };
+    let reference = fresh_path("full", "capture-ref");
+    let target = fs.0.join("cap");
+    let args = |out: &Path| -> Vec<String> {
+        ["--quiet", "stage", "capture", "--preset", "cpu", "--poses", "2", "--lights", "8", "--cameras", "2", "--out"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain([out.display().to_string()])
+            .collect()
+    };
+    let run = |out: &Path| {
+        let a = args(out);
+        rhands(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let out = run(&reference);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = run(&target);
+    assert_clean_failure(&out, "No space left on device");
+    assert!(String::from_utf8_lossy(&out.stderr).contains(&fs.0.display().to_string()), "names the file");
+    let left = files(&target);
+    assert!(left.keys().all(|p| !p.to_string_lossy().ends_with(".tmp")), "temporary files removed");
+    for path in left.keys().filter(|p| p.extension().is_some_and(|x| x == "exr")) {
+        rh_core::io::read_rgb(&target.join(path)).unwrap();
+    }
+    assert!(left.len() < files(&reference).len(), "the disk filled before the end");
+    fs.resize("64m");
+    let out = run(&target);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (a, b) = (files(&reference), files(&target));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    assert!(a.iter().all(|(k, v)| b[k] == *v), "the resumed capture differs");
+    std::fs::remove_dir_all(reference).ok();
+}

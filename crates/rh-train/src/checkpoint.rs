@@ -47,8 +47,17 @@ impl Checkpoint {
     /// Writes `dir/step_<N>` and points `dir/latest` at it.
     pub fn save(dir: &Path, opt: &AdamW, state: &TrainState) -> Result<PathBuf> {
         let name = format!("step_{:08}", state.step);
-        let final_dir = dir.join(&name);
         let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+        let saved = Checkpoint::write(dir, &name, &tmp, opt, state);
+        if saved.is_err() {
+            // A failed save (a full disk) leaves no partial folder; the last good one is untouched.
+            let _ = std::fs::remove_dir_all(&tmp);
+        }
+        saved
+    }
+
+    fn write(dir: &Path, name: &str, tmp: &Path, opt: &AdamW, state: &TrainState) -> Result<PathBuf> {
+        let final_dir = dir.join(name);
         std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
         let weights: Vec<(&str, &Tensor)> = opt.params.iter().map(|(n, t)| (n.as_str(), t)).collect();
         Tensor::write_safetensors(&weights, tmp.join("weights.safetensors"))?;
