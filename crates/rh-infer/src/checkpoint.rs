@@ -62,11 +62,18 @@ pub fn read_tensors(checkpoint: &Path, file: &str) -> Result<HashMap<String, Ten
     Ok(Tensor::read_safetensors(&p).map_err(|e| ck_err(&p, e.to_string()))?.into_iter().collect())
 }
 
-/// `map[key]`, checked to have the shape of `like` (the error names the file and tensor).
+/// `map[key]`, checked to have the shape and kind of `like` and only finite values (the error
+/// names the file and tensor).
 pub fn take(map: &HashMap<String, Tensor>, key: &str, like: &Tensor, file: &Path) -> Result<Tensor> {
     let t = map.get(key).ok_or_else(|| ck_err(file, format!("missing tensor {key}")))?;
     if t.size() != like.size() {
         return Err(ck_err(file, format!("tensor {key}: shape {:?}, expected {:?}", t.size(), like.size())));
+    }
+    if t.kind() != like.kind() {
+        return Err(ck_err(file, format!("tensor {key}: {:?}, expected {:?}", t.kind(), like.kind())));
+    }
+    if t.numel() > 0 && !bool::try_from(t.isfinite().all()).unwrap_or(false) {
+        return Err(ck_err(file, format!("tensor {key}: contains NaN or infinite values")));
     }
     Ok(t.shallow_clone())
 }

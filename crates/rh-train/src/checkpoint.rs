@@ -99,6 +99,9 @@ impl Checkpoint {
         let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| ck_err(&state_path, e.to_string()))?;
         let state: TrainState =
             serde_json::from_value(v["state"].clone()).map_err(|e| ck_err(&state_path, format!("field state: {e}")))?;
+        if !(state.lr_scale.is_finite() && state.lr_scale > 0.0 && state.lr_scale <= 1.0) {
+            return Err(ck_err(&state_path, format!("state.lr_scale: {} is not in (0, 1]", state.lr_scale)));
+        }
         let adam_step = v["adam_step"].as_u64().ok_or_else(|| ck_err(&state_path, "missing field adam_step"))?;
         let weights = ck::read_tensors(path, ck::WEIGHTS)?;
         let moments = ck::read_tensors(path, "optimizer.safetensors")?;
