@@ -1,50 +1,59 @@
-//! The GGX baseline (paper Table 1; `docs/ARCHITECTURE.md`, "GGX baseline"): the teacher's U-Net predicts only the shadow
-//! logit per voxel; a material decoder predicts per-voxel albedo, roughness and normal from the
-//! pose; the colour is shaded with the GGX BRDF under the same light:
-//! `C = 255 · π · σ(shadow) · f(A, R, N; l, v) · max(0, N·l)` per unit light factor, on the 0–255
-//! scale. The factor π is the reference irradiance the networks' colours are predicted for
-//! (radiance = f · cos · E with E = π W/m² per unit light factor): without it a white Lambert
-//! surface facing the light would reach only 255/π, and the decoder would saturate every albedo
-//! channel at 1 trying to reach the skin's brightness (a grey hand).
+//! The GGX baseline (paper Table 1; `docs/ARCHITECTURE.md`, "GGX baseline"): the teacher's U-Net
+//! predicts only the shadow logit per voxel; a **material map** holds per voxel an albedo, a
+//! roughness, a specular reflectance and a normal offset, learned like a texture on the
+//! primitives and the same for every pose (a material does not change when the hand bends; the
+//! primitives carry it with the surface); the colour is shaded with the GGX BRDF under the same
+//! light: `C = 255 · π · σ(shadow) · f(A, R, F0, N; l, v) · max(0, N·l)` per unit light factor, on
+//! the 0–255 scale. The factor π is the reference irradiance the networks' colours are predicted
+//! for (radiance = f · cos · E with E = π W/m² per unit light factor): without it a white Lambert
+//! surface facing the light would reach only 255/π, and the albedo would saturate at 1 in every
+//! channel trying to reach the skin's brightness (a grey hand).
 //!
-//! Material decoder: the joint feature (64 × wS/8²) → three ×2 bilinear upsamplings with
-//! weight-normalised convs (128, 64, 32 channels) → 7S outputs per slice `z`: albedo
-//! `255·σ(·)` (3; the 0–255 scale of the teacher), roughness `r = σ(·)` mapped to **α = r²**
-//! (clamped to ≥ 0.02), and a normal `normalize((0, 0, 1) + ·)` in the primitive's local frame
-//! (the frame of the light and view features). Specular f0 is the dielectric 0.04 (skin).
+//! Material map `[8S, slab, slab]`, 8 values per slice `z`: albedo `255·σ(·)` (3; the 0–255
+//! scale of the teacher), roughness `r = σ(·)` mapped to **α = r²** (clamped to ≥ 0.02), specular
+//! reflectance at normal incidence `F0 = 0.08·σ(·)` (dielectrics; skin ≈ 0.028), and a normal
+//! `normalize((0, 0, 1) + 0.5·tanh(·))` in the primitive's local frame (the frame of the light
+//! and view features, whose +z is the surface normal where the primitive sits).
 
 use std::f64::consts::PI;
 
-use tch::nn::{self, Module};
+use tch::nn;
 use tch::{Kind, Tensor};
 
 use crate::ggx;
-use crate::joint_encoder::{JOINT_FEATURES, JointEncoder};
-use crate::layers::{Freeze, WnConv2d, leaky_relu};
-use crate::teacher::{LEVELS, UNet, resize};
+use crate::layers::Freeze;
+use crate::teacher::UNet;
 
-/// Dielectric Fresnel reflectance at normal incidence used by the baseline.
-pub const F0: f64 = 0.04;
 /// Lower bound on α (keeps D finite for very smooth predictions).
 pub const MIN_ALPHA: f64 = 0.02;
-const DECODER_WIDTHS: [i64; 3] = [128, 64, 32];
+/// Upper bound of the specular reflectance F0 (dielectrics).
+pub const MAX_F0: f64 = 0.08;
+/// Values per slice of the material map.
+pub const MATERIAL_CHANNELS: i64 = 8;
+/// The stored map is multiplied by this before use: the optimiser moves each stored value by
+/// about its learning rate per step whatever the gradient's scale, so a per-voxel texture at the
+/// networks' learning rate (5e-4) could move its logits by only 0.4 in 800 steps; with the gain
+/// they move as far as a network's outputs do.
+pub const MAP_GAIN: f64 = 25.0;
 
-/// Per-voxel material predicted by the decoder, `[B, ·, S, H, W]` channel-first per quantity.
+/// Per-voxel material, `[1, ·, S, H, W]` channel-first per quantity.
 #[derive(Debug)]
 pub struct Material {
-    /// 0–255 scale, `[B, 3, S, H, W]`.
+    /// 0–255 scale, `[1, 3, S, H, W]`.
     pub albedo: Tensor,
-    /// GGX α, `[B, 1, S, H, W]`.
+    /// GGX α, `[1, 1, S, H, W]`.
     pub alpha: Tensor,
-    /// Unit normal in the primitive frame, `[B, 3, S, H, W]`.
+    /// Specular reflectance at normal incidence, `[1, 1, S, H, W]`.
+    pub f0: Tensor,
+    /// Unit normal in the primitive frame, `[1, 3, S, H, W]`.
     pub normal: Tensor,
 }
 
 #[derive(Debug)]
 pub struct GgxBaseline {
     pub shadow: UNet,
-    pub joint: JointEncoder,
-    pub material: Vec<WnConv2d>,
+    /// The material map `[8S, slab, slab]` (see the module doc), stored ÷ [`MAP_GAIN`].
+    pub material: Tensor,
     pub s: i64,
     pub slab: i64,
 }
@@ -52,62 +61,44 @@ pub struct GgxBaseline {
 impl Freeze for GgxBaseline {
     fn freeze(&mut self, kind: Kind) {
         self.shadow.freeze(kind);
-        self.joint.freeze(kind);
-        self.material.iter_mut().for_each(|c| c.freeze(kind));
     }
 }
 
 impl GgxBaseline {
+    /// The shadow U-Net under `path / "shadow"` and the material map `path / "material_map"`
+    /// (zeros: albedo ½, roughness ½, F0 0.04, the primitive's normal).
     pub fn new(path: &nn::Path, s: i64, slab: i64) -> GgxBaseline {
         let shadow = UNet::new(&(path / "shadow"), 7 * s, s, slab);
-        let base = slab >> (LEVELS - 1);
-        let joint = JointEncoder::new(&(path / "material_joint"), base);
-        let mut material = Vec::new();
-        let mut c_in = JOINT_FEATURES;
-        for (i, &c) in DECODER_WIDTHS.iter().enumerate() {
-            let res = base << (i + 1);
-            material.push(WnConv2d::new(&(path / format!("material{i}")), c_in, c, 3, (res, res)));
-            c_in = c;
-        }
-        material.push(WnConv2d::new(&(path / "material_out"), c_in, 7 * s, 3, (slab, slab)));
-        GgxBaseline { shadow, joint, material, s, slab }
+        let material = path.zeros("material_map", &[MATERIAL_CHANNELS * s, slab, slab]);
+        GgxBaseline { shadow, material, s, slab }
     }
 
-    /// The pose-dependent material.
-    pub fn material(&self, theta: &Tensor, kind: Kind) -> Material {
-        let mut x = self.joint.forward_theta(theta).to_kind(kind);
-        let n = self.material.len();
-        for (i, conv) in self.material.iter().enumerate() {
-            if i + 1 < n {
-                x = leaky_relu(&conv.forward(&resize(&x, 2.0)));
-            } else {
-                x = conv.forward(&x);
-            }
-        }
-        let sz = x.size();
-        let x = x.view([sz[0], self.s, 7, sz[2], sz[3]]).transpose(1, 2); // [B, 7, S, H, W]
+    /// The material in `kind`.
+    pub fn material(&self, kind: Kind) -> Material {
+        let (s, slab) = (self.s, self.slab);
+        let x = (&self.material * MAP_GAIN).to_kind(kind).view([1, s, MATERIAL_CHANNELS, slab, slab]).transpose(1, 2);
         let albedo = x.narrow(1, 0, 3).sigmoid() * 255.0;
         let r = x.narrow(1, 3, 1).sigmoid();
         let alpha = (&r * &r).clamp_min(MIN_ALPHA);
-        let offset = x.narrow(1, 4, 3);
+        let f0 = x.narrow(1, 4, 1).sigmoid() * MAX_F0;
+        let offset = x.narrow(1, 5, 3).tanh() * 0.5;
         let z = Tensor::from_slice(&[0.0f32, 0.0, 1.0]).to_kind(kind).to_device(x.device()).view([1, 3, 1, 1, 1]);
         let raw_n = offset + z;
         let normal = &raw_n / (&raw_n * &raw_n).sum_dim_intlist(&[1i64][..], true, kind).sqrt().clamp_min(1e-6);
-        Material { albedo, alpha, normal }
+        Material { albedo, alpha, f0, normal }
     }
 
-    /// OLAT colour `[B, 3S, H, W]` (slice-major `3z + c`) for a unit-intensity light, from the
+    /// OLAT colour `[B, 3S, H, W]` (slice-major `3z + c`) for a unit light factor, from the
     /// teacher features `[B, 7S, H, W]` (`[light 3S | view 3S | 1 − T S]`, directions slice-major)
-    /// and θ. `transmittance` replaces σ(shadow) during the warm-up.
+    /// and θ (the shadow's input). `transmittance` replaces σ(shadow) during the warm-up.
     pub fn colour(&self, features: &Tensor, theta: &Tensor, transmittance: Option<&Tensor>) -> Tensor {
         let s = self.s;
         let sz = features.size();
         let (b, h, w) = (sz[0], sz[2], sz[3]);
         let dirs = |from: i64| features.narrow(1, from, 3 * s).view([b, s, 3, h, w]).transpose(1, 2);
         let (l, v) = (dirs(0), dirs(3 * s));
-        let m = self.material(theta, features.kind());
-        let f0 = Tensor::from_slice(&[F0]).to_kind(features.kind()).to_device(features.device());
-        let shaded = ggx::shade(&m.normal, &l, &v, &m.alpha, &f0, &(m.albedo / 255.0), 1) * (255.0 * PI);
+        let m = self.material(features.kind());
+        let shaded = ggx::shade(&m.normal, &l, &v, &m.alpha, &m.f0, &(m.albedo / 255.0), 1) * (255.0 * PI);
         let vis = match transmittance {
             Some(t) => t.to_kind(features.kind()),
             None => self.shadow.forward(features, theta).sigmoid(),
@@ -147,7 +138,7 @@ mod tests {
         // Normals start near +z (offsets are small), so a light from +z lights every voxel.
         assert!(front.min().double_value(&[]) > 0.0);
         assert!(back.abs().max().double_value(&[]) < 1e-3 * front.max().double_value(&[]));
-        let m = g.material(&theta, Kind::Float);
+        let m = g.material(Kind::Float);
         let norms = (&m.normal * &m.normal).sum_dim_intlist(&[1i64][..], false, Kind::Float);
         assert!((norms - 1.0).abs().max().double_value(&[]) < 1e-5);
         assert!(m.alpha.min().double_value(&[]) >= MIN_ALPHA - 1e-7);
@@ -156,20 +147,19 @@ mod tests {
     #[test]
     fn a_white_lambert_voxel_facing_a_unit_light_reads_255() {
         // The networks' unit: under the reference irradiance a white Lambert surface facing the
-        // light has radiance 1, i.e. 255. Make the decoder output albedo 1 (σ(20)), α = 1 and
-        // the +z normal everywhere, then light and view along +z: C = 255 (diffuse) + 255π·F·D·G/4
-        // with F = 0.04, D = 1/π, G = 1, i.e. 255 + 2.55.
-        tch::manual_seed(3);
+        // light has radiance 1, i.e. 255. Albedo 1 (σ(20)), α = 1, F0 = 0.08·σ(0) = 0.04 and the
+        // +z normal everywhere, light and view along +z: C = 255 (diffuse) + 255π·F·D·G/4 with
+        // D = 1/π, G = 1, i.e. 255 + 255·0.04/4.
         let vs = VarStore::new(Device::Cpu);
         let (s, slab) = (2, 16);
         let g = GgxBaseline::new(&vs.root(), s, slab);
-        let out = g.material.last().unwrap();
         tch::no_grad(|| {
-            let _ = out.g.shallow_clone().fill_(0.0);
-            let b = out.bias.size();
-            let per_slice = Tensor::from_slice(&[20.0f32, 20.0, 20.0, 20.0, 0.0, 0.0, 0.0]);
-            let bias = per_slice.repeat([s]).view([7 * s, 1, 1]).expand(&b[..], false);
-            out.bias.shallow_clone().copy_(&bias);
+            let per_slice = Tensor::from_slice(&[20.0f32, 20.0, 20.0, 20.0, 0.0, 0.0, 0.0, 0.0]) / MAP_GAIN;
+            let map = per_slice
+                .repeat([s])
+                .view([MATERIAL_CHANNELS * s, 1, 1])
+                .expand([MATERIAL_CHANNELS * s, slab, slab], false);
+            g.material.shallow_clone().copy_(&map);
         });
         let mut ch = Vec::new();
         for _ in 0..2 * s {
@@ -180,8 +170,24 @@ mod tests {
         let ones = Tensor::ones([1, s, slab, slab], (Kind::Float, Device::Cpu));
         let theta = Tensor::zeros([1, 25], (Kind::Float, Device::Cpu));
         let c = g.colour(&features.contiguous(), &theta, Some(&ones));
-        let want = 255.0 + 255.0 * F0 / 4.0;
+        let want = 255.0 + 255.0 * 0.04 / 4.0;
         let (lo, hi) = (c.min().double_value(&[]), c.max().double_value(&[]));
         assert!((lo - want).abs() < 0.05 && (hi - want).abs() < 0.05, "{lo}..{hi} vs {want}");
+    }
+
+    #[test]
+    fn the_material_is_bounded() {
+        tch::manual_seed(2);
+        let vs = VarStore::new(Device::Cpu);
+        let g = GgxBaseline::new(&vs.root(), 2, 16);
+        tch::no_grad(|| {
+            let _ = g.material.shallow_clone().normal_(0.0, 30.0);
+        });
+        let m = g.material(Kind::Float);
+        assert!(m.albedo.min().double_value(&[]) >= 0.0 && m.albedo.max().double_value(&[]) <= 255.0);
+        assert!(m.f0.max().double_value(&[]) <= MAX_F0 + 1e-9 && m.alpha.min().double_value(&[]) >= MIN_ALPHA - 1e-7);
+        // Offsets of at most 0.5 per axis keep every normal within 55° of the primitive's +z
+        // (the extreme (0.5, 0.5, 0.5) has z = 1/√3).
+        assert!(m.normal.narrow(1, 2, 1).min().double_value(&[]) > 0.577);
     }
 }
