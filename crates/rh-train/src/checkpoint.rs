@@ -58,7 +58,7 @@ impl Checkpoint {
 
     fn write(dir: &Path, name: &str, tmp: &Path, opt: &AdamW, state: &TrainState) -> Result<PathBuf> {
         let final_dir = dir.join(name);
-        std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+        std::fs::create_dir_all(tmp).map_err(io(tmp))?;
         let weights: Vec<(&str, &Tensor)> = opt.params.iter().map(|(n, t)| (n.as_str(), t)).collect();
         Tensor::write_safetensors(&weights, tmp.join("weights.safetensors"))?;
         let mut moments: Vec<(String, &Tensor)> = Vec::new();
@@ -71,12 +71,12 @@ impl Checkpoint {
         let json = serde_json::to_string_pretty(&serde_json::json!({
             "state": state, "adam_step": opt.step, "config": opt.config,
         }))
-        .map_err(|e| ck_err(&tmp, e.to_string()))?;
-        std::fs::write(tmp.join("state.json"), json).map_err(io(&tmp))?;
+        .map_err(|e| ck_err(tmp, e.to_string()))?;
+        std::fs::write(tmp.join("state.json"), json).map_err(io(tmp))?;
         if final_dir.exists() {
             std::fs::remove_dir_all(&final_dir).map_err(io(&final_dir))?;
         }
-        std::fs::rename(&tmp, &final_dir).map_err(io(&final_dir))?;
+        std::fs::rename(tmp, &final_dir).map_err(io(&final_dir))?;
         rh_core::io::write_atomic(&dir.join("latest"), name.as_bytes())
             .map_err(|e| ck_err(&dir.join("latest"), e.to_string()))?;
         Ok(final_dir)
