@@ -137,6 +137,9 @@ fn mutate_bytes(rng: &mut SplitMix64, valid: &[u8]) -> Vec<u8> {
     b
 }
 
+/// Writes case `n`'s mutant: (path, bytes).
+type Maker<'a> = dyn FnMut(&mut SplitMix64, u64) -> (PathBuf, Vec<u8>) + 'a;
+
 /// Counts of one loader's run.
 #[derive(Default)]
 struct Tally {
@@ -147,12 +150,7 @@ struct Tally {
 
 /// Runs `load` on `n` mutants written by `make` (path, bytes); `load` gets the file and returns
 /// its error text, if any, which must name the file.
-fn run_cases(
-    what: &str,
-    n: u64,
-    make: &mut dyn FnMut(&mut SplitMix64, u64) -> (PathBuf, Vec<u8>),
-    load: &dyn Fn(&Path) -> Result<(), String>,
-) -> Tally {
+fn run_cases(what: &str, n: u64, make: &mut Maker, load: &dyn Fn(&Path) -> Result<(), String>) -> Tally {
     run_cases_naming(what, n, make, load, &|p| p.file_name().unwrap().to_string_lossy().into_owned())
 }
 
@@ -160,7 +158,7 @@ fn run_cases(
 fn run_cases_naming(
     what: &str,
     n: u64,
-    make: &mut dyn FnMut(&mut SplitMix64, u64) -> (PathBuf, Vec<u8>),
+    make: &mut Maker,
     load: &dyn Fn(&Path) -> Result<(), String>,
     named: &dyn Fn(&Path) -> String,
 ) -> Tally {
@@ -465,7 +463,7 @@ fn mutate_safetensors(rng: &mut SplitMix64, valid: &[u8]) -> Vec<u8> {
                 }
             }
             let mut h = serde_json::to_vec(&header).unwrap();
-            while h.len() % 8 != 0 {
+            while !h.len().is_multiple_of(8) {
                 h.push(b' ');
             }
             let mut out = (h.len() as u64).to_le_bytes().to_vec();
