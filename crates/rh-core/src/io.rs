@@ -199,9 +199,31 @@ fn read_hdr(path: &Path) -> Result<RgbImage> {
     Ok(RgbImage { width: w, height: h, data })
 }
 
+/// The largest image file rhands decodes: per side, and in pixels (2²⁶: 768 MiB of linear RGB
+/// `f32`, an 8192² map). Checked against the header before the pixels are allocated.
+pub const MAX_FILE_IMAGE_SIDE: u64 = 16384;
+pub const MAX_FILE_IMAGE_PIXELS: u64 = 1 << 26;
+
+fn check_file_image_size(path: &Path, width: u64, height: u64) -> Result<()> {
+    if width > MAX_FILE_IMAGE_SIDE || height > MAX_FILE_IMAGE_SIDE || width * height > MAX_FILE_IMAGE_PIXELS {
+        return Err(CoreError::format(
+            path,
+            format!(
+                "{width}×{height} pixels exceeds the limit ({MAX_FILE_IMAGE_SIDE} per side, {MAX_FILE_IMAGE_PIXELS} pixels)"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 fn read_exr(path: &Path) -> Result<RgbImage> {
     use exr::prelude::*;
     let bytes = read_bytes(path)?;
+    let meta = exr::meta::MetaData::read_from_buffered(Cursor::new(&bytes[..]), false)
+        .map_err(|e| CoreError::format(path, format!("not a readable OpenEXR file: {e}")))?;
+    for h in &meta.headers {
+        check_file_image_size(path, h.layer_size.width() as u64, h.layer_size.height() as u64)?;
+    }
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
@@ -332,6 +354,26 @@ mod tests {
         let again = lock_dir(&dir).unwrap();
         assert_eq!(std::fs::read_to_string(&again.path).unwrap().trim(), std::process::id().to_string());
         drop(again);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn an_exr_header_claiming_a_huge_image_is_refused_before_decoding() {
+        let dir = std::env::temp_dir().join(format!("rh-core-io-huge-{}", std::process::id()));
+        let p = dir.join("a.exr");
+        write_exr(&p, &ramp(13, 7), ExrPrecision::F32).unwrap();
+        let mut bytes = std::fs::read(&p).unwrap();
+        // dataWindow and displayWindow: box2i (xMin, yMin, xMax, yMax), i32 each.
+        for key in [&b"dataWindow\0box2i\0"[..], &b"displayWindow\0box2i\0"[..]] {
+            let at = bytes.windows(key.len()).position(|w| w == key).unwrap() + key.len() + 4;
+            bytes[at + 8..at + 12].copy_from_slice(&99_999i32.to_le_bytes());
+            bytes[at + 12..at + 16].copy_from_slice(&99_999i32.to_le_bytes());
+        }
+        std::fs::write(&p, &bytes).unwrap();
+        let t = std::time::Instant::now();
+        let e = read_rgb(&p).unwrap_err().to_string();
+        assert!(e.contains("a.exr") && e.contains("100000×100000 pixels exceeds the limit"), "{e}");
+        assert!(t.elapsed().as_secs_f64() < 1.0);
         std::fs::remove_dir_all(&dir).ok();
     }
 
