@@ -343,6 +343,10 @@ pub fn evaluate_env(
         columns.push("GT".into());
         columns.extend(order.iter().map(|m| shown(m)));
     }
+    // Small renders (the tiny preset) are enlarged so that a person can see them and their labels.
+    let k = 96u32.div_ceil(capture.info.width.max(1)).max(1);
+    let rows: Vec<(String, Vec<RgbImage>)> =
+        rows.into_iter().map(|(n, r)| (n, r.iter().map(|t| figure::upscale(t, k)).collect())).collect();
     io::write_png_display(&grid_dir.join("env.png"), &figure::labelled(&columns, &rows, 2), 8)?;
     let readme = format!(
         "# env.png\n\nOne row per held-out map draw ({}). Columns: the map (lat-long, tone-mapped), then for each of two \

@@ -164,7 +164,8 @@ fn fitting_scale(text: &str, width: u32, scale: u32) -> u32 {
 
 /// A grid of tiles with its labels drawn in: a strip above the columns names each column
 /// (centred), and a strip above each row names the row (left-aligned), at text `scale` (shrunk
-/// where a name is wider than its column). Rows may have fewer tiles than there are columns.
+/// where a name is wider than its column, and cut where it is wider even at scale 1). Rows may
+/// have fewer tiles than there are columns.
 pub fn labelled(columns: &[String], rows: &[(String, Vec<RgbImage>)], scale: u32) -> RgbImage {
     let tiles: Vec<Vec<RgbImage>> = rows.iter().map(|(_, r)| r.clone()).collect();
     let n = columns.len().max(tiles.iter().map(|r| r.len()).max().unwrap_or(0));
@@ -177,6 +178,10 @@ pub fn labelled(columns: &[String], rows: &[(String, Vec<RgbImage>)], scale: u32
     let mut out = RgbImage::filled(width, height, GAP_COLOUR);
     let mut x0 = GAP;
     for (c, name) in columns.iter().enumerate() {
+        // A name too wide for its column even at scale 1 is cut to what fits.
+        let fit = (col_w[c] / GLYPH).max(1) as usize;
+        let name: String = if text_width(name, 1) > col_w[c] { name.chars().take(fit).collect() } else { name.clone() };
+        let name = &name;
         let s = fitting_scale(name, col_w[c], scale);
         let tw = text_width(name, s);
         draw_text(
@@ -252,9 +257,12 @@ mod tests {
         assert!(lit(0, g.width, line, 2 * line) > 10, "the first row's name");
         assert_eq!(lit(GAP, GAP + 40, 2 * line, 2 * line + 20), 0);
         assert_eq!(g.get(GAP + 3, 2 * line + 3), Vec3::splat(0.5));
-        // A name wider than its column is drawn smaller rather than over the neighbour.
+        // A name wider than its column is drawn smaller rather than over the neighbour, and cut
+        // where even that is too wide: nothing is drawn over the gap to the next column.
         assert_eq!(fitting_scale("teacher", 40, 2), 1);
         assert_eq!(fitting_scale("GT", 40, 2), 2);
+        let narrow = labelled(&["studentstudent".to_string()], &[(String::new(), vec![tile.clone()])], 1);
+        assert!((0..line).all(|y| (GAP + 40..narrow.width).all(|x| narrow.get(x, y) != TEXT_COLOUR)));
         // Error maps: zero error is black, large error white; upscaling replicates pixels.
         let a = RgbImage::filled(2, 2, Vec3::splat(0.2));
         assert_eq!(error_map(&a, &a, 4.0).get(1, 1), Vec3::ZERO);
