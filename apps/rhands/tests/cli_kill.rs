@@ -1,8 +1,10 @@
-//! A killed job and a doubled one, as a user meets them: `rhands stage capture` and `rhands train`
+//! A killed job, a doubled one and a full disk, as a user meets them: `rhands stage capture`,
+//! `rhands train` (teacher; student while it renders its distillation basis) and `rhands eval`
 //! killed with SIGKILL part-way resume to exactly the result of an uninterrupted run (capture:
-//! every file byte-identical; training: the same weights at the same step), nothing under a final
-//! name is incomplete in between, and a second process started on the same `--out` while the
-//! first runs refuses with a clear message (the lock is not left stuck by the killed process).
+//! every file byte-identical; training: the same weights at the same step; evaluation: the same
+//! metrics), nothing under a final name is incomplete in between, and a second process started on
+//! the same `--out` while the first runs refuses with a clear message (the lock is not left stuck
+//! by the killed process).
 
 mod common;
 
@@ -237,4 +239,81 @@ fn a_full_disk_stops_the_capture_cleanly_and_it_resumes() {
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
     assert!(a.iter().all(|(k, v)| b[k] == *v), "the resumed capture differs");
     std::fs::remove_dir_all(reference).ok();
+}
+
+/// A student killed while it renders its distillation basis or trains resumes to the weights of an
+/// uninterrupted run; a killed evaluation, rerun, writes the same metrics.
+#[test]
+fn a_killed_student_and_a_killed_evaluation_resume_to_the_same_result() {
+    let cap = fresh_path("kill", "student-capture");
+    rh_train::fixture::tiny_capture(&cap).unwrap();
+    let c = cap.to_str().unwrap();
+    let maps = rh_core::assets::require("envmaps").unwrap();
+    let m = maps.to_str().unwrap();
+    // Two identical teachers, so that each student renders its own basis (it lives in the
+    // teacher's folder).
+    let teachers = [fresh_path("kill", "teacher-a"), fresh_path("kill", "teacher-b")];
+    for t in &teachers {
+        let args = ["--quiet", "train", "teacher", "--capture", c, "--preset", "tiny", "--threads", "1"];
+        let out = rhands(&[&args[..], &["--steps", "20", "--out", t.to_str().unwrap()]].concat());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let (reference, killed) = (fresh_path("kill", "student-ref"), fresh_path("kill", "student-killed"));
+    let student = |teacher: &Path, out: &Path| -> Vec<String> {
+        ["--quiet", "train", "student", "--capture", c, "--envmaps", m, "--preset", "tiny", "--threads", "1"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain(["--steps", "40", "--teacher"].iter().map(|s| s.to_string()))
+            .chain([teacher.display().to_string(), "--out".into(), out.display().to_string()])
+            .collect()
+    };
+    let go = |a: &[String]| rhands(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let out = go(&student(&teachers[0], &reference));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let a = student(&teachers[1], &killed);
+    let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let basis = teachers[1].join("distill");
+    assert!(
+        wait_for(&mut child, Duration::from_secs(300), || count_files(&basis, "f16") >= 1),
+        "the student ended before it could be killed"
+    );
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let k = killed.display().to_string();
+    let out = rhands(&["--quiet", "train", "student", "--capture", c, "--out", &k, "--resume"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let weights = |run: &Path| std::fs::read(run.join("checkpoints/step_00000040/weights.safetensors")).unwrap();
+    assert!(weights(&reference) == weights(&killed), "the resumed student's weights differ");
+
+    // The OLAT evaluation of a teacher, killed part-way and rerun, equals an uninterrupted one.
+    let t = teachers[0].display().to_string();
+    let (ref_eval, killed_eval) = (fresh_path("kill", "eval-ref"), fresh_path("kill", "eval-killed"));
+    let eval = |out: &Path| -> Vec<String> {
+        ["--quiet", "eval", "--run", &t, "--capture", c, "--out"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain([out.display().to_string()])
+            .collect()
+    };
+    let out = go(&eval(&ref_eval));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let a = eval(&killed_eval);
+    let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(
+        wait_for(&mut child, Duration::from_secs(120), || count_files(&killed_eval, "png") >= 2),
+        "the evaluation ended before it could be killed"
+    );
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let out = go(&eval(&killed_eval));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let metrics = |d: &Path| {
+        let r: rh_eval::EvalReport =
+            serde_json::from_str(&std::fs::read_to_string(d.join("metrics.json")).unwrap()).unwrap();
+        r.methods
+    };
+    assert_eq!(metrics(&ref_eval), metrics(&killed_eval));
+    for d in [cap, reference, killed, ref_eval, killed_eval].into_iter().chain(teachers) {
+        std::fs::remove_dir_all(d).ok();
+    }
 }
