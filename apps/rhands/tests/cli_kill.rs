@@ -56,6 +56,20 @@ fn wait_for(child: &mut Child, limit: Duration, ready: impl Fn() -> bool) -> boo
     false
 }
 
+/// The small cpu-preset capture the kill and full-disk tests interrupt (a few seconds of work).
+fn capture_args(out: &Path) -> Vec<String> {
+    ["--quiet", "stage", "capture", "--preset", "cpu", "--poses", "2", "--lights", "8", "--cameras", "2", "--out"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.display().to_string()])
+        .collect()
+}
+
+fn run_capture(out: &Path) -> std::process::Output {
+    let a = capture_args(out);
+    rhands(&a.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
 fn count_files(dir: &Path, ext: &str) -> usize {
     if !dir.exists() {
         return 0;
@@ -78,28 +92,17 @@ fn count_files(dir: &Path, ext: &str) -> usize {
 #[test]
 fn a_killed_capture_resumes_byte_identical_and_a_second_writer_is_refused() {
     let (reference, killed) = (fresh_path("kill", "capture-ref"), fresh_path("kill", "capture-killed"));
-    let args = |out: &Path| -> Vec<String> {
-        ["--quiet", "stage", "capture", "--preset", "cpu", "--poses", "2", "--lights", "8", "--cameras", "2", "--out"]
-            .iter()
-            .map(|s| s.to_string())
-            .chain([out.display().to_string()])
-            .collect()
-    };
-    let run = |out: &Path| {
-        let a = args(out);
-        rhands(&a.iter().map(String::as_str).collect::<Vec<_>>())
-    };
-    let out = run(&reference);
+    let out = run_capture(&reference);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 
-    let a = args(&killed);
+    let a = capture_args(&killed);
     let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(
         wait_for(&mut child, Duration::from_secs(120), || count_files(&killed, "exr") >= 6),
         "the capture ended before it could be killed"
     );
     // While it runs, a second capture into the same folder refuses, naming the owner.
-    let second = run(&killed);
+    let second = run_capture(&killed);
     assert_clean_failure(&second, "another rhands process");
     assert!(String::from_utf8_lossy(&second.stderr).contains(&format!("pid {}", child.id())));
     child.kill().unwrap(); // SIGKILL
@@ -112,7 +115,7 @@ fn a_killed_capture_resumes_byte_identical_and_a_second_writer_is_refused() {
         }
     }
     // The lock died with its process: the rerun starts, completes, and matches the reference.
-    let out = run(&killed);
+    let out = run_capture(&killed);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let (a, b) = (files(&reference), files(&killed));
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
@@ -210,20 +213,9 @@ fn a_full_disk_stops_the_capture_cleanly_and_it_resumes() {
     };
     let reference = fresh_path("full", "capture-ref");
     let target = fs.0.join("cap");
-    let args = |out: &Path| -> Vec<String> {
-        ["--quiet", "stage", "capture", "--preset", "cpu", "--poses", "2", "--lights", "8", "--cameras", "2", "--out"]
-            .iter()
-            .map(|s| s.to_string())
-            .chain([out.display().to_string()])
-            .collect()
-    };
-    let run = |out: &Path| {
-        let a = args(out);
-        rhands(&a.iter().map(String::as_str).collect::<Vec<_>>())
-    };
-    let out = run(&reference);
+    let out = run_capture(&reference);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = run(&target);
+    let out = run_capture(&target);
     assert_clean_failure(&out, "No space left on device");
     assert!(String::from_utf8_lossy(&out.stderr).contains(&fs.0.display().to_string()), "names the file");
     let left = files(&target);
@@ -233,7 +225,7 @@ fn a_full_disk_stops_the_capture_cleanly_and_it_resumes() {
     }
     assert!(left.len() < files(&reference).len(), "the disk filled before the end");
     fs.resize("64m");
-    let out = run(&target);
+    let out = run_capture(&target);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let (a, b) = (files(&reference), files(&target));
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());

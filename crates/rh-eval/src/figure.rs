@@ -30,16 +30,21 @@ pub fn compose(rows: &[Vec<RgbImage>]) -> RgbImage {
     for (r, row) in rows.iter().enumerate() {
         let mut x0 = GAP;
         for (c, tile) in row.iter().enumerate() {
-            for y in 0..tile.height {
-                for x in 0..tile.width {
-                    out.set(x0 + x, y0 + y, tile.get(x, y));
-                }
-            }
+            blit(&mut out, tile, x0, y0);
             x0 += col_w[c] + GAP;
         }
         y0 += row_h[r] + GAP;
     }
     out
+}
+
+/// Copies `tile` into `out` with its top-left corner at (`x0`, `y0`).
+fn blit(out: &mut RgbImage, tile: &RgbImage, x0: u32, y0: u32) {
+    for y in 0..tile.height {
+        for x in 0..tile.width {
+            out.set(x0 + x, y0 + y, tile.get(x, y));
+        }
+    }
 }
 
 /// Draws a dot (yellow disc with a black ring) of radius `r` pixels at `p` on a display image;
@@ -201,11 +206,7 @@ pub fn labelled(columns: &[String], rows: &[(String, Vec<RgbImage>)], scale: u32
         y0 += line;
         let mut x0 = GAP;
         for (c, tile) in row.iter().enumerate() {
-            for y in 0..tile.height {
-                for x in 0..tile.width {
-                    out.set(x0 + x, y0 + y, tile.get(x, y));
-                }
-            }
+            blit(&mut out, tile, x0, y0);
             x0 += col_w[c] + GAP;
         }
         y0 += row_h[r] + GAP;

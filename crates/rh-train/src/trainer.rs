@@ -348,14 +348,17 @@ impl Trainer {
         }
         self.opt.zero_grad();
         total.backward();
-        let grad_sq: f64 = self
+        // One reduction per parameter, one read-back for all of them.
+        let squares: Vec<Tensor> = self
             .opt
             .params
             .iter()
             .map(|(_, p)| p.grad())
             .filter(|g| g.defined())
-            .map(|g| g.square().sum(Kind::Float).double_value(&[]))
-            .sum();
+            .map(|g| g.square().sum(Kind::Float))
+            .collect();
+        let grad_sq =
+            if squares.is_empty() { 0.0 } else { Tensor::stack(&squares, 0).sum(Kind::Double).double_value(&[]) };
         if !grad_sq.is_finite() {
             return Err(self.diverged(step, loss, "gradient not finite".into()));
         }

@@ -460,15 +460,6 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
     if size == 0 || size > 8192 {
         bail!("--size: {size} is not in 1..=8192");
     }
-    // The capture's first ring camera, framed on the posed hands as the capture frames its own.
-    let rig = CaptureConfig::preset(preset.name)?;
-    let mut points = Vec::new();
-    for ((side, t), pose) in roots.iter().zip(&poses) {
-        let model = rh_hand::HandModel::load(&subject, *side).with_context(|| format!("hand model {subject}"))?;
-        let root = rh_hand::RootTransform { rotation: glam::Quat::IDENTITY, translation: glam::Vec3::from_array(*t) };
-        points.extend(model.pose(pose, &root).positions);
-    }
-    let framing = rh_stage::capture::framed_rig(1, rig.camera_distance, rig.framing_margin, &points, 1.0)?[0];
     let objects: Vec<_> = roots
         .iter()
         .zip(&poses)
@@ -483,19 +474,31 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
             })
         })
         .collect();
-    let text = serde_json::to_string_pretty(&json!({
-        "camera": {
-            "origin": framing.origin.to_array(), "target": framing.target.to_array(), "up": framing.up.to_array(),
-            "fov_x_deg": framing.fov_x_deg, "width": size, "height": size,
-        },
+    let camera = |origin: glam::Vec3, target: glam::Vec3, fov: f32| {
+        json!({
+            "origin": origin.to_array(), "target": target.to_array(), "up": [0.0, 1.0, 0.0],
+            "fov_x_deg": fov, "width": size, "height": size,
+        })
+    };
+    let rig = CaptureConfig::preset(preset.name)?;
+    let nominal = rh_stage::capture::nominal_rig(1, rig.camera_distance, size, size)?[0];
+    let mut doc = json!({
+        "camera": camera(nominal.origin(), glam::Vec3::ZERO, rh_stage::capture::NOMINAL_FOV_X_DEG),
         "objects": objects,
         "lights": [{"env": {
             "path": abs(env_path)?.to_string_lossy(),
             "rotation_deg": a.rotate,
             "scale": a.scale,
         }}],
-    }))?;
+    });
     let name = format!("{} (flags)", env_path.display());
-    let scene = Scene::from_json_str(&text, &abs(Path::new(&name))?)?;
+    let scene = Scene::from_json_str(&serde_json::to_string(&doc)?, &abs(Path::new(&name))?)?;
+    // The capture's first ring camera, framed on the posed hands the scene holds, as the capture
+    // frames its own.
+    let points: Vec<glam::Vec3> = scene.objects.iter().flat_map(|o| o.mesh.positions.iter().copied()).collect();
+    let framing = rh_stage::capture::framed_rig(1, rig.camera_distance, rig.framing_margin, &points, 1.0)?[0];
+    doc["camera"] = camera(framing.origin, framing.target, framing.fov_x_deg);
+    let text = serde_json::to_string_pretty(&doc)?;
+    let scene = Scene { camera: framing.camera(size, size)?, ..scene };
     Ok((Scene { path: PathBuf::from(name), ..scene }, text))
 }
