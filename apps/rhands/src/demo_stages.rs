@@ -74,11 +74,26 @@ impl DemoPlan {
     }
 }
 
-/// Wall time of each stage, for the report.
-#[derive(Default)]
-pub struct StageTimes(pub Vec<(String, f64, bool)>);
+/// Wall time of each stage, for the report, and the seconds each stage took when it last did its
+/// work, kept in `OUT/stage_times.json`. The file is rewritten (atomically) as soon as a stage
+/// finishes, so a demo that is killed keeps its finished stages' times and a rerun that reuses
+/// them still reports what they cost; a stage resumed after a kill counts the run that finished
+/// it. An unreadable file counts as empty (it only feeds the report).
+pub struct StageTimes {
+    /// (stage, seconds in this run, whether it did work) in the order run.
+    pub runs: Vec<(String, f64, bool)>,
+    /// Seconds each stage took when it last did its work, this run's included.
+    pub made: std::collections::BTreeMap<String, f64>,
+    path: PathBuf,
+}
 
 impl StageTimes {
+    /// Times kept in `path`, with those already recorded there.
+    pub fn new(path: PathBuf) -> StageTimes {
+        let made = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+        StageTimes { runs: Vec::new(), made, path }
+    }
+
     /// Runs `f` as stage `name` (timed; `f` returns whether it did work or reused it).
     pub fn run<T>(&mut self, name: &str, f: impl FnOnce() -> Result<(T, bool)>) -> Result<T> {
         let t0 = Instant::now();
@@ -86,10 +101,12 @@ impl StageTimes {
         let s = t0.elapsed().as_secs_f64();
         if worked {
             tracing::info!("{name}: {s:.1} s");
+            self.made.insert(name.to_string(), s);
+            io::write_atomic(&self.path, serde_json::to_string_pretty(&self.made)?.as_bytes())?;
         } else {
             tracing::info!("{name}: already done, reused");
         }
-        self.0.push((name.to_string(), s, worked));
+        self.runs.push((name.to_string(), s, worked));
         Ok(v)
     }
 }

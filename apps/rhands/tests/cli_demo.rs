@@ -1,9 +1,13 @@
 //! The main job as a new user runs it, at `--quick` sizes with one subject (the smoke test; the
-//! full demo is the same code at the cpu preset): every stage runs, the report is self-contained
-//! and names its images, and a second run reuses everything. It starts in an unrelated working
+//! full demo is the same code at the cpu preset): killed while it trains and run again, it reuses
+//! the finished capture and continues the teacher from its checkpoint; every stage runs, the
+//! report is self-contained and names its images, and a second run reuses everything. It starts in an unrelated working
 //! directory with no `--envmaps`: the built-in maps are found from anywhere.
 
 mod common;
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 use common::{fresh_path, rhands, rhands_in};
 
@@ -16,9 +20,31 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
     std::fs::create_dir_all(&cwd).unwrap();
     let o = out.to_str().unwrap();
     let args = ["demo", "--quick", "--subjects", "1", "--out", o, "--preview-size", "32"];
+    // Killed (SIGKILL) while it trains the teacher, after the teacher's first checkpoint.
+    let teacher_run = out.join("subjects/subject0/teacher");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rhands"))
+        .current_dir(&cwd)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let checkpointed =
+        || rh_train::Checkpoint::latest_step(&teacher_run.join("checkpoints")).ok().flatten().is_some_and(|s| s >= 20);
+    while !checkpointed() && child.try_wait().unwrap().is_none() && t0.elapsed() < Duration::from_secs(600) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(child.try_wait().unwrap().is_none(), "the demo ended before it could be killed");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    // Rerun: the capture is reused, the teacher continues from its checkpoint (each step once).
     let first = rhands_in(&cwd, &args);
     let err = String::from_utf8_lossy(&first.stderr);
     assert!(first.status.success(), "{err}");
+    assert!(err.contains("capture subject0: already done, reused"), "{err}");
+    let steps: Vec<u64> = rh_train::RunDir::new(&teacher_run).read_metrics().unwrap().iter().map(|m| m.step).collect();
+    assert_eq!(steps, (1..=60).collect::<Vec<_>>(), "the resumed teacher logs each step once");
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     // Self-contained: every image is a data URI, no external references.

@@ -1,10 +1,11 @@
 //! A killed job, a doubled one and a full disk, as a user meets them: `rhands stage capture`,
-//! `rhands train` (teacher; student while it renders its distillation basis) and `rhands eval`
-//! killed with SIGKILL part-way resume to exactly the result of an uninterrupted run (capture:
-//! every file byte-identical; training: the same weights at the same step; evaluation: the same
-//! metrics), nothing under a final name is incomplete in between, and a second process started on
-//! the same `--out` while the first runs refuses with a clear message (the lock is not left stuck
-//! by the killed process).
+//! `rhands train` (teacher, GGX and DRAM while they train; the student while it renders its
+//! distillation basis) and `rhands eval` killed with SIGKILL part-way resume to exactly the result
+//! of an uninterrupted run (capture: every file byte-identical; training: the same weights at the
+//! same step; evaluation: the same metrics), nothing under a final name is incomplete in between,
+//! and a second process started on the same `--out` while the first runs refuses with a clear
+//! message (the lock is not left stuck by the killed process). The demo killed part-way is in
+//! `cli_demo.rs`.
 
 mod common;
 
@@ -126,22 +127,33 @@ fn a_killed_capture_resumes_byte_identical_and_a_second_writer_is_refused() {
     std::fs::remove_dir_all(killed).ok();
 }
 
+/// A teacher and a GGX run, each killed after its first checkpoint and resumed, end with the
+/// weights of an uninterrupted run.
 #[test]
-fn a_killed_training_run_resumes_to_the_same_weights() {
+fn killed_teacher_and_ggx_runs_resume_to_the_same_weights() {
     let cap = fresh_path("kill", "train-capture");
     rh_train::fixture::tiny_capture(&cap).unwrap();
+    for method in ["teacher", "ggx"] {
+        killed_run_resumes(&cap, method);
+    }
+    std::fs::remove_dir_all(cap).ok();
+}
+
+/// Trains `method` 60 steps on `cap` twice, the second time killed after its first checkpoint
+/// (tiny: every 20 steps) and resumed; both must end with the same weights, each step logged once.
+fn killed_run_resumes(cap: &Path, method: &str) {
     let c = cap.to_str().unwrap();
-    let (reference, killed) = (fresh_path("kill", "train-ref"), fresh_path("kill", "train-killed"));
+    let (reference, killed) =
+        (fresh_path("kill", &format!("{method}-ref")), fresh_path("kill", &format!("{method}-killed")));
     // A new run pins one thread (bit-reproducible); a resumed run keeps its config's.
-    let base = ["--quiet", "train", "teacher", "--capture", c];
+    let base = ["--quiet", "train", method, "--capture", c];
     let with = |extra: &[&str]| -> Vec<String> { base.iter().chain(extra).map(|s| s.to_string()).collect() };
     let new_run = ["--preset", "tiny", "--threads", "1", "--steps", "60", "--out"];
     let go = |a: Vec<String>| rhands(&a.iter().map(String::as_str).collect::<Vec<_>>());
     let (r, k) = (reference.to_str().unwrap(), killed.to_str().unwrap());
     let out = go(with(&[&new_run[..], &[r]].concat()));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{method}: {}", String::from_utf8_lossy(&out.stderr));
 
-    // Killed after its first checkpoint (tiny: every 20 steps), then resumed.
     let a = with(&[&new_run[..], &[k]].concat());
     let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
     let ck = killed.join("checkpoints");
@@ -150,18 +162,18 @@ fn a_killed_training_run_resumes_to_the_same_weights() {
             .ok()
             .flatten()
             .is_some_and(|s| s >= 20)),
-        "the run ended before it could be killed"
+        "{method}: the run ended before it could be killed"
     );
     assert_clean_failure(&go(with(&["--out", k, "--resume"])), "another rhands process");
     child.kill().unwrap();
     child.wait().unwrap();
     let out = go(with(&["--out", k, "--resume"]));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{method}: {}", String::from_utf8_lossy(&out.stderr));
     let weights = |run: &Path| std::fs::read(run.join("checkpoints/step_00000060/weights.safetensors")).unwrap();
-    assert!(weights(&reference) == weights(&killed), "the resumed run's weights differ");
+    assert!(weights(&reference) == weights(&killed), "{method}: the resumed run's weights differ");
     let steps: Vec<u64> = rh_train::RunDir::new(&killed).read_metrics().unwrap().iter().map(|m| m.step).collect();
-    assert_eq!(steps, (1..=60).collect::<Vec<_>>(), "each step logged once");
-    for d in [cap, reference, killed] {
+    assert_eq!(steps, (1..=60).collect::<Vec<_>>(), "{method}: each step logged once");
+    for d in [reference, killed] {
         std::fs::remove_dir_all(d).ok();
     }
 }
@@ -233,8 +245,9 @@ fn a_full_disk_stops_the_capture_cleanly_and_it_resumes() {
     std::fs::remove_dir_all(reference).ok();
 }
 
-/// A student killed while it renders its distillation basis or trains resumes to the weights of an
-/// uninterrupted run; a killed evaluation, rerun, writes the same metrics.
+/// A student killed while it renders its distillation basis, and a DRAM run killed while it
+/// trains, resume to the weights of uninterrupted runs; a killed evaluation, rerun, writes the
+/// same metrics.
 #[test]
 fn a_killed_student_and_a_killed_evaluation_resume_to_the_same_result() {
     let cap = fresh_path("kill", "student-capture");
@@ -251,8 +264,8 @@ fn a_killed_student_and_a_killed_evaluation_resume_to_the_same_result() {
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     }
     let (reference, killed) = (fresh_path("kill", "student-ref"), fresh_path("kill", "student-killed"));
-    let student = |teacher: &Path, out: &Path| -> Vec<String> {
-        ["--quiet", "train", "student", "--capture", c, "--envmaps", m, "--preset", "tiny", "--threads", "1"]
+    let env_run = |method: &str, teacher: &Path, out: &Path| -> Vec<String> {
+        ["--quiet", "train", method, "--capture", c, "--envmaps", m, "--preset", "tiny", "--threads", "1"]
             .iter()
             .map(|s| s.to_string())
             .chain(["--steps", "40", "--teacher"].iter().map(|s| s.to_string()))
@@ -260,6 +273,7 @@ fn a_killed_student_and_a_killed_evaluation_resume_to_the_same_result() {
             .collect()
     };
     let go = |a: &[String]| rhands(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let student = |teacher: &Path, out: &Path| env_run("student", teacher, out);
     let out = go(&student(&teachers[0], &reference));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let a = student(&teachers[1], &killed);
@@ -276,6 +290,27 @@ fn a_killed_student_and_a_killed_evaluation_resume_to_the_same_result() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let weights = |run: &Path| std::fs::read(run.join("checkpoints/step_00000040/weights.safetensors")).unwrap();
     assert!(weights(&reference) == weights(&killed), "the resumed student's weights differ");
+
+    // DRAM on the first teacher's basis (rendered by now), killed after its first checkpoint.
+    let (dram_ref, dram_killed) = (fresh_path("kill", "dram-ref"), fresh_path("kill", "dram-killed"));
+    let out = go(&env_run("dram", &teachers[0], &dram_ref));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let a = env_run("dram", &teachers[0], &dram_killed);
+    let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let ck = dram_killed.join("checkpoints");
+    assert!(
+        wait_for(&mut child, Duration::from_secs(300), || rh_train::Checkpoint::latest_step(&ck)
+            .ok()
+            .flatten()
+            .is_some_and(|s| s >= 20)),
+        "DRAM ended before it could be killed"
+    );
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let k = dram_killed.display().to_string();
+    let out = rhands(&["--quiet", "train", "dram", "--capture", c, "--out", &k, "--resume"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(weights(&dram_ref) == weights(&dram_killed), "the resumed DRAM run's weights differ");
 
     // The OLAT evaluation of a teacher, killed part-way and rerun, equals an uninterrupted one.
     let t = teachers[0].display().to_string();
@@ -305,7 +340,7 @@ fn a_killed_student_and_a_killed_evaluation_resume_to_the_same_result() {
         r.methods
     };
     assert_eq!(metrics(&ref_eval), metrics(&killed_eval));
-    for d in [cap, reference, killed, ref_eval, killed_eval].into_iter().chain(teachers) {
+    for d in [cap, reference, killed, dram_ref, dram_killed, ref_eval, killed_eval].into_iter().chain(teachers) {
         std::fs::remove_dir_all(d).ok();
     }
 }

@@ -46,6 +46,29 @@ pub enum ExrPrecision {
 pub struct DirLock {
     _file: std::fs::File,
     pub path: PathBuf,
+    /// The highest folder [`lock_dir`] had to create, if it created any.
+    created: Option<PathBuf>,
+}
+
+impl Drop for DirLock {
+    /// A job that fails before it writes anything (bad input) leaves no trace: when the folder
+    /// was created by [`lock_dir`] and holds nothing but the lock file, both go, and so do the
+    /// parents it created, as far as they are empty.
+    fn drop(&mut self) {
+        let Some(top) = &self.created else { return };
+        let Some(dir) = self.path.parent() else { return };
+        let only_lock = std::fs::read_dir(dir)
+            .map(|entries| entries.flatten().all(|e| e.file_name() == LOCK_FILE))
+            .unwrap_or(false);
+        if !only_lock || std::fs::remove_file(&self.path).is_err() {
+            return;
+        }
+        for d in dir.ancestors() {
+            if std::fs::remove_dir(d).is_err() || d == top.as_path() {
+                break;
+            }
+        }
+    }
 }
 
 /// Name of the lock file [`lock_dir`] keeps in a folder.
@@ -54,9 +77,12 @@ pub const LOCK_FILE: &str = ".rhands.lock";
 /// Claims `dir` (created if missing) for this process: an advisory lock on `dir/.rhands.lock`,
 /// which holds the owner's process id. A second process claiming the same folder gets an error
 /// naming the folder and the owner's pid; the operating system drops the lock when its process
-/// ends in any way (a SIGKILL included), so a killed run never leaves the folder stuck.
+/// ends in any way (a SIGKILL included), so a killed run never leaves the folder stuck. A folder
+/// this call creates and the job leaves empty is removed when the lock is dropped.
 pub fn lock_dir(dir: &Path) -> Result<DirLock> {
     use std::io::{Read, Seek, Write};
+    let created =
+        dir.ancestors().take_while(|d| !d.as_os_str().is_empty() && !d.exists()).last().map(Path::to_path_buf);
     std::fs::create_dir_all(dir).map_err(|e| CoreError::io(dir, e))?;
     let path = dir.join(LOCK_FILE);
     let mut file = std::fs::OpenOptions::new()
@@ -85,7 +111,7 @@ pub fn lock_dir(dir: &Path) -> Result<DirLock> {
     file.set_len(0).map_err(|e| CoreError::io(&path, e))?;
     file.rewind().map_err(|e| CoreError::io(&path, e))?;
     writeln!(file, "{}", std::process::id()).map_err(|e| CoreError::io(&path, e))?;
-    Ok(DirLock { _file: file, path })
+    Ok(DirLock { _file: file, path, created })
 }
 
 /// Writes `bytes` to `path` atomically (temporary file in the same folder, then rename). On any
@@ -355,6 +381,27 @@ mod tests {
         assert_eq!(std::fs::read_to_string(&again.path).unwrap().trim(), std::process::id().to_string());
         drop(again);
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_folder_the_lock_created_goes_when_left_empty_and_stays_otherwise() {
+        let root = std::env::temp_dir().join(format!("rh-core-lock-created-{}", std::process::id()));
+        std::fs::create_dir_all(&root).unwrap();
+        // Created (with a parent) and left empty: both removed, the existing root kept.
+        let dir = root.join("a/b");
+        drop(lock_dir(&dir).unwrap());
+        assert!(!root.join("a").exists() && root.exists());
+        // Created and written to: kept, with its lock file.
+        let lock = lock_dir(&dir).unwrap();
+        std::fs::write(dir.join("out.txt"), "x").unwrap();
+        drop(lock);
+        assert!(dir.join("out.txt").exists() && dir.join(LOCK_FILE).exists());
+        // Existing and empty: kept.
+        let empty = root.join("empty");
+        std::fs::create_dir_all(&empty).unwrap();
+        drop(lock_dir(&empty).unwrap());
+        assert!(empty.exists());
+        std::fs::remove_dir_all(&root).ok();
     }
 
     #[test]

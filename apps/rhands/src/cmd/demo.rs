@@ -93,7 +93,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let toml = toml::to_string_pretty(&config).context("serialising the demo config")?;
     io::write_atomic(&out.join("config.toml"), toml.as_bytes())?;
-    let mut times = StageTimes::default();
+    let mut times = StageTimes::new(out.join("stage_times.json"));
     let sheet_path = times.run("hands", || Ok((hand_sheet(out, &subjects, &poses, args.preview_size)?, true)))?;
     let p = plan.preset.as_str();
     let mut olat_evals = Vec::new();
@@ -214,8 +214,8 @@ pub fn run(args: Args) -> Result<()> {
             },
         ),
     ];
-    let made = made_times(&out.join("stage_times.json"), &times)?;
-    for (name, secs, worked) in &times.0 {
+    let made = &times.made;
+    for (name, secs, worked) in &times.runs {
         let v = match (worked, made.get(name)) {
             (true, _) => format!("{secs:.1} s"),
             (false, Some(m)) => format!("reused (made in {m:.1} s)"),
@@ -224,8 +224,8 @@ pub fn run(args: Args) -> Result<()> {
         run_info.push((format!("time: {name}"), v));
     }
     run_info.push(("time: total".to_string(), format!("{total:.1} s")));
-    if times.0.iter().any(|t| !t.2) {
-        let all: Option<f64> = times.0.iter().map(|t| made.get(&t.0)).sum();
+    if times.runs.iter().any(|t| !t.2) {
+        let all: Option<f64> = times.runs.iter().map(|t| made.get(&t.0)).sum();
         if let Some(all) = all {
             run_info.push(("time: total, every stage as made".to_string(), format!("{all:.1} s")));
         }
@@ -245,27 +245,12 @@ pub fn run(args: Args) -> Result<()> {
     let (html, md) = crate::report::write_report(&inputs, out)?;
     println!(
         "demo: {} stages in {:.1} s → open {} (or {})",
-        times.0.len(),
+        times.runs.len(),
         start.elapsed().as_secs_f64(),
         display(&html),
         display(&md)
     );
     Ok(())
-}
-
-/// The seconds each stage took when it last did its work, kept in `path` (`OUT/stage_times.json`)
-/// and updated with this run's, so a rerun that reuses a stage still reports what it cost. An
-/// unreadable file counts as empty (it only feeds the report).
-fn made_times(path: &Path, times: &StageTimes) -> Result<std::collections::BTreeMap<String, f64>> {
-    let mut made: std::collections::BTreeMap<String, f64> =
-        std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
-    for (name, secs, worked) in &times.0 {
-        if *worked {
-            made.insert(name.clone(), *secs);
-        }
-    }
-    io::write_atomic(path, serde_json::to_string_pretty(&made)?.as_bytes())?;
-    Ok(made)
 }
 
 /// The report's section on how our setting differs from the paper's.

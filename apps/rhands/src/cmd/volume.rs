@@ -107,7 +107,7 @@ pub fn run(args: Args) -> Result<()> {
 /// The scene, its meshes and their primitive grid.
 fn load(c: &Common) -> Result<(Scene, Preset, PrimitiveGrid)> {
     let preset = Preset::named(&c.preset)?;
-    let scene = Scene::load(&c.scene).with_context(|| format!("loading {}", c.scene.display()))?;
+    let scene = Scene::load(&c.scene)?; // its errors name the file
     if scene.objects.is_empty() {
         bail!("{}: the scene has no objects", c.scene.display());
     }
