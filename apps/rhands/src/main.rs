@@ -9,6 +9,7 @@ mod cmd;
 mod defaults;
 mod demo_stages;
 mod report;
+mod view;
 
 /// RelightableHands in Rust: pose a hand, render it in a synthetic light stage, train relightable
 /// neural hand models and relight them under any environment map.
@@ -45,6 +46,8 @@ enum Command {
     Eval(cmd::eval::Args),
     /// Relight a scene (or a hand under an environment map) with a trained run.
     Relight(cmd::relight::Args),
+    /// Relight a trained hand live in the browser (prints the URL to open).
+    View(view::Args),
 }
 
 fn main() -> ExitCode {
@@ -61,6 +64,7 @@ fn main() -> ExitCode {
         Command::Train(a) => cmd::train::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Relight(a) => cmd::relight::run(a),
+        Command::View(a) => view::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

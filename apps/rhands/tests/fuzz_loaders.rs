@@ -6,7 +6,8 @@
 //! mutations (a 32-bit field set to 0 or 2³²−1 near the start, bytes overwritten, a truncation).
 //! Every mutant must load or fail with an error naming the file, within 10 s, and nothing may
 //! panic, not even a panic that a loader catches (a panic hook counts them).
-//! `RHANDS_FUZZ_CASES` sets the cases per loader (default 60; the long run uses 1,000+ per loader).
+//! `RHANDS_FUZZ_CASES` sets the cases per loader (default 60; the long run uses 800+ per loader) and
+//! `RHANDS_FUZZ_SEED` which mutants (default 0, the suite's fixed set).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -19,6 +20,11 @@ static PANICS: AtomicUsize = AtomicUsize::new(0);
 
 fn cases() -> u64 {
     std::env::var("RHANDS_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(60)
+}
+
+/// `RHANDS_FUZZ_SEED` (default 0, the suite's fixed set): other seeds draw other mutants.
+fn seed() -> u64 {
+    std::env::var("RHANDS_FUZZ_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0)
 }
 
 fn scratch(name: &str) -> PathBuf {
@@ -164,7 +170,7 @@ fn run_cases_naming(
 ) -> Tally {
     let mut tally = Tally::default();
     for case in 0..n {
-        let mut rng = SplitMix64::stream(case, 0xF022);
+        let mut rng = SplitMix64::stream(case, 0xF022 ^ seed().wrapping_mul(0x9E37_79B9));
         let (path, bytes) = make(&mut rng, case);
         std::fs::write(&path, &bytes).unwrap();
         let before = PANICS.load(Ordering::SeqCst);

@@ -318,25 +318,31 @@ pub fn write_hdr(path: &Path, img: &RgbImage) -> Result<()> {
 
 /// Writes display values in [0, 1] (already tone-mapped or sRGB-encoded) as an 8- or 16-bit PNG.
 pub fn write_png_display(path: &Path, img: &RgbImage, bits: u8) -> Result<()> {
+    let bytes = encode_png_display(img, bits).map_err(|e| CoreError::format(path, e))?;
+    write_atomic(path, &bytes)
+}
+
+/// The PNG file of display values in [0, 1] (8 or 16 bits), in memory.
+pub fn encode_png_display(img: &RgbImage, bits: u8) -> std::result::Result<Vec<u8>, String> {
     let q = |v: f32, max: f32| (v.clamp(0.0, 1.0) * max).round();
     let mut buf = Cursor::new(Vec::new());
     let res = match bits {
         8 => {
             let raw: Vec<u8> = img.data.iter().flat_map(|p| [p.x, p.y, p.z]).map(|v| q(v, 255.0) as u8).collect();
             image::RgbImage::from_raw(img.width, img.height, raw)
-                .ok_or_else(|| CoreError::Mismatch { what: "pixel count".into() })?
+                .ok_or("pixel count does not match the size")?
                 .write_to(&mut buf, image::ImageFormat::Png)
         }
         16 => {
             let raw: Vec<u16> = img.data.iter().flat_map(|p| [p.x, p.y, p.z]).map(|v| q(v, 65535.0) as u16).collect();
             image::ImageBuffer::<image::Rgb<u16>, _>::from_raw(img.width, img.height, raw)
-                .ok_or_else(|| CoreError::Mismatch { what: "pixel count".into() })?
+                .ok_or("pixel count does not match the size")?
                 .write_to(&mut buf, image::ImageFormat::Png)
         }
-        _ => return Err(CoreError::invalid("bits", format!("{bits} (expected 8 or 16)"))),
+        _ => return Err(format!("bits: {bits} (expected 8 or 16)")),
     };
-    res.map_err(|e| CoreError::format(path, format!("encoding PNG: {e}")))?;
-    write_atomic(path, &buf.into_inner())
+    res.map_err(|e| format!("encoding PNG: {e}"))?;
+    Ok(buf.into_inner())
 }
 
 /// Writes a linear image as PNG with the sRGB curve but no clamping other than [0, 1] (albedo

@@ -2,7 +2,8 @@
 //! buffer views get other component types, element types, counts, offsets and strides, the
 //! binary chunk is truncated or overwritten. Every mutant must load or fail with an error naming
 //! the file, and nothing may panic, not even a panic that the loader catches (a panic hook counts
-//! them). `RHANDS_FUZZ_CASES` sets the number of cases (default 300; the long run uses 10,000+).
+//! them). `RHANDS_FUZZ_CASES` sets the number of cases (default 300; the long run uses 10,000+) and
+//! `RHANDS_FUZZ_SEED` which mutants (default 0, the suite's fixed set).
 
 mod common;
 
@@ -119,6 +120,7 @@ fn mutate(rng: &mut SplitMix64, json: &mut Value, bin: &mut Vec<u8>) {
 #[test]
 fn mutated_glb_hands_load_or_fail_cleanly_without_panicking() {
     let cases: u64 = std::env::var("RHANDS_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(300);
+    let seed: u64 = std::env::var("RHANDS_FUZZ_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
     let previous = std::panic::take_hook();
     std::panic::set_hook(Box::new(|info| {
         PANICS.fetch_add(1, Ordering::SeqCst);
@@ -131,7 +133,7 @@ fn mutated_glb_hands_load_or_fail_cleanly_without_panicking() {
         let original = std::fs::read(hands_dir().join(file)).unwrap();
         let (json, bin) = split_glb(&original);
         for case in 0..cases / 2 {
-            let mut rng = SplitMix64::stream(case, 0x61F);
+            let mut rng = SplitMix64::stream(case, 0x61F ^ seed.wrapping_mul(0x9E37_79B9));
             let (mut j, mut b) = (json.clone(), bin.clone());
             for _ in 0..1 + rng.below(3) {
                 mutate(&mut rng, &mut j, &mut b);

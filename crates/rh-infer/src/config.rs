@@ -43,6 +43,8 @@ pub const MAX_SHADOW_RESOLUTION: usize = 4096;
 pub const MAX_MAP_ROWS: u32 = 64;
 /// Largest number of map draws (and of procedural maps) of a distillation set.
 pub const MAX_DRAWS: usize = 100_000;
+/// The GGX preset's `lambda_smooth` (see the field).
+pub const GGX_LAMBDA_SMOOTH: f64 = 0.01;
 
 /// Which model a run trains.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -140,6 +142,12 @@ pub struct TrainConfig {
     /// before it existed: 0 (no supervision, the old behaviour).
     #[serde(default)]
     pub lambda_shadow: f64,
+    /// GGX: weight of the material map's smoothness, the mean squared difference of its logits
+    /// between neighbouring voxels ([`rh_nets::ggx_baseline::GgxBaseline::roughness_of_map`]):
+    /// voxels the cameras rarely see follow their neighbours instead of drifting into speckle.
+    /// Ignored by the other models; absent in runs written before it existed: 0.
+    #[serde(default)]
+    pub lambda_smooth: f64,
     /// Write a checkpoint every this many steps (and at the end).
     pub checkpoint_every: u64,
     /// Keep this many newest checkpoints (older ones are deleted after a successful save).
@@ -290,6 +298,7 @@ impl TrainConfig {
             exposure: 1.0,
             warmup_steps: warmup,
             lambda_shadow: if method.is_env() { 0.0 } else { 1.0 },
+            lambda_smooth: if method == Method::Ggx { GGX_LAMBDA_SMOOTH } else { 0.0 },
             checkpoint_every: every,
             keep_checkpoints: 2,
             shadow_resolution: p.image,
@@ -368,6 +377,7 @@ impl TrainConfig {
             ("lambda_ssim", self.lambda_ssim),
             ("lambda_neg", self.lambda_neg),
             ("lambda_shadow", self.lambda_shadow),
+            ("lambda_smooth", self.lambda_smooth),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(f, "must be finite and ≥ 0");

@@ -133,6 +133,15 @@ impl Model {
         }
     }
 
+    /// The model's own regulariser for training, weighted by the config's `lambda_smooth`: the
+    /// GGX material map's roughness ([`GgxBaseline::roughness_of_map`]); none for the others.
+    pub fn regulariser(&self) -> Option<Tensor> {
+        match self {
+            Model::Ggx(g) => Some(g.roughness_of_map()),
+            _ => None,
+        }
+    }
+
     /// Whether the model relights from one OLAT at a time (teacher, GGX) rather than from a whole
     /// environment map (student, DRAM).
     pub fn is_olat(&self) -> bool {

@@ -88,6 +88,19 @@ impl GgxBaseline {
         Material { albedo, alpha, f0, normal }
     }
 
+    /// How far the material map is from smooth: the mean squared difference of its logits (× the
+    /// gain, the values the material is computed from) between neighbouring voxels along the
+    /// slab's two sides and between a voxel and the one behind it (the next slice), summed over
+    /// the three directions. Neighbours across a primitive's border are neighbours on the hand's
+    /// surface too (the slab lays the primitives out in the order of their UV cells).
+    pub fn roughness_of_map(&self) -> Tensor {
+        let (s, slab) = (self.s, self.slab);
+        let x = (&self.material * MAP_GAIN).view([s, MATERIAL_CHANNELS, slab, slab]);
+        let step = |dim: i64, n: i64| (x.narrow(dim, 1, n - 1) - x.narrow(dim, 0, n - 1)).square().mean(x.kind());
+        let across = step(2, slab) + step(3, slab);
+        if s > 1 { across + step(0, s) } else { across }
+    }
+
     /// OLAT colour `[B, 3S, H, W]` (slice-major `3z + c`) for a unit light factor, from the
     /// teacher features `[B, 7S, H, W]` (`[light 3S | view 3S | 1 − T S]`, directions slice-major)
     /// and θ (the shadow's input). `transmittance` replaces σ(shadow) during the warm-up.
@@ -173,6 +186,37 @@ mod tests {
         let want = 255.0 + 255.0 * 0.04 / 4.0;
         let (lo, hi) = (c.min().double_value(&[]), c.max().double_value(&[]));
         assert!((lo - want).abs() < 0.05 && (hi - want).abs() < 0.05, "{lo}..{hi} vs {want}");
+    }
+
+    #[test]
+    fn map_roughness_is_zero_when_constant_and_its_gradient_matches_finite_differences() {
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let mut g = GgxBaseline::new(&vs.root(), 2, 8);
+        let _ = g.material.requires_grad_(false).fill_(0.3);
+        assert!(g.roughness_of_map().double_value(&[]).abs() < 1e-12);
+        // A ramp along one side: every step there is 0.1 × gain; none along the others.
+        let ramp = Tensor::arange(8, (Kind::Float, tch::Device::Cpu)).view([1, 1, 8]) * 0.1;
+        g.material = ramp.expand([16, 8, 8], false).contiguous();
+        let expected = (0.1 * MAP_GAIN).powi(2);
+        assert!((g.roughness_of_map().double_value(&[]) - expected).abs() < 1e-3 * expected);
+        // Autograd against central differences on a random map, in double precision.
+        let base = Tensor::randn([16, 8, 8], (Kind::Double, tch::Device::Cpu)) * 0.1;
+        g.material = base.set_requires_grad(true);
+        let r = g.roughness_of_map();
+        r.backward();
+        let grad = g.material.grad();
+        for i in [0i64, 37, 101, 555, 1023] {
+            let e = 1e-6;
+            let mut bump = |d: f64| {
+                let m = base.detach().view([-1]).copy();
+                let _ = m.get(i).fill_(base.view([-1]).double_value(&[i]) + d);
+                g.material = m.view([16, 8, 8]);
+                g.roughness_of_map().double_value(&[])
+            };
+            let fd = (bump(e) - bump(-e)) / (2.0 * e);
+            let ad = grad.view([-1]).double_value(&[i]);
+            assert!((fd - ad).abs() <= 1e-5 * ad.abs().max(1.0), "voxel {i}: autograd {ad}, finite differences {fd}");
+        }
     }
 
     #[test]

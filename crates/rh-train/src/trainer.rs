@@ -11,7 +11,8 @@
 //! Gaussian) between the renders tone-mapped with rh_core's tone map (`srgb(clamp(exposure ·
 //! radiance, 0, 1))`, radiance = value / 255) within the mask, in place of the VGG term; λ_ssim =
 //! 1 (at a typical mid-training L2 of 0.2–0.5 it makes the structural term about a third of the
-//! loss) and λ_neg = 0.01 (per unit of 0–255 colour below zero). AdamW (lr 5e-4). For the first
+//! loss) and λ_neg = 0.01 (per unit of 0–255 colour below zero). GGX adds `λ_smooth` × its material
+//! map's roughness ([`rh_infer::Model::regulariser`]). AdamW (lr 5e-4). For the first
 //! `warmup_steps` the physical transmittance T replaces σ(shadow logit).
 //!
 //! A non-finite loss or gradient, or a loss above `explode_factor` × its running mean for
@@ -322,6 +323,11 @@ impl Trainer {
         let (mut total, l2, ssim, neg) = losses(&self.cfg, &pred, &colour, &sample);
         if let Some(vis) = shadow {
             total += shadow_loss(&vis, &sample.transmittance) * self.cfg.lambda_shadow;
+        }
+        if self.cfg.lambda_smooth > 0.0
+            && let Some(r) = self.model.regulariser()
+        {
+            total += r * self.cfg.lambda_smooth;
         }
         if let Some(i) = self.faults.iter().position(|&f| f == self.step + 1) {
             self.faults.remove(i);

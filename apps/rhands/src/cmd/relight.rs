@@ -125,7 +125,7 @@ impl std::str::FromStr for Exposure {
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-enum HandChoice {
+pub(crate) enum HandChoice {
     Right,
     Left,
     Both,
@@ -307,7 +307,7 @@ fn render(r: &Renderer, job: &Job, turn_deg: f32, times: &mut InferTimes) -> Res
 /// The run's config with its env-map settings resolved: teacher and GGX runs have no `[env]`
 /// section and take the env-map defaults of their preset (the settings a student of the same
 /// preset distils them with: 4×8 lights at tiny, 8×16 at cpu, 16×32 at paper).
-fn render_config(cfg: &TrainConfig) -> Result<TrainConfig> {
+pub(crate) fn render_config(cfg: &TrainConfig) -> Result<TrainConfig> {
     let mut cfg = cfg.clone();
     if cfg.env.is_none() {
         cfg.env = Some(EnvConfig::named(&cfg.preset, PathBuf::new(), PathBuf::new())?);
@@ -384,7 +384,7 @@ fn job_from_scene(scene: &Scene, run: &LoadedRun) -> Result<Job> {
 /// base placement (`rh_hand::sequence`: palm centre, (0, 0.075, 0) in the canonical frame, at the
 /// origin) and, for both hands, the `both` sequence's offsets (right hand 3.75 cm in front, 3 cm
 /// lower, 1.5 cm to the right; left hand as far behind, higher and to the left).
-fn flag_roots(hand: HandChoice) -> Vec<(Side, [f32; 3])> {
+pub(crate) fn flag_roots(hand: HandChoice) -> Vec<(Side, [f32; 3])> {
     const PALM: f32 = 0.075;
     match hand {
         HandChoice::Right => vec![(Side::Right, [0.0, -PALM, 0.0])],

@@ -1,0 +1,235 @@
+//! What the viewer renders for one control state, on the project's one inference path
+//! (`rh_infer::Renderer`, as `rhands relight` uses it): the hands posed and placed like
+//! `relight`'s flag form, a camera orbiting their centre, framed on them like the capture's
+//! cameras, and the live model (student or DRAM) under the rotated map, or the teacher under one
+//! point light. Other methods (the teacher under the map) render on request beside it.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use glam::{Quat, Vec3};
+use rh_core::{Camera, Framing, RgbImage};
+use rh_hand::{HandModel, Pose, RootTransform, Side};
+use rh_infer::renderer::tensor_image;
+use rh_infer::{HandsFrame, InferTimes, Lighting, LoadedRun, Renderer};
+use rh_light::{EnvMap, Light, PointLight as StagePoint};
+use rh_train::TrainConfig;
+use rh_volume::HandTemplate;
+
+use super::protocol::{Control, Hands, Mode};
+
+/// A loaded run with its render config and primitive templates (one per side).
+pub struct Loaded {
+    pub run: LoadedRun,
+    cfg: TrainConfig,
+    templates: HashMap<Side, HandTemplate>,
+}
+
+impl Loaded {
+    fn new(run: LoadedRun, models: &HashMap<Side, Arc<HandModel>>) -> Result<Loaded> {
+        let cfg = crate::cmd::relight::render_config(&run.cfg)?;
+        let mut templates = HashMap::new();
+        for (side, m) in models {
+            templates.insert(*side, rh_infer::frame::hand_template(m, cfg.w, cfg.s)?);
+        }
+        Ok(Loaded { run, cfg, templates })
+    }
+
+    fn name(&self) -> &'static str {
+        self.run.cfg.method.name()
+    }
+}
+
+/// Everything the viewer can show, loaded once at start.
+pub struct Scene {
+    /// The live model of env mode (student or DRAM).
+    pub live: Option<Loaded>,
+    /// The teacher (point-light mode and comparisons).
+    pub teacher: Option<Loaded>,
+    pub maps: Vec<(String, EnvMap)>,
+    models: HashMap<Side, Arc<HandModel>>,
+    pub image: u32,
+}
+
+/// One rendered panel.
+pub struct Panel {
+    pub method: String,
+    pub image: RgbImage,
+    pub ms: f64,
+}
+
+/// What one render produced.
+pub struct Rendered {
+    pub panels: Vec<Panel>,
+    pub times: InferTimes,
+    /// Display exposure before the client's own factor: under a map, the evaluation's env-map
+    /// exposure `2π / lum(Σ E)` of the map's lights; 1 under the point light.
+    pub exposure: f32,
+}
+
+/// The run folders: `run` (a student/DRAM run, whose teacher is found through its config, or a
+/// teacher run).
+pub fn load(run: &std::path::Path, maps: Vec<(String, EnvMap)>, size: Option<u32>) -> Result<Scene> {
+    let first = rh_infer::load_run(run).with_context(|| format!("loading the run {}", run.display()))?;
+    let subject = first
+        .cfg
+        .capture
+        .as_ref()
+        .and_then(|c| rh_stage::Capture::read_info(c).ok())
+        .map_or_else(|| "procedural".to_string(), |info| info.subject);
+    let mut models = HashMap::new();
+    for side in [Side::Right, Side::Left] {
+        models.insert(side, Arc::new(HandModel::load(&subject, side).with_context(|| format!("subject {subject}"))?));
+    }
+    let preset = rh_core::Preset::named(&first.cfg.preset).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let image = size.unwrap_or(preset.image as u32);
+    if !(16..=1024).contains(&image) {
+        bail!("--size: {image} is not in 16..=1024");
+    }
+    let method = first.cfg.method;
+    let (live, teacher) = match method {
+        rh_train::Method::Teacher => (None, Some(Loaded::new(first, &models)?)),
+        rh_train::Method::Student | rh_train::Method::Dram => {
+            let teacher_dir: Option<PathBuf> = first.cfg.env.as_ref().map(|e| e.teacher.clone());
+            let teacher = match teacher_dir {
+                Some(t) if t.join("config.toml").exists() => Some(Loaded::new(
+                    rh_infer::load_run(&t).with_context(|| format!("loading its teacher {}", t.display()))?,
+                    &models,
+                )?),
+                _ => None,
+            };
+            (Some(Loaded::new(first, &models)?), teacher)
+        }
+        rh_train::Method::Ggx => bail!("{}: a GGX run; the viewer takes a student, DRAM or teacher run", run.display()),
+    };
+    if live.is_none() && teacher.is_none() {
+        bail!("{}: nothing to render", run.display());
+    }
+    Ok(Scene { live, teacher, maps, models, image })
+}
+
+/// Hand placement of `relight`'s flag form.
+fn roots(hands: Hands) -> Vec<(Side, [f32; 3])> {
+    crate::cmd::relight::flag_roots(match hands {
+        Hands::Right => crate::cmd::relight::HandChoice::Right,
+        Hands::Left => crate::cmd::relight::HandChoice::Left,
+        Hands::Both => crate::cmd::relight::HandChoice::Both,
+    })
+}
+
+fn pose_of(c: &Control) -> Result<Pose> {
+    if let Some(seed) = c.random_pose {
+        return Ok(rh_hand::random_pose(seed));
+    }
+    let a = Pose::named(&c.pose_a).map_err(|e| anyhow::anyhow!("pose_a: {e}"))?;
+    let b = Pose::named(&c.pose_b).map_err(|e| anyhow::anyhow!("pose_b: {e}"))?;
+    Ok(a.lerp(&b, c.blend))
+}
+
+/// Unit direction from the centre at `azimuth`, `elevation` (degrees; azimuth 0 = +z, 90 = +x).
+pub fn direction(azimuth_deg: f32, elevation_deg: f32) -> Vec3 {
+    let (az, el) = (azimuth_deg.to_radians(), elevation_deg.to_radians());
+    Vec3::new(el.cos() * az.sin(), el.sin(), el.cos() * az.cos())
+}
+
+/// Posed hands and the camera of `c` for `model`'s primitive size.
+fn frame_and_camera(scene: &Scene, loaded: &Loaded, c: &Control) -> Result<(HandsFrame, Camera, Vec3)> {
+    let pose = pose_of(c)?;
+    let mut meshes = Vec::new();
+    let mut thetas = Vec::new();
+    let mut rs = Vec::new();
+    let mut templates = Vec::new();
+    let mut points = Vec::new();
+    for (side, t) in roots(c.hands) {
+        let root = RootTransform { rotation: Quat::IDENTITY, translation: Vec3::from(t) };
+        let mesh = scene.models[&side].pose(&pose, &root);
+        points.extend_from_slice(&mesh.positions);
+        meshes.push(mesh);
+        thetas.push(pose.theta.to_vec());
+        rs.push((side, Quat::IDENTITY));
+        templates.push(&loaded.templates[&side]);
+    }
+    let frame = HandsFrame::new(meshes, &thetas, rs, &templates, &loaded.cfg, loaded.run.rt.device)?;
+    let (lo, hi) =
+        points.iter().fold((Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
+    let centre = (lo + hi) * 0.5;
+    let dir = direction(c.azimuth_deg, c.elevation_deg);
+    let up = if dir.y.abs() > 0.99 { Vec3::Z } else { Vec3::Y };
+    let mut f = Framing::fit(dir, 0.6, up, &points, rh_stage::capture::FRAMING_MARGIN, 1.0)?;
+    let half = (f.fov_x_deg.to_radians() * 0.5).tan() / c.zoom;
+    f.fov_x_deg = (2.0 * half.atan()).to_degrees().clamp(1.0, 170.0);
+    Ok((frame, f.camera(scene.image, scene.image)?, centre))
+}
+
+fn render_one(
+    loaded: &Loaded,
+    frame: &HandsFrame,
+    camera: &Camera,
+    lighting: &Lighting,
+    times: &mut InferTimes,
+) -> Result<RgbImage> {
+    let r = Renderer { model: &loaded.run.model, rt: &loaded.run.rt, cfg: &loaded.cfg };
+    let (img, _alpha) = r.render(frame, camera, lighting, times)?;
+    Ok(tensor_image(&img)?)
+}
+
+/// Renders the panels of `c`: the live one (student under the map, or teacher under the point
+/// light) and, when `c.compare` names one, that method beside it.
+pub fn render(scene: &Scene, c: &Control) -> Result<Rendered> {
+    let mut panels = Vec::new();
+    let mut live_times = InferTimes::default();
+    let (name, map) = &scene.maps[c.map];
+    let map = map.clone().with_rotation_deg(c.rotate_deg).with_context(|| format!("map {name}"))?;
+    let env = scene.live.as_ref().or(scene.teacher.as_ref()).context("no model")?.cfg.env.clone().unwrap_or_default();
+    let exposure = match c.mode {
+        Mode::Env => rh_infer::env::exposure(&rh_infer::env::map_lights(&map, env.rows, env.cols)?),
+        Mode::Point => 1.0,
+    };
+    match c.mode {
+        Mode::Env => {
+            let live = scene.live.as_ref().context("no environment-map model")?;
+            let t0 = Instant::now();
+            let (frame, camera, _) = frame_and_camera(scene, live, c)?;
+            let image = render_one(live, &frame, &camera, &Lighting::Env(&map), &mut live_times)?;
+            panels.push(Panel { method: live.name().into(), image, ms: t0.elapsed().as_secs_f64() * 1e3 });
+        }
+        Mode::Point => {
+            let teacher = scene.teacher.as_ref().context("no teacher")?;
+            let t0 = Instant::now();
+            let (frame, camera, centre) = frame_and_camera(scene, teacher, c)?;
+            let p = &c.point;
+            let light = Light::Point(StagePoint {
+                position: centre + direction(p.azimuth_deg, p.elevation_deg) * p.distance_m,
+                intensity: Vec3::from(p.colour) * p.intensity,
+            });
+            let lights = [light];
+            let image = render_one(teacher, &frame, &camera, &Lighting::Lights(&lights), &mut live_times)?;
+            panels.push(Panel { method: "teacher (point light)".into(), image, ms: t0.elapsed().as_secs_f64() * 1e3 });
+        }
+    }
+    if let Some(m) = &c.compare {
+        let loaded = match m.as_str() {
+            "teacher" => scene.teacher.as_ref(),
+            _ => None,
+        }
+        .with_context(|| format!("compare: {m} is not loaded"))?;
+        let t0 = Instant::now();
+        let (frame, camera, _) = frame_and_camera(scene, loaded, c)?;
+        let mut t = InferTimes::default();
+        let image = render_one(loaded, &frame, &camera, &Lighting::Env(&map), &mut t)?;
+        panels.push(Panel { method: format!("{m} (under the map)"), image, ms: t0.elapsed().as_secs_f64() * 1e3 });
+    }
+    Ok(Rendered { panels, times: live_times, exposure })
+}
+
+/// The methods a client may compare with.
+pub fn compare_methods(scene: &Scene) -> Vec<String> {
+    let mut m = Vec::new();
+    if scene.teacher.is_some() && scene.live.is_some() {
+        m.push("teacher".to_string());
+    }
+    m
+}

@@ -1,0 +1,176 @@
+//! `rhands view` over its WebSocket, without a browser: the index, a frame per control state,
+//! malformed, oversized and out-of-range messages answered with an error while the server goes
+//! on serving, 200 rapid control messages coalesced into far fewer frames whose last one shows
+//! the last state, 16 clients at once, and Ctrl-C stopping the server cleanly.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use common::fresh_path;
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
+
+type Socket = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A tiny teacher and its student (the viewer's run).
+fn runs() -> [std::path::PathBuf; 3] {
+    let cap = fresh_path("view", "capture");
+    rh_train::fixture::tiny_capture(&cap).unwrap();
+    let maps = rh_core::assets::require("envmaps").unwrap();
+    let (teacher, student) = (fresh_path("view", "teacher"), fresh_path("view", "student"));
+    let run = |args: &[&str]| {
+        let out = common::rhands(args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    };
+    let (c, t, s) = (cap.to_str().unwrap(), teacher.to_str().unwrap(), student.to_str().unwrap());
+    run(&["--quiet", "train", "teacher", "--capture", c, "--preset", "tiny", "--steps", "20", "--out", t]);
+    let m = maps.to_str().unwrap();
+    run(&[
+        "--quiet",
+        "train",
+        "student",
+        "--teacher",
+        t,
+        "--envmaps",
+        m,
+        "--preset",
+        "tiny",
+        "--steps",
+        "20",
+        "--out",
+        s,
+    ]);
+    [cap, teacher, student]
+}
+
+/// Starts the viewer on a free port; returns the process and its address.
+fn start(run: &std::path::Path) -> (Child, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rhands"))
+        .args(["view", "--run", run.to_str().unwrap(), "--port", "0", "--threads", "1"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let addr = line.split("http://").nth(1).and_then(|s| s.split('/').next()).unwrap_or_else(|| panic!("{line}"));
+    (child, addr.to_string())
+}
+
+async fn connect(addr: &str) -> (Socket, Value) {
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws")).await.unwrap();
+    let index = next_text(&mut ws).await;
+    assert_eq!(index["type"], "index");
+    (ws, index)
+}
+
+async fn next(ws: &mut Socket) -> Message {
+    tokio::time::timeout(Duration::from_secs(120), ws.next()).await.expect("a message in time").unwrap().unwrap()
+}
+
+async fn next_text(ws: &mut Socket) -> Value {
+    match next(ws).await {
+        Message::Text(t) => serde_json::from_str(t.as_str()).unwrap(),
+        other => panic!("expected text, got {other:?}"),
+    }
+}
+
+/// The next frame: its info and the decoded image.
+async fn next_frame(ws: &mut Socket) -> (Value, image::RgbImage) {
+    let info = next_text(ws).await;
+    assert_eq!(info["type"], "frame", "{info}");
+    let Message::Binary(png) = next(ws).await else { panic!("expected the PNG") };
+    let img = image::load_from_memory(&png).unwrap().to_rgb8();
+    (info, img)
+}
+
+async fn send(ws: &mut Socket, v: Value) {
+    ws.send(Message::Text(v.to_string().into())).await.unwrap();
+}
+
+#[tokio::test(flavor = "current_thread")]
+async fn the_viewer_serves_frames_coalesces_rapid_controls_and_survives_bad_messages() {
+    let dirs = runs();
+    let student = dirs[2].clone();
+    let (mut server, addr) = start(&student);
+    let (mut ws, index) = connect(&addr).await;
+    let maps = index["maps"].as_array().unwrap().len();
+    assert!(maps >= 2 && index["live"] == "student", "{index}");
+    assert!(index["maps"][0]["thumbnail"].as_str().unwrap().starts_with("data:image/png;base64,"));
+    let side = index["image"].as_u64().unwrap() as u32;
+
+    // One state, one frame of the student.
+    send(&mut ws, json!({"map": 0})).await;
+    let (info, img) = next_frame(&mut ws).await;
+    assert_eq!((img.width(), img.height()), (side, side));
+    assert_eq!(info["panels"][0][0], "student");
+    assert!(img.pixels().any(|p| p.0.iter().any(|&c| c > 20)), "the hand is visible");
+
+    // Bad messages: an error each, the socket stays open.
+    let huge = format!("{{\"pose_a\": \"{}\"}}", "x".repeat(20_000));
+    for (text, needle) in [
+        ("not json".to_string(), "not a control message"),
+        (huge, "exceeds the limit"),
+        (json!({"map": maps}).to_string(), "map: no map"),
+        (json!({"blend": 7}).to_string(), "blend"),
+        (json!({"pose_a": "../../etc/passwd"}).to_string(), "unknown pose"),
+        (json!({"envmap_path": "/etc/passwd"}).to_string(), "unknown field"),
+    ] {
+        ws.send(Message::Text(text.into())).await.unwrap();
+        let e = next_text(&mut ws).await;
+        assert_eq!(e["type"], "error", "{e}");
+        assert!(e["message"].as_str().unwrap().contains(needle), "{e}");
+    }
+    ws.send(Message::Binary(vec![1, 2, 3].into())).await.unwrap();
+    assert_eq!(next_text(&mut ws).await["type"], "error");
+
+    // 200 rapid states: far fewer frames, the last one showing state 200.
+    for i in 1..=200 {
+        send(&mut ws, json!({"map": 1, "rotate_deg": i as f32 * 1.5})).await;
+    }
+    let mut frames = 0;
+    let last = loop {
+        let (info, img) = next_frame(&mut ws).await;
+        frames += 1;
+        // States count accepted messages only: the first one and these 200.
+        if info["state"].as_u64().unwrap() == 1 + 200 {
+            break img;
+        }
+    };
+    assert!(frames <= 20, "{frames} frames rendered for 200 messages");
+    // A fresh client asking for the last state alone sees the same image.
+    let (mut other, _) = connect(&addr).await;
+    send(&mut other, json!({"map": 1, "rotate_deg": 300.0})).await;
+    let (_, alone) = next_frame(&mut other).await;
+    let diff =
+        last.pixels().zip(alone.pixels()).flat_map(|(a, b)| (0..3).map(move |c| a[c].abs_diff(b[c]))).max().unwrap();
+    assert!(diff <= 1, "the last frame differs from its state rendered alone by {diff}");
+
+    // 16 clients at once each get their frame.
+    let mut many = Vec::new();
+    for i in 0..16 {
+        let (mut c, _) = connect(&addr).await;
+        send(&mut c, json!({"map": i % maps, "rotate_deg": 10.0 * i as f32})).await;
+        many.push(c);
+    }
+    for c in &mut many {
+        let (info, _) = next_frame(c).await;
+        assert_eq!(info["state"], 1);
+    }
+    drop(many);
+    drop(ws);
+    drop(other);
+
+    // Ctrl-C: a clean stop.
+    let pid = server.id().to_string();
+    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    let status = tokio::task::spawn_blocking(move || server.wait()).await.unwrap().unwrap();
+    assert!(status.success(), "{status:?}");
+    for d in dirs {
+        std::fs::remove_dir_all(d).ok();
+    }
+}
