@@ -9,7 +9,7 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use common::fresh_path;
+use common::{Kill, fresh_path};
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
@@ -96,7 +96,8 @@ async fn send(ws: &mut Socket, v: Value) {
 async fn the_viewer_serves_frames_coalesces_rapid_controls_and_survives_bad_messages() {
     let dirs = runs();
     let student = dirs[2].clone();
-    let (mut server, addr) = start(&student);
+    let (server, addr) = start(&student);
+    let mut server = Kill(server);
     let (mut ws, index) = connect(&addr).await;
     let maps = index["maps"].as_array().unwrap().len();
     assert!(maps >= 2 && index["live"] == "student", "{index}");
@@ -166,9 +167,9 @@ async fn the_viewer_serves_frames_coalesces_rapid_controls_and_survives_bad_mess
     drop(other);
 
     // Ctrl-C: a clean stop.
-    let pid = server.id().to_string();
+    let pid = server.0.id().to_string();
     assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
-    let status = tokio::task::spawn_blocking(move || server.wait()).await.unwrap().unwrap();
+    let status = server.0.wait().unwrap();
     assert!(status.success(), "{status:?}");
     for d in dirs {
         std::fs::remove_dir_all(d).ok();

@@ -44,7 +44,7 @@ pub const MAX_MAP_ROWS: u32 = 64;
 /// Largest number of map draws (and of procedural maps) of a distillation set.
 pub const MAX_DRAWS: usize = 100_000;
 /// The GGX preset's `lambda_smooth` (see the field).
-pub const GGX_LAMBDA_SMOOTH: f64 = 0.01;
+pub const GGX_LAMBDA_SMOOTH: f64 = 0.3;
 
 /// Which model a run trains.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]

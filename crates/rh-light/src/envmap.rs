@@ -40,10 +40,12 @@ use rh_core::RgbImage;
 
 use crate::{DirectionalLight, LightError, Result};
 
-/// A lat-long environment map with a rotation about +Y and a radiance scale.
+/// A lat-long environment map with a rotation about +Y and a radiance scale. The image is shared
+/// between clones (a turned copy of a map, as a turntable or a viewer makes one per frame, copies
+/// no pixels).
 #[derive(Clone, Debug)]
 pub struct EnvMap {
-    image: RgbImage,
+    image: std::sync::Arc<RgbImage>,
     rotation_deg: f32,
     scale: f32,
     rot: Quat,
@@ -111,7 +113,7 @@ impl EnvMap {
         for p in &mut image.data {
             *p = p.max(Vec3::ZERO);
         }
-        Ok(EnvMap { image, rotation_deg: 0.0, scale: 1.0, rot: Quat::IDENTITY })
+        Ok(EnvMap { image: std::sync::Arc::new(image), rotation_deg: 0.0, scale: 1.0, rot: Quat::IDENTITY })
     }
 
     /// A map of constant radiance.
@@ -142,7 +144,7 @@ impl EnvMap {
     /// doc: this changes the ground truth and is off unless a caller asks).
     pub fn clamped(&self, max_radiance: f32) -> EnvMap {
         let mut out = self.clone();
-        for p in &mut out.image.data {
+        for p in &mut std::sync::Arc::make_mut(&mut out.image).data {
             *p = p.min(Vec3::splat(max_radiance));
         }
         out

@@ -40,6 +40,8 @@ enum What {
     Volume(super::volume::BenchArgs),
     /// Relighting one frame under an environment map: the student's stages, the teacher, DRAM.
     Relight(super::bench_relight::Args),
+    /// The live viewer end to end: frames per second and latency during a continuous drag.
+    View(crate::view::bench::BenchArgs),
 }
 
 #[derive(clap::Args)]
@@ -65,6 +67,7 @@ pub fn run(args: Args) -> Result<()> {
         What::Pose(a) => super::bench_pose::run(&a),
         What::Volume(a) => super::volume::bench(&a),
         What::Relight(a) => super::bench_relight::run(&a),
+        What::View(a) => crate::view::bench::run(&a),
         What::Stage(a) => {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.max(1)).build()?;
             pool.install(|| bench_stage(&a))

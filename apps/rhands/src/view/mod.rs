@@ -9,6 +9,7 @@
 //! one, and the queue never grows. The server opens no file after start: the client chooses maps
 //! by their index in the list built at start, poses by name.
 
+pub mod bench;
 pub mod protocol;
 pub mod render;
 
@@ -165,11 +166,16 @@ fn share(scene: render::Scene) -> Result<Shared> {
     })
 }
 
-async fn serve(shared: Arc<Shared>, addr: SocketAddr) -> Result<()> {
-    let app = axum::Router::new()
+/// The page at `/` and the WebSocket at `/ws`.
+fn router(shared: Arc<Shared>) -> axum::Router {
+    axum::Router::new()
         .route("/", get(|| async { Html(include_str!("page.html")) }))
         .route("/ws", get(upgrade))
-        .with_state(shared);
+        .with_state(shared)
+}
+
+async fn serve(shared: Arc<Shared>, addr: SocketAddr) -> Result<()> {
+    let app = router(shared);
     let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("binding {addr}"))?;
     let bound = listener.local_addr()?;
     // A closed stdout (the launcher went away) must not stop the server: write, don't print.

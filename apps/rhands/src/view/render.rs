@@ -50,6 +50,9 @@ pub struct Scene {
     /// The teacher (point-light mode and comparisons).
     pub teacher: Option<Loaded>,
     pub maps: Vec<(String, EnvMap)>,
+    /// Display exposure of each map (see [`Rendered::exposure`]), computed once: the total
+    /// irradiance does not depend on the map's rotation.
+    exposures: Vec<f32>,
     models: HashMap<Side, Arc<HandModel>>,
     pub image: u32,
 }
@@ -105,10 +108,16 @@ pub fn load(run: &std::path::Path, maps: Vec<(String, EnvMap)>, size: Option<u32
         }
         rh_train::Method::Ggx => bail!("{}: a GGX run; the viewer takes a student, DRAM or teacher run", run.display()),
     };
-    if live.is_none() && teacher.is_none() {
-        bail!("{}: nothing to render", run.display());
-    }
-    Ok(Scene { live, teacher, maps, models, image })
+    let env = live.as_ref().or(teacher.as_ref()).context("nothing to render")?.cfg.env.clone().unwrap_or_default();
+    let exposures = maps
+        .iter()
+        .map(|(name, m)| {
+            Ok(rh_infer::env::exposure(
+                &rh_infer::env::map_lights(m, env.rows, env.cols).with_context(|| format!("map {name}"))?,
+            ))
+        })
+        .collect::<Result<Vec<f32>>>()?;
+    Ok(Scene { live, teacher, maps, exposures, models, image })
 }
 
 /// Hand placement of `relight`'s flag form.
@@ -183,9 +192,8 @@ pub fn render(scene: &Scene, c: &Control) -> Result<Rendered> {
     let mut live_times = InferTimes::default();
     let (name, map) = &scene.maps[c.map];
     let map = map.clone().with_rotation_deg(c.rotate_deg).with_context(|| format!("map {name}"))?;
-    let env = scene.live.as_ref().or(scene.teacher.as_ref()).context("no model")?.cfg.env.clone().unwrap_or_default();
     let exposure = match c.mode {
-        Mode::Env => rh_infer::env::exposure(&rh_infer::env::map_lights(&map, env.rows, env.cols)?),
+        Mode::Env => scene.exposures[c.map],
         Mode::Point => 1.0,
     };
     match c.mode {

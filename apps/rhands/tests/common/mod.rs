@@ -31,3 +31,14 @@ pub fn assert_clean_failure(out: &Output, needle: &str) {
     assert!(!err.contains("panicked"), "{err}");
     assert!(err.contains(needle), "expected {needle:?} in: {err}");
 }
+
+/// A child process killed when the test ends, passed or failed (a panicking test must not leave
+/// a server or a browser running, holding the test's output open).
+pub struct Kill(pub std::process::Child);
+
+impl Drop for Kill {
+    fn drop(&mut self) {
+        self.0.kill().ok();
+        self.0.wait().ok();
+    }
+}
