@@ -56,6 +56,10 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
         assert!(!html.contains(external), "{external}");
     }
     assert!(html.contains("<svg"), "training curves");
+    assert!(
+        md.contains(&format!("rhands view --run {}", out.join("subjects/subject0/student").display())),
+        "the view command"
+    );
     for section in ["Table 1", "Student", "Runtime", "Training curves", "Turntable", "differ from the paper"] {
         assert!(html.contains(section) && md.contains(section), "section {section}");
     }

@@ -108,8 +108,19 @@ async fn the_viewer_serves_frames_coalesces_rapid_controls_and_survives_bad_mess
     send(&mut ws, json!({"map": 0})).await;
     let (info, img) = next_frame(&mut ws).await;
     assert_eq!((img.width(), img.height()), (side, side));
-    assert_eq!(info["panels"][0][0], "student");
+    assert_eq!(info["panels"][0][0], "student (under the map)");
     assert!(img.pixels().any(|p| p.0.iter().any(|&c| c > 20)), "the hand is visible");
+    // Beside it, on request: the light stage's ground truth of the same scene and the teacher.
+    assert_eq!(index["methods"], json!(["teacher", "ground truth"]));
+    for (k, m) in ["ground truth", "teacher"].iter().enumerate() {
+        send(&mut ws, json!({"map": 0, "compare": m})).await;
+        let (info, img) = next_frame(&mut ws).await;
+        assert_eq!(info["state"], 2 + k as u64);
+        assert_eq!((img.width(), img.height()), (2 * side, side));
+        assert_eq!(info["panels"][1][0], format!("{m} (under the map)"));
+        let right = (0..side).flat_map(|y| (side..2 * side).map(move |x| (x, y)));
+        assert!(right.map(|(x, y)| img.get_pixel(x, y).0[0] as u32).max().unwrap() > 20, "{m} shows the hand");
+    }
 
     // Bad messages: an error each, the socket stays open.
     let huge = format!("{{\"pose_a\": \"{}\"}}", "x".repeat(20_000));
@@ -137,8 +148,8 @@ async fn the_viewer_serves_frames_coalesces_rapid_controls_and_survives_bad_mess
     let last = loop {
         let (info, img) = next_frame(&mut ws).await;
         frames += 1;
-        // States count accepted messages only: the first one and these 200.
-        if info["state"].as_u64().unwrap() == 1 + 200 {
+        // States count accepted messages only: the first three and these 200.
+        if info["state"].as_u64().unwrap() == 3 + 200 {
             break img;
         }
     };

@@ -224,6 +224,10 @@ pub fn run(args: Args) -> Result<()> {
         run_info.push((format!("time: {name}"), v));
     }
     run_info.push(("time: total".to_string(), format!("{total:.1} s")));
+    run_info.push((
+        "view the student live".to_string(),
+        format!("`rhands view --run {}` and open the URL it prints (GGX, DRAM, the teacher and the ground truth on request)", display(&student)),
+    ));
     if times.runs.iter().any(|t| !t.2) {
         let all: Option<f64> = times.runs.iter().map(|t| made.get(&t.0)).sum();
         if let Some(all) = all {
@@ -244,11 +248,12 @@ pub fn run(args: Args) -> Result<()> {
     };
     let (html, md) = crate::report::write_report(&inputs, out)?;
     println!(
-        "demo: {} stages in {:.1} s → open {} (or {})",
+        "demo: {} stages in {:.1} s → open {} (or {}); relight it live: rhands view --run {}",
         times.runs.len(),
         start.elapsed().as_secs_f64(),
         display(&html),
-        display(&md)
+        display(&md),
+        display(&student)
     );
     Ok(())
 }

@@ -42,7 +42,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         bail!("--seconds: {} is not in [1, 600]", a.seconds);
     }
     let maps = super::load_maps(&rh_core::assets::require("envmaps").map_err(anyhow::Error::msg)?)?;
-    let scene = super::render::load(&a.run, maps, a.size)?;
+    let scene = super::render::load(&a.run, &[], maps, a.size)?;
     let threads =
         a.threads.unwrap_or_else(|| scene.live.as_ref().or(scene.teacher.as_ref()).map_or(0, |l| l.run.cfg.threads));
     if threads > 0 {

@@ -43,6 +43,10 @@ pub struct Args {
     /// Folder of environment maps (.hdr, .exr) [default: the built-in maps].
     #[arg(long)]
     envmaps: Option<PathBuf>,
+    /// GGX or DRAM runs to compare with [default: the `ggx` and `dram` runs beside --run, as the
+    /// demo lays them out, when present].
+    #[arg(long = "with")]
+    with: Vec<PathBuf>,
     /// Image side in pixels [default: the run preset's image size].
     #[arg(long)]
     size: Option<u32>,
@@ -67,7 +71,7 @@ pub fn run(a: Args) -> Result<()> {
         None => rh_core::assets::require("envmaps").map_err(anyhow::Error::msg)?,
     };
     let maps = load_maps(&dir)?;
-    let scene = render::load(&a.run, maps, a.size)?;
+    let scene = render::load(&a.run, &a.with, maps, a.size)?;
     let threads =
         a.threads.unwrap_or_else(|| scene.live.as_ref().or(scene.teacher.as_ref()).map_or(0, |l| l.run.cfg.threads));
     if threads > 0 {

@@ -49,6 +49,10 @@ pub struct Scene {
     pub live: Option<Loaded>,
     /// The teacher (point-light mode and comparisons).
     pub teacher: Option<Loaded>,
+    /// Further runs to compare with (GGX, DRAM), by method name.
+    pub extras: Vec<Loaded>,
+    /// The hands' subject (as the light stage names it), for the ground truth.
+    subject: String,
     pub maps: Vec<(String, EnvMap)>,
     /// Display exposure of each map (see [`Rendered::exposure`]), computed once: the total
     /// irradiance does not depend on the map's rotation.
@@ -74,8 +78,9 @@ pub struct Rendered {
 }
 
 /// The run folders: `run` (a student/DRAM run, whose teacher is found through its config, or a
-/// teacher run).
-pub fn load(run: &std::path::Path, maps: Vec<(String, EnvMap)>, size: Option<u32>) -> Result<Scene> {
+/// teacher run) and `with` (GGX or DRAM runs to compare with; with none given, the `ggx` and
+/// `dram` folders beside `run`, as the demo lays its runs out, when they hold trained runs).
+pub fn load(run: &std::path::Path, with: &[PathBuf], maps: Vec<(String, EnvMap)>, size: Option<u32>) -> Result<Scene> {
     let first = rh_infer::load_run(run).with_context(|| format!("loading the run {}", run.display()))?;
     let subject = first
         .cfg
@@ -108,6 +113,27 @@ pub fn load(run: &std::path::Path, maps: Vec<(String, EnvMap)>, size: Option<u32
         }
         rh_train::Method::Ggx => bail!("{}: a GGX run; the viewer takes a student, DRAM or teacher run", run.display()),
     };
+    let siblings: Vec<PathBuf> = match run.parent() {
+        Some(parent) if with.is_empty() => ["ggx", "dram"]
+            .iter()
+            .map(|n| parent.join(n))
+            .filter(|d| {
+                d.as_path() != run && rh_train::Checkpoint::latest_step(&d.join("checkpoints")).ok().flatten().is_some()
+            })
+            .collect(),
+        _ => with.to_vec(),
+    };
+    let mut extras = Vec::new();
+    for d in &siblings {
+        let r = rh_infer::load_run(d).with_context(|| format!("--with {}", d.display()))?;
+        if !matches!(r.cfg.method, rh_train::Method::Ggx | rh_train::Method::Dram) {
+            bail!("--with {}: a {} run (GGX or DRAM runs only)", d.display(), r.cfg.method.name());
+        }
+        if extras.iter().any(|e: &Loaded| e.name() == r.cfg.method.name()) {
+            bail!("--with {}: a second {} run", d.display(), r.cfg.method.name());
+        }
+        extras.push(Loaded::new(r, &models)?);
+    }
     let env = live.as_ref().or(teacher.as_ref()).context("nothing to render")?.cfg.env.clone().unwrap_or_default();
     let exposures = maps
         .iter()
@@ -117,7 +143,7 @@ pub fn load(run: &std::path::Path, maps: Vec<(String, EnvMap)>, size: Option<u32
             ))
         })
         .collect::<Result<Vec<f32>>>()?;
-    Ok(Scene { live, teacher, maps, exposures, models, image })
+    Ok(Scene { live, teacher, extras, subject, maps, exposures, models, image })
 }
 
 /// Hand placement of `relight`'s flag form.
@@ -144,6 +170,51 @@ pub fn direction(azimuth_deg: f32, elevation_deg: f32) -> Vec3 {
     Vec3::new(el.cos() * az.sin(), el.sin(), el.cos() * az.cos())
 }
 
+/// The camera of `c` (orbiting the posed hands' centre, framed on them) and that centre.
+fn camera_of(scene: &Scene, c: &Control) -> Result<(Camera, Vec3)> {
+    let pose = pose_of(c)?;
+    let mut points = Vec::new();
+    for (side, t) in roots(c.hands) {
+        let root = RootTransform { rotation: Quat::IDENTITY, translation: Vec3::from(t) };
+        points.extend(scene.models[&side].pose(&pose, &root).positions);
+    }
+    let (lo, hi) =
+        points.iter().fold((Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
+    let dir = direction(c.azimuth_deg, c.elevation_deg);
+    let up = if dir.y.abs() > 0.99 { Vec3::Z } else { Vec3::Y };
+    let mut f = Framing::fit(dir, 0.6, up, &points, rh_stage::capture::FRAMING_MARGIN, 1.0)?;
+    let half = (f.fov_x_deg.to_radians() * 0.5).tan() / c.zoom;
+    f.fov_x_deg = (2.0 * half.atan()).to_degrees().clamp(1.0, 170.0);
+    Ok((f.camera(scene.image, scene.image)?, (lo + hi) * 0.5))
+}
+
+/// The light stage's ground truth of `c`: the same posed hands with their subject's skin, the
+/// same camera, under the rotated map (1024 lights) or the point light, at 4 samples per pixel.
+fn ground_truth(scene: &Scene, c: &Control, camera: Camera, light: Option<Light>, map: &EnvMap) -> Result<RgbImage> {
+    let pose = pose_of(c)?;
+    let objects: Vec<serde_json::Value> = roots(c.hands)
+        .iter()
+        .map(|(side, t)| {
+            serde_json::json!({"hand": {"subject": scene.subject, "side": side.name(), "pose": pose.theta.to_vec(),
+                "root": {"rotation_deg": [0.0, 0.0, 0.0], "translation": t}}})
+        })
+        .collect();
+    let doc = serde_json::json!({
+        "camera": {"origin": [0.0, 0.0, 1.0], "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_x_deg": 30.0,
+                   "width": camera.width, "height": camera.height},
+        "objects": objects,
+        "lights": [{"point": {"position": [0.0, 1.0, 0.0], "intensity": [1.0, 1.0, 1.0]}}],
+        "samples_per_pixel": 4,
+    });
+    let mut s = rh_stage::Scene::from_json_str(&doc.to_string(), std::path::Path::new("viewer scene"))?;
+    s.camera = camera;
+    s.lights = match light {
+        Some(l) => vec![rh_stage::SceneLight::Light(l)],
+        None => vec![rh_stage::SceneLight::Env { map: map.clone(), lights: 1024 }],
+    };
+    Ok(s.render()?.image)
+}
+
 /// Posed hands and the camera of `c` for `model`'s primitive size.
 fn frame_and_camera(scene: &Scene, loaded: &Loaded, c: &Control) -> Result<(HandsFrame, Camera, Vec3)> {
     let pose = pose_of(c)?;
@@ -151,26 +222,17 @@ fn frame_and_camera(scene: &Scene, loaded: &Loaded, c: &Control) -> Result<(Hand
     let mut thetas = Vec::new();
     let mut rs = Vec::new();
     let mut templates = Vec::new();
-    let mut points = Vec::new();
     for (side, t) in roots(c.hands) {
         let root = RootTransform { rotation: Quat::IDENTITY, translation: Vec3::from(t) };
         let mesh = scene.models[&side].pose(&pose, &root);
-        points.extend_from_slice(&mesh.positions);
         meshes.push(mesh);
         thetas.push(pose.theta.to_vec());
         rs.push((side, Quat::IDENTITY));
         templates.push(&loaded.templates[&side]);
     }
     let frame = HandsFrame::new(meshes, &thetas, rs, &templates, &loaded.cfg, loaded.run.rt.device)?;
-    let (lo, hi) =
-        points.iter().fold((Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
-    let centre = (lo + hi) * 0.5;
-    let dir = direction(c.azimuth_deg, c.elevation_deg);
-    let up = if dir.y.abs() > 0.99 { Vec3::Z } else { Vec3::Y };
-    let mut f = Framing::fit(dir, 0.6, up, &points, rh_stage::capture::FRAMING_MARGIN, 1.0)?;
-    let half = (f.fov_x_deg.to_radians() * 0.5).tan() / c.zoom;
-    f.fov_x_deg = (2.0 * half.atan()).to_degrees().clamp(1.0, 170.0);
-    Ok((frame, f.camera(scene.image, scene.image)?, centre))
+    let (camera, centre) = camera_of(scene, c)?;
+    Ok((frame, camera, centre))
 }
 
 fn render_one(
@@ -196,39 +258,46 @@ pub fn render(scene: &Scene, c: &Control) -> Result<Rendered> {
         Mode::Env => scene.exposures[c.map],
         Mode::Point => 1.0,
     };
-    match c.mode {
-        Mode::Env => {
-            let live = scene.live.as_ref().context("no environment-map model")?;
-            let t0 = Instant::now();
-            let (frame, camera, _) = frame_and_camera(scene, live, c)?;
-            let image = render_one(live, &frame, &camera, &Lighting::Env(&map), &mut live_times)?;
-            panels.push(Panel { method: live.name().into(), image, ms: t0.elapsed().as_secs_f64() * 1e3 });
-        }
-        Mode::Point => {
-            let teacher = scene.teacher.as_ref().context("no teacher")?;
-            let t0 = Instant::now();
-            let (frame, camera, centre) = frame_and_camera(scene, teacher, c)?;
-            let p = &c.point;
-            let light = Light::Point(StagePoint {
-                position: centre + direction(p.azimuth_deg, p.elevation_deg) * p.distance_m,
-                intensity: Vec3::from(p.colour) * p.intensity,
-            });
-            let lights = [light];
-            let image = render_one(teacher, &frame, &camera, &Lighting::Lights(&lights), &mut live_times)?;
-            panels.push(Panel { method: "teacher (point light)".into(), image, ms: t0.elapsed().as_secs_f64() * 1e3 });
-        }
-    }
+    // The point light of point mode, placed about the hands' centre.
+    let point = |centre: Vec3| {
+        let p = &c.point;
+        Light::Point(StagePoint {
+            position: centre + direction(p.azimuth_deg, p.elevation_deg) * p.distance_m,
+            intensity: Vec3::from(p.colour) * p.intensity,
+        })
+    };
+    let t0 = Instant::now();
+    let (live, lit_by) = match c.mode {
+        Mode::Env => (scene.live.as_ref().context("no environment-map model")?, "under the map"),
+        Mode::Point => (scene.teacher.as_ref().context("no teacher")?, "point light"),
+    };
+    let (frame, camera, centre) = frame_and_camera(scene, live, c)?;
+    let light = (c.mode == Mode::Point).then(|| point(centre));
+    let lights: Vec<Light> = light.into_iter().collect();
+    let lighting = if lights.is_empty() { Lighting::Env(&map) } else { Lighting::Lights(&lights) };
+    let image = render_one(live, &frame, &camera, &lighting, &mut live_times)?;
+    panels.push(Panel { method: format!("{} ({lit_by})", live.name()), image, ms: t0.elapsed().as_secs_f64() * 1e3 });
     if let Some(m) = &c.compare {
-        let loaded = match m.as_str() {
-            "teacher" => scene.teacher.as_ref(),
-            _ => None,
-        }
-        .with_context(|| format!("compare: {m} is not loaded"))?;
         let t0 = Instant::now();
-        let (frame, camera, _) = frame_and_camera(scene, loaded, c)?;
-        let mut t = InferTimes::default();
-        let image = render_one(loaded, &frame, &camera, &Lighting::Env(&map), &mut t)?;
-        panels.push(Panel { method: format!("{m} (under the map)"), image, ms: t0.elapsed().as_secs_f64() * 1e3 });
+        let image = if m == "ground truth" {
+            ground_truth(scene, c, camera, light, &map)?
+        } else {
+            let loaded = match m.as_str() {
+                "teacher" => scene.teacher.as_ref(),
+                _ => scene.extras.iter().find(|e| e.name() == m),
+            }
+            .with_context(|| format!("compare: {m} is not loaded"))?;
+            if c.mode == Mode::Point && !loaded.run.model.is_olat() {
+                bail!("compare: {m} relights environment maps only, not a point light");
+            }
+            if c.mode == Mode::Point && m == "teacher" {
+                bail!("compare: the teacher is already the live panel in point-light mode");
+            }
+            let (frame, camera, _) = frame_and_camera(scene, loaded, c)?;
+            let mut t = InferTimes::default();
+            render_one(loaded, &frame, &camera, &lighting, &mut t)?
+        };
+        panels.push(Panel { method: format!("{m} ({lit_by})"), image, ms: t0.elapsed().as_secs_f64() * 1e3 });
     }
     Ok(Rendered { panels, times: live_times, exposure })
 }
@@ -239,5 +308,7 @@ pub fn compare_methods(scene: &Scene) -> Vec<String> {
     if scene.teacher.is_some() && scene.live.is_some() {
         m.push("teacher".to_string());
     }
+    m.extend(scene.extras.iter().map(|e| e.name().to_string()));
+    m.push("ground truth".to_string());
     m
 }
