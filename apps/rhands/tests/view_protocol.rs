@@ -1,7 +1,8 @@
 //! `rhands view` over its WebSocket, without a browser: the index, a frame per control state,
 //! malformed, oversized and out-of-range messages answered with an error while the server goes
 //! on serving, 200 rapid control messages coalesced into far fewer frames whose last one shows
-//! the last state, 16 clients at once, and Ctrl-C stopping the server cleanly.
+//! the last state, 16 clients at once, a flood of junk that leaves the server's memory as it was,
+//! and Ctrl-C stopping the server cleanly.
 
 mod common;
 
@@ -174,6 +175,36 @@ async fn the_viewer_serves_frames_coalesces_rapid_controls_and_survives_bad_mess
         assert_eq!(info["state"], 1);
     }
     drop(many);
+    // A flood of near-limit junk from 4 clients (4,000 messages, 60 MB) is answered message by
+    // message and leaves the server's memory where it was.
+    let rss = || -> u64 {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", server.0.id())).unwrap();
+        let line = status.lines().find(|l| l.starts_with("VmRSS:")).unwrap().to_string();
+        line.split_whitespace().nth(1).unwrap().parse::<u64>().unwrap() * 1024
+    };
+    let before = rss();
+    let junk = format!("{{\"pose_a\": \"{}\"}}", "y".repeat(15_000));
+    let mut flooders = Vec::new();
+    for _ in 0..4 {
+        flooders.push(connect(&addr).await.0);
+    }
+    // In rounds of 50 per client, so that neither side's socket buffers fill while the other
+    // waits.
+    for _ in 0..20 {
+        for f in &mut flooders {
+            for _ in 0..50 {
+                f.send(Message::Text(junk.clone().into())).await.unwrap();
+            }
+        }
+        for f in &mut flooders {
+            for _ in 0..50 {
+                assert_eq!(next_text(f).await["type"], "error");
+            }
+        }
+    }
+    let after = rss();
+    assert!(after < before + 64 * 1024 * 1024, "the server grew from {before} to {after} bytes");
+    drop(flooders);
     drop(ws);
     drop(other);
 
