@@ -4,76 +4,28 @@
 //! the last state, 16 clients at once, a flood of junk that leaves the server's memory as it was,
 //! and Ctrl-C stopping the server cleanly.
 
-mod common;
-
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
-use common::{Kill, fresh_path};
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
 
-type Socket = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+use super::common::Kill;
+use super::{Socket, done, runs, start_viewer};
 
-/// A tiny teacher and its student (the viewer's run).
-fn runs() -> [std::path::PathBuf; 3] {
-    let cap = fresh_path("view", "capture");
-    rh_train::fixture::tiny_capture(&cap).unwrap();
-    let maps = rh_core::assets::require("envmaps").unwrap();
-    let (teacher, student) = (fresh_path("view", "teacher"), fresh_path("view", "student"));
-    let run = |args: &[&str]| {
-        let out = common::rhands(args);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    };
-    let (c, t, s) = (cap.to_str().unwrap(), teacher.to_str().unwrap(), student.to_str().unwrap());
-    run(&["--quiet", "train", "teacher", "--capture", c, "--preset", "tiny", "--steps", "20", "--out", t]);
-    let m = maps.to_str().unwrap();
-    run(&[
-        "--quiet",
-        "train",
-        "student",
-        "--teacher",
-        t,
-        "--envmaps",
-        m,
-        "--preset",
-        "tiny",
-        "--steps",
-        "20",
-        "--out",
-        s,
-    ]);
-    [cap, teacher, student]
-}
-
-/// Starts the viewer on a free port; returns the process and its address.
-fn start(run: &std::path::Path) -> (Child, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rhands"))
-        .args(["view", "--run", run.to_str().unwrap(), "--port", "0", "--threads", "1"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let addr = line.split("http://").nth(1).and_then(|s| s.split('/').next()).unwrap_or_else(|| panic!("{line}"));
-    (child, addr.to_string())
-}
-
-async fn connect(addr: &str) -> (Socket, Value) {
+pub async fn connect(addr: &str) -> (Socket, Value) {
     let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws")).await.unwrap();
     let index = next_text(&mut ws).await;
     assert_eq!(index["type"], "index");
     (ws, index)
 }
 
-async fn next(ws: &mut Socket) -> Message {
+pub async fn next(ws: &mut Socket) -> Message {
     tokio::time::timeout(Duration::from_secs(120), ws.next()).await.expect("a message in time").unwrap().unwrap()
 }
 
-async fn next_text(ws: &mut Socket) -> Value {
+pub async fn next_text(ws: &mut Socket) -> Value {
     match next(ws).await {
         Message::Text(t) => serde_json::from_str(t.as_str()).unwrap(),
         other => panic!("expected text, got {other:?}"),
@@ -95,9 +47,8 @@ async fn send(ws: &mut Socket, v: Value) {
 
 #[tokio::test(flavor = "current_thread")]
 async fn the_viewer_serves_frames_coalesces_rapid_controls_and_survives_bad_messages() {
-    let dirs = runs();
-    let student = dirs[2].clone();
-    let (server, addr) = start(&student);
+    let student = runs()[2].clone();
+    let (server, addr) = start_viewer(&student, &[]);
     let mut server = Kill(server);
     let (mut ws, index) = connect(&addr).await;
     let maps = index["maps"].as_array().unwrap().len();
@@ -213,7 +164,5 @@ async fn the_viewer_serves_frames_coalesces_rapid_controls_and_survives_bad_mess
     assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
     let status = server.0.wait().unwrap();
     assert!(status.success(), "{status:?}");
-    for d in dirs {
-        std::fs::remove_dir_all(d).ok();
-    }
+    done();
 }

@@ -6,21 +6,19 @@
 //! the other, and that the overlay shows frames per second. The page's screenshot is saved as
 //! `target/view-screenshot.png` (the README's picture comes from it).
 
-mod common;
-
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{Kill, fresh_path};
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
 
+use super::common::{Kill, fresh_path};
+use super::{Socket, done, runs, start_viewer};
+
 /// The number of the frame the page shows (0 before the page or its first frame has loaded).
 const RENDERED: &str = "Number((document.getElementById('frame') || {dataset: {}}).dataset.rendered || 0)";
-
-type Socket = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 /// A DevTools session attached to one page.
 struct Cdp {
@@ -148,22 +146,6 @@ fn start_browser(url: &str, profile: &std::path::Path) -> (Child, String) {
     (child, ws)
 }
 
-fn start_viewer(run: &std::path::Path) -> (Child, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rhands"))
-        .args(["view", "--run", run.to_str().unwrap(), "--port", "0", "--threads", "1", "--size", "96"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    out.read_line(&mut line).unwrap();
-    std::thread::spawn(move || for _ in out.lines() {});
-    let url =
-        line.split_whitespace().find(|w| w.starts_with("http://")).unwrap_or_else(|| panic!("{line}")).to_string();
-    (child, url)
-}
-
 fn mean_abs_diff(a: &Value, b: &Value) -> f64 {
     let (a, b) = (a["all"].as_array().unwrap(), b["all"].as_array().unwrap());
     a.iter().zip(b).map(|(x, y)| (x.as_f64().unwrap() - y.as_f64().unwrap()).abs()).sum::<f64>() / a.len() as f64
@@ -171,34 +153,9 @@ fn mean_abs_diff(a: &Value, b: &Value) -> f64 {
 
 #[tokio::test(flavor = "current_thread")]
 async fn the_page_shows_the_hand_and_reacts_to_drags_maps_and_the_point_light() {
-    let cap = fresh_path("browser", "capture");
-    rh_train::fixture::tiny_capture(&cap).unwrap();
-    let maps = rh_core::assets::require("envmaps").unwrap();
-    let (teacher, student) = (fresh_path("browser", "teacher"), fresh_path("browser", "student"));
-    let run = |args: &[&str]| {
-        let out = common::rhands(args);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    };
-    let (c, t, s, m) =
-        (cap.to_str().unwrap(), teacher.to_str().unwrap(), student.to_str().unwrap(), maps.to_str().unwrap());
-    run(&["--quiet", "train", "teacher", "--capture", c, "--preset", "tiny", "--steps", "40", "--out", t]);
-    run(&[
-        "--quiet",
-        "train",
-        "student",
-        "--teacher",
-        t,
-        "--envmaps",
-        m,
-        "--preset",
-        "tiny",
-        "--steps",
-        "20",
-        "--out",
-        s,
-    ]);
-
-    let (viewer, url) = start_viewer(&student);
+    let student = runs()[2].clone();
+    let (viewer, addr) = start_viewer(&student, &["--size", "96"]);
+    let url = format!("http://{addr}/");
     let _viewer = Kill(viewer);
     let profile = fresh_path("browser", "profile");
     let (browser, devtools) = start_browser(&url, &profile);
@@ -282,9 +239,8 @@ async fn the_page_shows_the_hand_and_reacts_to_drags_maps_and_the_point_light() 
     eprintln!("screenshot: {}", out.display());
 
     drop(browser);
-    for d in [cap, teacher, student, profile] {
-        std::fs::remove_dir_all(d).ok();
-    }
+    std::fs::remove_dir_all(profile).ok();
+    done();
 }
 
 fn base64_decode(s: &str) -> Vec<u8> {
