@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs Debian's `chromium` when no Chromium is on PATH: the viewer's browser test
-# (apps/rhands/tests/view_browser.rs) drives it headless. Needs root (or sudo) and apt-get;
+# (apps/rhands/tests/view/browser.rs) drives it headless. Needs root (or sudo) and apt-get;
 # elsewhere it says what to install and the browser test fails with the same message.
 set -euo pipefail
 for c in chromium chromium-browser google-chrome; do
