@@ -57,6 +57,15 @@ fn wait_for(child: &mut Child, limit: Duration, ready: impl Fn() -> bool) -> boo
     false
 }
 
+/// Waits (at most 300 s) until the run in `run` has a checkpoint at `step` or later while `child`
+/// still runs; false if it exited.
+fn wait_for_checkpoint(child: &mut Child, run: &Path, step: u64) -> bool {
+    let ck = run.join("checkpoints");
+    wait_for(child, Duration::from_secs(300), || {
+        rh_train::Checkpoint::latest_step(&ck).ok().flatten().is_some_and(|s| s >= step)
+    })
+}
+
 /// The small cpu-preset capture the kill and full-disk tests interrupt (a few seconds of work).
 fn capture_args(out: &Path) -> Vec<String> {
     ["--quiet", "stage", "capture", "--preset", "cpu", "--poses", "2", "--lights", "8", "--cameras", "2", "--out"]
@@ -156,14 +165,7 @@ fn killed_run_resumes(cap: &Path, method: &str) {
 
     let a = with(&[&new_run[..], &[k]].concat());
     let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
-    let ck = killed.join("checkpoints");
-    assert!(
-        wait_for(&mut child, Duration::from_secs(300), || rh_train::Checkpoint::latest_step(&ck)
-            .ok()
-            .flatten()
-            .is_some_and(|s| s >= 20)),
-        "{method}: the run ended before it could be killed"
-    );
+    assert!(wait_for_checkpoint(&mut child, &killed, 20), "{method}: the run ended before it could be killed");
     assert_clean_failure(&go(with(&["--out", k, "--resume"])), "another rhands process");
     child.kill().unwrap();
     child.wait().unwrap();
@@ -297,14 +299,7 @@ fn a_killed_student_and_a_killed_evaluation_resume_to_the_same_result() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let a = env_run("dram", &teachers[0], &dram_killed);
     let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
-    let ck = dram_killed.join("checkpoints");
-    assert!(
-        wait_for(&mut child, Duration::from_secs(300), || rh_train::Checkpoint::latest_step(&ck)
-            .ok()
-            .flatten()
-            .is_some_and(|s| s >= 20)),
-        "DRAM ended before it could be killed"
-    );
+    assert!(wait_for_checkpoint(&mut child, &dram_killed, 20), "DRAM ended before it could be killed");
     child.kill().unwrap();
     child.wait().unwrap();
     let k = dram_killed.display().to_string();

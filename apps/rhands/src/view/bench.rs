@@ -43,17 +43,11 @@ pub fn run(a: &BenchArgs) -> Result<()> {
     }
     let maps = super::load_maps(&rh_core::assets::require("envmaps").map_err(anyhow::Error::msg)?)?;
     let scene = super::render::load(&a.run, &[], maps, a.size)?;
-    let threads =
-        a.threads.unwrap_or_else(|| scene.live.as_ref().or(scene.teacher.as_ref()).map_or(0, |l| l.run.cfg.threads));
-    if threads > 0 {
-        tch::set_num_threads(threads as i32);
-    }
+    let threads = super::set_threads(&scene, a.threads);
     let point = scene.live.is_none();
     let shared = Arc::new(super::share(scene)?);
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
-    let v = rt.block_on(drag(shared, a.seconds, point))?;
+    let mut v = super::runtime()?.block_on(drag(shared, a.seconds, point))?;
     let (cpu, cores) = crate::cmd::info::machine();
-    let mut v = v;
     v["machine"] = json!(format!("{cpu}, {cores} logical cores"));
     v["threads"] = json!(threads);
     if a.json {

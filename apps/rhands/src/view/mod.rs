@@ -72,18 +72,28 @@ pub fn run(a: Args) -> Result<()> {
     };
     let maps = load_maps(&dir)?;
     let scene = render::load(&a.run, &a.with, maps, a.size)?;
+    set_threads(&scene, a.threads);
+    let shared = Arc::new(share(scene)?);
+    runtime()?.block_on(serve(shared, SocketAddr::new(a.host, a.port)))
+}
+
+/// Sets libtorch's threads: `arg`, else the run's config (0: libtorch's default); returns them.
+fn set_threads(scene: &render::Scene, arg: Option<usize>) -> usize {
     let threads =
-        a.threads.unwrap_or_else(|| scene.live.as_ref().or(scene.teacher.as_ref()).map_or(0, |l| l.run.cfg.threads));
+        arg.unwrap_or_else(|| scene.live.as_ref().or(scene.teacher.as_ref()).map_or(0, |l| l.run.cfg.threads));
     if threads > 0 {
         tch::set_num_threads(threads as i32);
     }
-    let shared = Arc::new(share(scene)?);
-    let rt = tokio::runtime::Builder::new_multi_thread()
+    threads
+}
+
+/// The async runtime: one worker thread (rendering runs on the blocking pool, libtorch has its own).
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()
-        .context("starting the async runtime")?;
-    rt.block_on(serve(shared, SocketAddr::new(a.host, a.port)))
+        .context("starting the async runtime")
 }
 
 /// Every `.hdr`/`.exr` of `dir`, sorted by name.

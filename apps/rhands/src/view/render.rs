@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use glam::{Quat, Vec3};
-use rh_core::{Camera, Framing, RgbImage};
+use rh_core::{Camera, Framing, RgbImage, TriMesh};
 use rh_hand::{HandModel, Pose, RootTransform, Side};
 use rh_infer::renderer::tensor_image;
 use rh_infer::{HandsFrame, InferTimes, Lighting, LoadedRun, Renderer};
@@ -170,14 +170,25 @@ pub fn direction(azimuth_deg: f32, elevation_deg: f32) -> Vec3 {
     Vec3::new(el.cos() * az.sin(), el.sin(), el.cos() * az.cos())
 }
 
-/// The camera of `c` (orbiting the posed hands' centre, framed on them) and that centre.
-fn camera_of(scene: &Scene, c: &Control) -> Result<(Camera, Vec3)> {
+/// The hands of `c`, posed once per render and shared by every panel: the pose, each hand's side
+/// and posed mesh, the camera orbiting their centre (framed on them) and that centre.
+struct Posed {
+    pose: Pose,
+    hands: Vec<(Side, [f32; 3], TriMesh)>,
+    camera: Camera,
+    centre: Vec3,
+}
+
+fn pose_hands(scene: &Scene, c: &Control) -> Result<Posed> {
     let pose = pose_of(c)?;
-    let mut points = Vec::new();
-    for (side, t) in roots(c.hands) {
-        let root = RootTransform { rotation: Quat::IDENTITY, translation: Vec3::from(t) };
-        points.extend(scene.models[&side].pose(&pose, &root).positions);
-    }
+    let hands: Vec<(Side, [f32; 3], TriMesh)> = roots(c.hands)
+        .into_iter()
+        .map(|(side, t)| {
+            let root = RootTransform { rotation: Quat::IDENTITY, translation: Vec3::from(t) };
+            (side, t, scene.models[&side].pose(&pose, &root))
+        })
+        .collect();
+    let points: Vec<Vec3> = hands.iter().flat_map(|h| h.2.positions.iter().copied()).collect();
     let (lo, hi) =
         points.iter().fold((Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
     let dir = direction(c.azimuth_deg, c.elevation_deg);
@@ -185,17 +196,18 @@ fn camera_of(scene: &Scene, c: &Control) -> Result<(Camera, Vec3)> {
     let mut f = Framing::fit(dir, 0.6, up, &points, rh_stage::capture::FRAMING_MARGIN, 1.0)?;
     let half = (f.fov_x_deg.to_radians() * 0.5).tan() / c.zoom;
     f.fov_x_deg = (2.0 * half.atan()).to_degrees().clamp(1.0, 170.0);
-    Ok((f.camera(scene.image, scene.image)?, (lo + hi) * 0.5))
+    Ok(Posed { pose, hands, camera: f.camera(scene.image, scene.image)?, centre: (lo + hi) * 0.5 })
 }
 
 /// The light stage's ground truth of `c`: the same posed hands with their subject's skin, the
 /// same camera, under the rotated map (1024 lights) or the point light, at 4 samples per pixel.
-fn ground_truth(scene: &Scene, c: &Control, camera: Camera, light: Option<Light>, map: &EnvMap) -> Result<RgbImage> {
-    let pose = pose_of(c)?;
-    let objects: Vec<serde_json::Value> = roots(c.hands)
+fn ground_truth(scene: &Scene, posed: &Posed, light: Option<Light>, map: &EnvMap) -> Result<RgbImage> {
+    let camera = posed.camera;
+    let objects: Vec<serde_json::Value> = posed
+        .hands
         .iter()
-        .map(|(side, t)| {
-            serde_json::json!({"hand": {"subject": scene.subject, "side": side.name(), "pose": pose.theta.to_vec(),
+        .map(|(side, t, _)| {
+            serde_json::json!({"hand": {"subject": scene.subject, "side": side.name(), "pose": posed.pose.theta.to_vec(),
                 "root": {"rotation_deg": [0.0, 0.0, 0.0], "translation": t}}})
         })
         .collect();
@@ -215,24 +227,13 @@ fn ground_truth(scene: &Scene, c: &Control, camera: Camera, light: Option<Light>
     Ok(s.render()?.image)
 }
 
-/// Posed hands and the camera of `c` for `model`'s primitive size.
-fn frame_and_camera(scene: &Scene, loaded: &Loaded, c: &Control) -> Result<(HandsFrame, Camera, Vec3)> {
-    let pose = pose_of(c)?;
-    let mut meshes = Vec::new();
-    let mut thetas = Vec::new();
-    let mut rs = Vec::new();
-    let mut templates = Vec::new();
-    for (side, t) in roots(c.hands) {
-        let root = RootTransform { rotation: Quat::IDENTITY, translation: Vec3::from(t) };
-        let mesh = scene.models[&side].pose(&pose, &root);
-        meshes.push(mesh);
-        thetas.push(pose.theta.to_vec());
-        rs.push((side, Quat::IDENTITY));
-        templates.push(&loaded.templates[&side]);
-    }
-    let frame = HandsFrame::new(meshes, &thetas, rs, &templates, &loaded.cfg, loaded.run.rt.device)?;
-    let (camera, centre) = camera_of(scene, c)?;
-    Ok((frame, camera, centre))
+/// The posed hands placed as `loaded`'s primitives (its `w`, `S`).
+fn hands_frame(loaded: &Loaded, posed: &Posed) -> Result<HandsFrame> {
+    let meshes = posed.hands.iter().map(|h| h.2.clone()).collect();
+    let thetas = vec![posed.pose.theta.to_vec(); posed.hands.len()];
+    let roots = posed.hands.iter().map(|h| (h.0, Quat::IDENTITY)).collect();
+    let templates: Vec<&HandTemplate> = posed.hands.iter().map(|h| &loaded.templates[&h.0]).collect();
+    Ok(HandsFrame::new(meshes, &thetas, roots, &templates, &loaded.cfg, loaded.run.rt.device)?)
 }
 
 fn render_one(
@@ -271,16 +272,17 @@ pub fn render(scene: &Scene, c: &Control) -> Result<Rendered> {
         Mode::Env => (scene.live.as_ref().context("no environment-map model")?, "under the map"),
         Mode::Point => (scene.teacher.as_ref().context("no teacher")?, "point light"),
     };
-    let (frame, camera, centre) = frame_and_camera(scene, live, c)?;
-    let light = (c.mode == Mode::Point).then(|| point(centre));
+    let posed = pose_hands(scene, c)?;
+    let frame = hands_frame(live, &posed)?;
+    let light = (c.mode == Mode::Point).then(|| point(posed.centre));
     let lights: Vec<Light> = light.into_iter().collect();
     let lighting = if lights.is_empty() { Lighting::Env(&map) } else { Lighting::Lights(&lights) };
-    let image = render_one(live, &frame, &camera, &lighting, &mut live_times)?;
+    let image = render_one(live, &frame, &posed.camera, &lighting, &mut live_times)?;
     panels.push(Panel { method: format!("{} ({lit_by})", live.name()), image, ms: t0.elapsed().as_secs_f64() * 1e3 });
     if let Some(m) = &c.compare {
         let t0 = Instant::now();
         let image = if m == "ground truth" {
-            ground_truth(scene, c, camera, light, &map)?
+            ground_truth(scene, &posed, light, &map)?
         } else {
             let loaded = match m.as_str() {
                 "teacher" => scene.teacher.as_ref(),
@@ -293,9 +295,8 @@ pub fn render(scene: &Scene, c: &Control) -> Result<Rendered> {
             if c.mode == Mode::Point && m == "teacher" {
                 bail!("compare: the teacher is already the live panel in point-light mode");
             }
-            let (frame, camera, _) = frame_and_camera(scene, loaded, c)?;
             let mut t = InferTimes::default();
-            render_one(loaded, &frame, &camera, &lighting, &mut t)?
+            render_one(loaded, &hands_frame(loaded, &posed)?, &posed.camera, &lighting, &mut t)?
         };
         panels.push(Panel { method: format!("{m} ({lit_by})"), image, ms: t0.elapsed().as_secs_f64() * 1e3 });
     }
