@@ -90,6 +90,88 @@ fn bench_relight_json_has_every_stage() {
     // The frame runs on frozen inference weights; the per-call weight norm is the what-if.
     assert_eq!(v["decoder_variants"]["frozen"], true);
     assert!(ms(&v, "decoder_variants", "unfrozen_ms") > 0.0);
+    // On a CPU inference runs channels-last.
+    assert_eq!(v["decoder_variants"]["concat_channels_last"], true);
+    assert!(ms(&v, "decoder_variants", "nchw_ms") > 0.0);
+
+    // The PyTorch twin ran (the test setup installs the pinned wheel) and computed the same
+    // networks: the same libtorch, weights and layouts give the same outputs to rounding.
+    let twin = &v["twin"];
+    assert!(twin["skipped"].is_null(), "twin skipped: {twin}");
+    for key in ["decoder_rel_diff", "unet_rel_diff", "unet_step_rel_diff", "unet_step_grad_rel_diff"] {
+        let d = ms(twin, "pytorch", key);
+        assert!(d <= 1e-4, "pytorch.{key} = {d}");
+    }
+    for key in ["decoder", "unet_forward", "unet_step", "gemm"] {
+        let r = ms(twin, "rhands_over_pytorch", key);
+        let (a, b) = (ms(twin, "rhands", &format!("{key}_ms")), ms(twin, "pytorch", &format!("{key}_ms")));
+        assert!(r.is_finite() && r > 0.0 && (r - a / b).abs() < 1e-9 * r, "{key}: {r} vs {a} / {b}");
+    }
+    // FLOPs of the tiny decoder from its layer shapes (76 → 256 → 256 → ×2 → 128 → 128 → 64 → 64
+    // → 32 → 6S at 8² then 16²), and the GEMM's rate from its time.
+    let gflop = twin["decoder_gflop"].as_f64().unwrap();
+    let chans = [76.0, 256.0, 256.0, 128.0, 128.0, 64.0, 64.0, 32.0];
+    let out = v["slab"].as_f64().unwrap();
+    let uv = v["student_uv"].as_f64().unwrap();
+    assert!(gflop > 0.0 && gflop.is_finite());
+    let first = 2.0 * chans[0] * chans[1] * 9.0 * uv * uv / 1e9;
+    assert!(gflop > first && out >= uv, "{gflop} GFLOP ≥ the first layer's {first}");
+    let g = ms(twin, "rhands", "gemm_gflops");
+    let n = 2048f64;
+    assert!((g - 2.0 * n.powi(3) / (ms(twin, "rhands", "gemm_ms") * 1e-3) / 1e9).abs() < 1e-6 * g);
+}
+
+#[test]
+fn bench_relight_without_the_twin_says_so() {
+    let env = env_map();
+    let out = rhands(&[
+        "bench",
+        "relight",
+        "--preset",
+        "tiny",
+        "--frames",
+        "1",
+        "--warmup",
+        "0",
+        "--teacher-frames",
+        "0",
+        "--dram-frames",
+        "0",
+        "--hands",
+        "1",
+        "--env",
+        &env,
+        "--no-twin",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["twin"].is_null(), "{}", v["twin"]);
+    // A Python named by RHANDS_TORCH_PYTHON that is not there is bad input: a clean error naming it.
+    let out = common::rhands_env(
+        &[
+            "bench",
+            "relight",
+            "--preset",
+            "tiny",
+            "--frames",
+            "1",
+            "--warmup",
+            "0",
+            "--teacher-frames",
+            "0",
+            "--dram-frames",
+            "0",
+            "--hands",
+            "1",
+            "--env",
+            &env,
+            "--json",
+        ],
+        &[("RHANDS_TORCH_PYTHON", "/nonexistent/python")],
+    );
+    assert_clean_failure(&out, "/nonexistent/python");
+    assert!(out.stdout.is_empty());
 }
 
 #[test]

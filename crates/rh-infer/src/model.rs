@@ -18,10 +18,9 @@
 //! read like a right hand's.
 
 use rh_nets::ggx_baseline::GgxBaseline;
-use rh_nets::layers::channels_last;
 use rh_nets::plan::TensorPlan;
 use rh_nets::{Dram, Freeze, OlatTeacher, Runtime, Student};
-use tch::{Device, Kind, Tensor, nn};
+use tch::{Kind, Tensor, nn};
 
 use crate::config::{Method, TrainConfig};
 use crate::error::{InferError, Result};
@@ -77,11 +76,23 @@ impl Model {
         Ok(join_hands(&s.colour(&s.decode(&x, joint), &x).to_kind(Kind::Float), hands))
     }
 
-    /// The network's input in the runtime's kind and layout (channels-last for bf16 on the CPU,
-    /// where it is what makes bf16 fast).
+    /// The network's input in the runtime's kind and layout: channels-last on the CPU for
+    /// inference (a frozen model) in either precision and for bf16 training; fp32 training stays
+    /// NCHW, whose backward pass is faster there (`docs/ARCHITECTURE.md`, "Precision and layout").
     fn network_input(&self, rt: &Runtime, features: &Tensor) -> Tensor {
         let x = features.to_kind(rt.kind);
-        if rt.kind == Kind::BFloat16 && rt.device == Device::Cpu { channels_last(&x) } else { x }
+        if self.is_frozen(rt) || rt.kind == Kind::BFloat16 { rt.layout(&x) } else { x }
+    }
+
+    /// Whether [`Model::freeze`] prepared the model for inference in the runtime's precision.
+    pub fn is_frozen(&self, rt: &Runtime) -> bool {
+        let first = match self {
+            Model::Teacher(t) => t.unet.encoder.first(),
+            Model::Ggx(g) => g.shadow.encoder.first(),
+            Model::Student(s) => s.layers.first(),
+            Model::Dram(d) => d.env_convs.first(),
+        };
+        first.is_some_and(|c| c.is_frozen_in(rt.kind))
     }
 
     /// [`Model::colour`] and, with `want_shadow`, the learned shadow visibility σ(shadow logit)
@@ -181,7 +192,10 @@ pub fn render_slab(lit: &Tensor, plan: &TensorPlan) -> Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tch::Device;
 
+    /// Frozen, a model runs channels-last on the CPU (its inference layout) and trainable NCHW
+    /// (fp32): the colours agree to rounding across both changes.
     #[test]
     fn frozen_models_give_the_colours_of_the_trainable_ones() {
         tch::manual_seed(4);
@@ -201,7 +215,9 @@ mod tests {
             };
             let theta = Tensor::randn([1, 25], (Kind::Float, Device::Cpu)) * 0.3;
             let before = tch::no_grad(|| model.colour(&rt, &features, &theta, None));
+            assert!(!model.is_frozen(&rt));
             model.freeze(&rt);
+            assert!(model.is_frozen(&rt), "{method:?}");
             let after = tch::no_grad(|| model.colour(&rt, &features, &theta, None));
             let err = (&after - &before).abs().max().double_value(&[]);
             let scale = before.abs().max().double_value(&[]).max(1.0);

@@ -1,5 +1,6 @@
-//! Network forward times at the `cpu` preset: fp32 (NCHW) vs bf16 channels-last, median of
-//! repeated runs. `cargo bench -p rh-nets`.
+//! Network times at the `cpu` preset, median of repeated runs, in three layouts and precisions:
+//! fp32 NCHW, fp32 channels-last and bf16 channels-last; forward alone, and one training step
+//! (forward, a squared-error loss, backward). `cargo bench -p rh-nets`.
 
 use std::time::Instant;
 
@@ -20,6 +21,8 @@ fn median_ms(mut f: impl FnMut(), reps: usize) -> f64 {
     t[reps / 2]
 }
 
+type Net<'a> = Box<dyn Fn(&Tensor) -> Tensor + 'a>;
+
 fn main() {
     let threads = tch::get_num_threads();
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
@@ -30,31 +33,40 @@ fn main() {
                 .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
         })
         .unwrap_or_default();
-    println!("machine: {cpu}, torch threads {threads}; preset cpu (S = 8, slab 128², student UV 32²)");
-    println!("| network | fp32 NCHW ms | bf16 channels-last ms | max rel. diff |");
-    println!("| --- | ---: | ---: | ---: |");
+    let units = rh_nets::device::cpu_vector_units().join(", ");
+    println!("machine: {cpu} ({units}), torch threads {threads}; preset cpu (S = 8, slab 128², student UV 32²)");
+    println!("| network | fp32 NCHW ms | fp32 channels-last ms | bf16 channels-last ms | max rel. diff bf16 |");
+    println!("| --- | ---: | ---: | ---: | ---: |");
     let vs = nn::VarStore::new(Device::Cpu);
     let teacher = OlatTeacher::new(&(vs.root() / "teacher"), 8, 128);
     let student = Student::new(&(vs.root() / "student"), 8, 32, 128, true);
     let theta = Tensor::randn([1, 25], (Kind::Float, Device::Cpu)) * 0.3;
     let xt = Tensor::randn([1, 56, 128, 128], (Kind::Float, Device::Cpu));
     let xs = Tensor::randn([1, 12, 32, 32], (Kind::Float, Device::Cpu));
-    tch::no_grad(|| {
-        for (name, run) in [
-            (
-                "teacher U-Net forward",
-                Box::new(|x: &Tensor| teacher.forward_raw(x, &theta)) as Box<dyn Fn(&Tensor) -> Tensor>,
-            ),
-            ("student CNN forward", Box::new(|x: &Tensor| student.forward_raw(x, &theta))),
-        ] {
-            let x = if name.starts_with("teacher") { &xt } else { &xs };
+    let nets: [(&str, Net, &Tensor); 2] = [
+        ("teacher U-Net", Box::new(|x: &Tensor| teacher.forward_raw(x, &theta)), &xt),
+        ("student CNN", Box::new(|x: &Tensor| student.forward_raw(x, &theta)), &xs),
+    ];
+    for (name, run, x) in &nets {
+        let inputs = [x.shallow_clone(), channels_last(x), channels_last(&x.to_kind(Kind::BFloat16))];
+        let (fwd, rel) = tch::no_grad(|| {
             let y32 = run(x);
-            let fp32 = median_ms(|| drop(run(x)), 9);
-            let xb = channels_last(&x.to_kind(Kind::BFloat16));
-            let yb = run(&xb).to_kind(Kind::Float);
-            let bf16 = median_ms(|| drop(run(&xb)), 9);
+            let yb = run(&inputs[2]).to_kind(Kind::Float);
             let rel = ((&yb - &y32).abs().max() / y32.abs().max()).double_value(&[]);
-            println!("| {name} | {fp32:.1} | {bf16:.1} | {rel:.1e} |");
-        }
-    });
+            (inputs.each_ref().map(|xi| median_ms(|| drop(run(xi)), 9)), rel)
+        });
+        println!("| {name} forward | {:.1} | {:.1} | {:.1} | {rel:.1e} |", fwd[0], fwd[1], fwd[2]);
+        let step = inputs.each_ref().map(|xi| {
+            median_ms(
+                || {
+                    vs.variables().values().for_each(|v| {
+                        let _ = v.grad().f_zero_();
+                    });
+                    run(xi).to_kind(Kind::Float).square().mean(Kind::Float).backward();
+                },
+                5,
+            )
+        });
+        println!("| {name} training step | {:.1} | {:.1} | {:.1} | |", step[0], step[1], step[2]);
+    }
 }

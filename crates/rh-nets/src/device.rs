@@ -87,6 +87,13 @@ impl Runtime {
         Runtime { device, kind }
     }
 
+    /// `x` in the memory layout inference runs in on this device: channels-last on a CPU, in
+    /// either precision (libtorch's CPU convolutions are fastest there, fp32 as well as bf16;
+    /// `docs/ARCHITECTURE.md`, "Precision and layout"), as it is elsewhere.
+    pub fn layout(&self, x: &tch::Tensor) -> tch::Tensor {
+        if self.device == Device::Cpu { crate::layers::channels_last(x) } else { x.shallow_clone() }
+    }
+
     /// A plain fp32 CPU runtime (tests, exact comparisons).
     pub fn cpu_fp32() -> Runtime {
         Runtime { device: Device::Cpu, kind: Kind::Float }

@@ -96,6 +96,11 @@ impl WnConv2d {
         y + self.bias.to_kind(x.kind()).unsqueeze(0)
     }
 
+    /// Whether the layer has been frozen ([`Freeze::freeze`]) in `kind`.
+    pub fn is_frozen_in(&self, kind: Kind) -> bool {
+        self.frozen.iter().any(|f| f.kind == kind)
+    }
+
     /// Whether a frozen weight serves `x` (see the module doc).
     pub fn is_frozen_for(&self, x: &Tensor) -> bool {
         self.frozen_for(x).is_some()

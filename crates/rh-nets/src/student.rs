@@ -29,7 +29,7 @@ use tch::nn::{self, Module};
 
 use crate::joint_encoder::JointEncoder;
 use crate::layers::{Freeze, WnConv2d, leaky_relu};
-use crate::teacher::{LAMBDA_B, LAMBDA_S, resize};
+use crate::teacher::{LAMBDA_B, LAMBDA_S, like, resize};
 
 /// Lighting feature channels: diffuse 3 + specular 9.
 pub const LIGHT_FEATURES: i64 = 12;
@@ -80,7 +80,7 @@ impl Student {
     /// [`Student::forward_raw`] with the joint feature `[B, 64, U, U]` of θ already computed (so
     /// that a renderer can time the two stages apart).
     pub fn decode(&self, light_features: &Tensor, joint: &Tensor) -> Tensor {
-        let j = joint.to_kind(light_features.kind());
+        let j = like(&joint.to_kind(light_features.kind()), light_features);
         decode(&self.layers, &self.upsample_before, Tensor::cat(&[light_features.shallow_clone(), j], 1))
     }
 

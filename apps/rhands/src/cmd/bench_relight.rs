@@ -14,8 +14,8 @@
 //! measured in the same run.
 //!
 //! Two what-ifs follow the table (not part of the frames): the primitive grid built without
-//! `cover_surface` / `interpolate_sdf`, and the decoder with its input concatenation forced
-//! channels-last. The output records `OMP_WAIT_POLICY`: under a loaded machine libgomp's default
+//! `cover_surface` / `interpolate_sdf`, and the decoder in NCHW rather than channels-last and
+//! with its weight norm recomputed per call. Then the PyTorch twin ([`crate::cmd::twin`]). The output records `OMP_WAIT_POLICY`: under a loaded machine libgomp's default
 //! spinning makes 2-thread libtorch stages several times slower than `passive`.
 //!
 //! Tensor work is synchronised (one value read back) before a clock stops. Networks are randomly
@@ -35,7 +35,6 @@ use rh_infer::model::split_hands;
 use rh_infer::times::sync;
 use rh_infer::{EnvConfig, HandsFrame, InferTimes, Lighting, Method, Model, Renderer, TrainConfig};
 use rh_light::{DirectionalLight, EnvMap};
-use rh_nets::layers::channels_last;
 use rh_nets::student::{decode, decode_reference};
 use rh_nets::{Precision, Runtime, Student};
 use rh_stage::CaptureConfig;
@@ -86,6 +85,10 @@ pub struct Args {
     /// Print one JSON object (times in ms) instead of the table.
     #[arg(long)]
     json: bool,
+    /// Skip the PyTorch twin (the decoder and U-Net run by the pinned torch wheel's Python on
+    /// the same weights and inputs, and a GEMM of the same precision).
+    #[arg(long)]
+    no_twin: bool,
 }
 
 /// The stages of a frame as [`time_frame`] returns them: JSON key of the teacher and DRAM, JSON
@@ -136,6 +139,7 @@ pub fn demo_json(preset: &str, frames: usize) -> Result<Vec<u8>> {
         teacher_frames: 1,
         dram_frames: 3,
         json: true,
+        no_twin: false,
     };
     tch::set_num_threads(a.threads as i32);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build()?;
@@ -284,8 +288,9 @@ fn ms(m: &Map<String, Value>, key: &str) -> f64 {
 }
 
 /// Median decoder time (ms) on the first frame's inputs as `Student::forward_raw` lays them out
-/// (the concatenation of the lighting features with the joint feature) and with the
-/// concatenation made channels-last (as `Dram::forward_raw` does), alternating, `reps` each.
+/// (the concatenation of the lighting features with the joint feature, channels-last on a CPU),
+/// in NCHW, and with the weight norm recomputed per call, alternating, `reps` each; and that
+/// concatenation (the decoder's input).
 fn decoder_what_if(
     s: &Student,
     cfg: &TrainConfig,
@@ -293,7 +298,7 @@ fn decoder_what_if(
     scene: &Scene,
     lights: &[DirectionalLight],
     reps: usize,
-) -> Result<Map<String, Value>> {
+) -> Result<(Map<String, Value>, Tensor)> {
     let _guard = tch::no_grad_guard();
     let posed = scene.pose(0)?;
     let templates = scene.templates(&posed)?;
@@ -301,21 +306,19 @@ fn decoder_what_if(
     let inputs = StudentInputs::new(&frame, cfg.env.as_ref().map_or(s.uv as usize, |e| e.uv))?;
     let features = inputs.features(scene.camera(0).origin(), lights, &inputs.visibility(lights), rt.device)?;
     let hands = frame.theta.size()[0];
-    let mut x = split_hands(&features, hands).to_kind(rt.kind);
-    if rt.kind == Kind::BFloat16 && rt.device == Device::Cpu {
-        x = channels_last(&x);
-    }
-    let j = s.joint.forward_theta(&frame.theta.to_kind(rt.kind)).to_kind(x.kind());
+    let x = rt.layout(&split_hands(&features, hands).to_kind(rt.kind));
+    // The concatenation as `Student::decode` makes it.
+    let j = rh_nets::teacher::like(&s.joint.forward_theta(&frame.theta.to_kind(rt.kind)).to_kind(x.kind()), &x);
     let cat = Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1);
-    let (mut plain, mut last, mut unfrozen) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut plain, mut nchw, mut unfrozen) = (Vec::new(), Vec::new(), Vec::new());
     let input = || Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1);
     for _ in 0..reps.max(1) {
         let start = Instant::now();
         sync(&decode(&s.layers, &s.upsample_before, input()));
         plain.push(start.elapsed().as_secs_f64());
         let start = Instant::now();
-        sync(&decode(&s.layers, &s.upsample_before, channels_last(&input())));
-        last.push(start.elapsed().as_secs_f64());
+        sync(&decode(&s.layers, &s.upsample_before, input().contiguous()));
+        nchw.push(start.elapsed().as_secs_f64());
         let start = Instant::now();
         sync(&decode_reference(&s.layers, &s.upsample_before, input()));
         unfrozen.push(start.elapsed().as_secs_f64());
@@ -323,10 +326,10 @@ fn decoder_what_if(
     let mut m = Map::new();
     m.insert("concat_channels_last".into(), json!(rh_nets::layers::is_channels_last(&cat)));
     m.insert("as_model_ms".into(), json!(median(&plain) * 1e3));
-    m.insert("channels_last_concat_ms".into(), json!(median(&last) * 1e3));
+    m.insert("nchw_ms".into(), json!(median(&nchw) * 1e3));
     m.insert("frozen".into(), json!(s.layers.first().is_some_and(|c| c.is_frozen_for(&cat))));
     m.insert("unfrozen_ms".into(), json!(median(&unfrozen) * 1e3));
-    Ok(m)
+    Ok((m, cat))
 }
 
 /// Median primitive-grid build time (ms) of `reps` of the scene's frames with the default
@@ -415,6 +418,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
 
     let mut cases = Vec::new();
     let mut decoder_variants = None;
+    let mut twin = None;
     for (name, kind) in kinds {
         let scene = Scene::new(kind, count, &capture, seed, (student.cfg.w, student.cfg.s))?;
         tracing::info!("student, {name}: {} warm-up + {} frames", a.warmup, a.frames);
@@ -426,7 +430,12 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
             }
         }
         if decoder_variants.is_none() {
-            decoder_variants = Some(decoder_what_if(s, &student.cfg, &rt, &scene, &lights, a.frames.min(5))?);
+            let (m, input) = decoder_what_if(s, &student.cfg, &rt, &scene, &lights, a.frames.min(5))?;
+            decoder_variants = Some(m);
+            if !a.no_twin {
+                tracing::info!("PyTorch twin: decoder, U-Net forward and training step, GEMM");
+                twin = Some(crate::cmd::twin::measure(s, &input, &preset, &rt, threads, a.frames.clamp(3, 9))?);
+            }
         }
         let stages: Vec<(usize, &str)> = student_stages().iter().map(|&(i, k, _)| (i, k)).collect();
         let mut student_summary = summary(&stages, &runs);
@@ -518,6 +527,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         }
         o.insert("grid_variants".into(), Value::Object(grid_variants));
         o.insert("decoder_variants".into(), json!(decoder_variants));
+        o.insert("twin".into(), json!(twin));
         o.insert("speedup".into(), json!(speedup));
         return Ok(Some(Value::Object(o)));
     }
@@ -597,14 +607,17 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
     );
     if let Some(d) = &decoder_variants {
         println!(
-            "texture decoding, {} (what-if, same inputs, alternating): as Student::forward_raw (concat channels-last: {}, frozen weights: {}) {:.1} ms; concat made channels-last {:.1} ms; weights normalised per call (unfrozen) {:.1} ms",
+            "texture decoding, {} (what-if, same inputs, alternating): as Student::forward_raw (channels-last: {}, frozen weights: {}) {:.1} ms; in NCHW {:.1} ms; weights normalised per call (unfrozen) {:.1} ms",
             cases[0].name.replace('_', " "),
             d["concat_channels_last"],
             d["frozen"],
             ms(d, "as_model_ms"),
-            ms(d, "channels_last_concat_ms"),
+            ms(d, "nchw_ms"),
             ms(d, "unfrozen_ms")
         );
+    }
+    if let Some(t) = &twin {
+        print_twin(t);
     }
     println!();
     if let (Some(t), Some(sp)) = (&teacher_summary, speedup) {
@@ -650,4 +663,40 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         );
     }
     Ok(None)
+}
+
+/// The PyTorch twin's table (see [`crate::cmd::twin`]).
+fn print_twin(t: &Value) {
+    if let Some(why) = t["skipped"].as_str() {
+        println!("\nPyTorch twin: skipped ({why})");
+        return;
+    }
+    let f = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
+    println!(
+        "\nPyTorch twin (torch {}, {}, {} threads, median of {}; same weights, inputs and layouts; outputs agree to a relative {:.1e} / {:.1e}):",
+        t["pytorch"]["torch"].as_str().unwrap_or("?"),
+        t["precision"].as_str().unwrap_or("?"),
+        t["threads"],
+        t["reps"],
+        f(&t["pytorch"]["decoder_rel_diff"]),
+        f(&t["pytorch"]["unet_rel_diff"]),
+    );
+    println!("| network | rhands ms | PyTorch ms | rhands ÷ PyTorch |");
+    println!("| --- | ---: | ---: | ---: |");
+    for (label, key) in [
+        ("student decoder forward", "decoder_ms"),
+        ("U-Net forward (teacher, GGX)", "unet_forward_ms"),
+        ("U-Net training step", "unet_step_ms"),
+        ("GEMM 2048² (same precision)", "gemm_ms"),
+    ] {
+        let (r, p) = (f(&t["rhands"][key]), f(&t["pytorch"][key]));
+        println!("| {label} | {r:.1} | {p:.1} | {:.2} |", r / p);
+    }
+    println!(
+        "decoder: {:.2} GFLOP per frame at {:.0} GFLOP/s = {:.2} of the same-precision GEMM's {:.0} GFLOP/s",
+        f(&t["decoder_gflop"]),
+        f(&t["decoder_gflops"]),
+        f(&t["decoder_gflops_over_gemm"]),
+        f(&t["rhands"]["gemm_gflops"])
+    );
 }

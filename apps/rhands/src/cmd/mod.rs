@@ -11,6 +11,7 @@ pub mod pose;
 pub mod relight;
 pub mod stage;
 pub mod train;
+pub mod twin;
 pub mod volume;
 
 use indicatif::{ProgressBar, ProgressStyle};

@@ -11,6 +11,11 @@ pub fn rhands(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_rhands")).args(args).output().expect("run rhands")
 }
 
+/// Runs `rhands` with `args` and the environment variables `env` set.
+pub fn rhands_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rhands")).args(args).envs(env.iter().copied()).output().expect("run rhands")
+}
+
 /// Runs `rhands` with `args` from the working directory `cwd`, as a user starting it elsewhere.
 pub fn rhands_in(cwd: &std::path::Path, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_rhands")).current_dir(cwd).args(args).output().expect("run rhands")
