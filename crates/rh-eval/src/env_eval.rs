@@ -144,6 +144,7 @@ pub fn evaluate_env(
         runs: BTreeMap::new(),
         floors: BTreeMap::new(),
         regions: BTreeMap::new(),
+        chroma: BTreeMap::new(),
     };
     for r in &loaded {
         report.runs.insert(r.cfg.method.name().into(), (r.dir.display().to_string(), r.step));

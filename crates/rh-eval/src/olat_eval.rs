@@ -119,7 +119,23 @@ pub fn over_seeds(reports: &[EvalReport]) -> Result<EvalReport> {
         runs,
         floors: first.floors.clone(),
         regions: first.regions.clone(),
+        chroma: mean_chroma(reports),
     })
+}
+
+/// Per method and sequence, the mean of the reports' colour errors (where every report has one).
+fn mean_chroma(reports: &[EvalReport]) -> BTreeMap<String, BTreeMap<String, f64>> {
+    let mut out: BTreeMap<String, BTreeMap<String, f64>> = BTreeMap::new();
+    let Some(first) = reports.first() else { return out };
+    for (method, per) in &first.chroma {
+        for q in per.keys() {
+            let v: Option<Vec<f64>> = reports.iter().map(|r| r.chroma.get(method)?.get(q).copied()).collect();
+            if let Some(v) = v {
+                out.entry(method.clone()).or_default().insert(q.clone(), v.iter().sum::<f64>() / v.len() as f64);
+            }
+        }
+    }
+    out
 }
 
 /// `EVAL/metrics.json`.
@@ -140,6 +156,34 @@ pub struct EvalReport {
     /// ([`crate::regions`]).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub regions: BTreeMap<String, BTreeMap<String, RegionShare>>,
+    /// Per method, per sequence: the colour error ([`chroma_error`]) of the method's masked
+    /// pixels summed over the sequence against the ground truth's.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub chroma: BTreeMap<String, BTreeMap<String, f64>>,
+}
+
+/// Linear RGB summed over the pixels whose mask coverage exceeds ½.
+pub fn masked_sum(img: &RgbImage, mask: &GrayImage) -> [f64; 3] {
+    let mut s = [0.0; 3];
+    for (p, &m) in img.data.iter().zip(&mask.data) {
+        if m > 0.5 {
+            for c in 0..3 {
+                s[c] += f64::from(p[c]);
+            }
+        }
+    }
+    s
+}
+
+/// Chromaticity error of `pred` against `gt` (linear RGB sums): the largest relative difference
+/// of one channel's share `c / (r + g + b)`, worst channel. 0 for the same colour at any
+/// brightness; grey against skin's (0.425, 0.305, 0.270) is 0.235 (blue: (1/3 − 0.270) / 0.270).
+pub fn chroma_error(pred: [f64; 3], gt: [f64; 3]) -> f64 {
+    let (sp, sg) = (pred.iter().sum::<f64>(), gt.iter().sum::<f64>());
+    if sp <= 0.0 || sg <= 0.0 {
+        return f64::INFINITY;
+    }
+    (0..3).map(|c| ((pred[c] / sp - gt[c] / sg) / (gt[c] / sg)).abs()).fold(0.0, f64::max)
 }
 
 /// Name of the noise-floor row for ground truth at `eval` spp measured against `reference` spp.
@@ -194,7 +238,10 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
         runs: BTreeMap::new(),
         floors: capture.noise.as_ref().map(noise_rows).unwrap_or_default(),
         regions: BTreeMap::new(),
+        chroma: BTreeMap::new(),
     };
+    // Per (method, sequence): the prediction's and the ground truth's masked linear RGB sums.
+    let mut colour: BTreeMap<(String, String), ([f64; 3], [f64; 3])> = BTreeMap::new();
     let mut region_sums: BTreeMap<String, RegionSums> = BTreeMap::new();
     let mut sums: BTreeMap<(String, String), (f64, f64, usize)> = BTreeMap::new();
     // The side-by-side figure's candidates: camera 0 of each sequence's first held-out frame,
@@ -214,12 +261,19 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
             let sample = source.get(k)?;
             let pred =
                 tch::no_grad(|| render(&run.model.colour(&run.rt, &sample.features, &sample.theta, None), &sample));
-            let pred = tonemap::tonemap(&tensor_image(&pred)?, EXPOSURE);
-            let gt = tonemap::tonemap(&tensor_image(&sample.target)?, EXPOSURE);
+            let (pred_linear, gt_linear) = (tensor_image(&pred)?, tensor_image(&sample.target)?);
+            let pred = tonemap::tonemap(&pred_linear, EXPOSURE);
+            let gt = tonemap::tonemap(&gt_linear, EXPOSURE);
             let mv: Vec<f32> =
                 Vec::try_from(sample.mask.to_device(Device::Cpu).flatten(0, -1)).map_err(TrainError::from)?;
             let mask = GrayImage::from_data(gt.width, gt.height, mv)?;
             let seq = &capture.frames.sequences[k.seq];
+            let c = colour.entry((name.clone(), seq.name.clone())).or_insert(([0.0; 3], [0.0; 3]));
+            let (p, g) = (masked_sum(&pred_linear, &mask), masked_sum(&gt_linear, &mask));
+            for i in 0..3 {
+                c.0[i] += p[i];
+                c.1[i] += g[i];
+            }
             let stem = format!(
                 "{}_{}_{}",
                 seq.frames[k.frame].name, capture.calibration.cameras[k.cam].name, capture.lights.lights[k.light].name
@@ -243,6 +297,9 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
         }
     }
     report.regions = region_sums.iter().map(|(m, r)| (m.clone(), shares(r))).collect();
+    for ((method, seq), (p, g)) in colour {
+        report.chroma.entry(method).or_default().insert(seq, chroma_error(p, g));
+    }
     for ((method, seq), (mse, ssim, n)) in sums {
         let m = SeqMetrics::new(mse / n as f64 * 1e3, ssim / n as f64, n);
         report.methods.entry(method).or_default().insert(seq, m);
@@ -320,7 +377,26 @@ pub fn table(r: &EvalReport) -> String {
     if !r.regions.is_empty() {
         s.push_str(&format!("\n{}", region_table(r)));
     }
+    if !r.chroma.is_empty() {
+        s.push_str(&format!("\n{}", chroma_table(r)));
+    }
     s.push_str(&format!("\n{}\n", r.protocol));
+    s
+}
+
+/// Each method's colour error per sequence, as a Markdown table.
+pub fn chroma_table(r: &EvalReport) -> String {
+    let mut s = String::from(
+        "Colour (chromaticity of the masked pixels summed over the sequence, linear RGB, against the ground truth's; \
+         worst channel's relative error):\n\n| method | right | left | both |\n| --- | --- | --- | --- |\n",
+    );
+    for (method, per) in &r.chroma {
+        let cells: Vec<String> = ["right", "left", "both"]
+            .iter()
+            .map(|q| per.get(*q).map_or("n/a".into(), |e| format!("{:.1} %", 100.0 * e)))
+            .collect();
+        s.push_str(&format!("| {method} | {} |\n", cells.join(" | ")));
+    }
     s
 }
 
@@ -356,7 +432,21 @@ mod tests {
             runs: [("teacher".to_string(), ("runs/t".to_string(), 10))].into_iter().collect(),
             floors: BTreeMap::new(),
             regions: BTreeMap::new(),
+            chroma: BTreeMap::new(),
         }
+    }
+
+    #[test]
+    fn chroma_error_ignores_brightness_and_names_the_worst_channel() {
+        let skin = [0.425, 0.305, 0.270];
+        assert!(chroma_error(skin.map(|c| 7.0 * c), skin) < 1e-12, "the same colour, brighter");
+        let grey = chroma_error([2.0, 2.0, 2.0], skin);
+        assert!((grey - (1.0 / 3.0 - 0.270) / 0.270).abs() < 1e-12, "{grey}");
+        assert!(chroma_error([0.0; 3], skin).is_infinite(), "black has no chromaticity");
+        // Only pixels with coverage above ½ count.
+        let img = RgbImage::from_data(2, 1, vec![glam::Vec3::new(1.0, 2.0, 3.0), glam::Vec3::splat(10.0)]).unwrap();
+        let mask = GrayImage::from_data(2, 1, vec![0.9, 0.5]).unwrap();
+        assert_eq!(masked_sum(&img, &mask), [1.0, 2.0, 3.0]);
     }
 
     #[test]

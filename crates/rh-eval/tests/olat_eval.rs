@@ -87,6 +87,20 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
             assert!((j.error_share - r.error_share).abs() < 1e-12 && (j.mse_e3 - r.mse_e3).abs() < 1e-9 * r.mse_e3);
         }
     }
+    // The colour error: every method and sequence, finite, the same in metrics.json and the
+    // table (one decimal of a percentage).
+    assert_eq!(json.chroma, report.chroma);
+    for method in ["teacher", "ggx"] {
+        let cells: Vec<String> = ["right", "left", "both"]
+            .iter()
+            .map(|q| {
+                let e = report.chroma[method][*q];
+                assert!(e.is_finite() && e >= 0.0, "{method} {q}: {e}");
+                format!("{:.1} %", 100.0 * e)
+            })
+            .collect();
+        assert!(table.contains(&format!("| {method} | {} |", cells.join(" | "))), "{table}");
+    }
     // A run without checkpoints is named.
     let empty = run_dir("eval-empty");
     Trainer::new(config(Method::Ggx, 4), &capture(), &empty).unwrap();

@@ -549,6 +549,7 @@ mod tests {
             runs,
             floors: BTreeMap::new(),
             regions: BTreeMap::new(),
+            chroma: BTreeMap::new(),
         }
     }
 
