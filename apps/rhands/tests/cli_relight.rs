@@ -35,13 +35,22 @@ struct Runs {
     student: String,
 }
 
+/// A fixture shared by every test of this binary, under Cargo's per-target temporary folder (a
+/// static is never dropped, so a folder in the system temp dir would outlive the run), made anew
+/// by each run.
+fn shared(name: &str) -> PathBuf {
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("cli-relight-{name}"));
+    std::fs::remove_dir_all(&d).ok();
+    d
+}
+
 /// A tiny teacher (2 steps) and a tiny student distilled from it (2 steps), trained once.
 fn runs() -> &'static Runs {
     static RUNS: OnceLock<Runs> = OnceLock::new();
     RUNS.get_or_init(|| {
-        let cap = tmp("capture");
+        let cap = shared("capture");
         rh_train::fixture::tiny_capture(&cap).unwrap();
-        let (teacher, student) = (tmp("teacher"), tmp("student"));
+        let (teacher, student) = (shared("teacher"), shared("student"));
         let common = ["--preset", "tiny", "--steps", "2", "--precision", "fp32", "--threads", "1"];
         let t = ["--quiet", "train", "teacher", "--capture", cap.to_str().unwrap(), "--out", teacher.to_str().unwrap()];
         let out = rhands(&[&t[..], &common[..]].concat());

@@ -1,11 +1,15 @@
 //! Training on a tiny light-stage capture (built once under target/tmp by
 //! `rh_train::fixture::tiny_capture`): the teacher's and the GGX baseline's losses fall, a resumed
-//! run continues exactly, corrupt inputs give errors naming the file, the divergence guard keeps
+//! corrupt inputs give errors naming the file, the divergence guard keeps
 //! the last good checkpoint, and the render path (features, plan, gradient) matches its plain
-//! references (the evaluation's tests are `rh-eval`'s). fp32 with one libtorch thread everywhere, so results are bit-reproducible.
+//! references (the evaluation's tests are `rh-eval`'s; exact resume is `resume.rs`, alone in its process). fp32 with one libtorch thread everywhere.
+
+mod common;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
+
+use common::{capture, config, run_dir};
 
 use rh_light::Light;
 use rh_train::trainer::{MAX_ROLLBACKS, losses};
@@ -13,29 +17,6 @@ use rh_train::{Checkpoint, Method, SampleSource, Split, TrainConfig, Trainer};
 use rh_volume::march::Marcher;
 use rh_volume::{DeepShadow, RenderPlan};
 use tch::Kind;
-
-fn capture() -> &'static Path {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        // Under target/tmp and reused between test runs (a rerun finds it complete); rebuilt when
-        // it holds another configuration or cannot be completed.
-        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("rh-train-tiny-capture");
-        rh_train::fixture::cached_tiny_capture(&dir).unwrap();
-        dir
-    })
-}
-
-fn run_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rh-train-{name}-{}", std::process::id()));
-    std::fs::remove_dir_all(&d).ok();
-    d
-}
-
-fn config(method: Method, steps: u64) -> TrainConfig {
-    let c = rh_train::fixture::tiny_config(method, steps).unwrap();
-    assert_eq!(c.w, 8, "the tiny preset must cover the tiny capture's hands (w = 4 does not)");
-    c
-}
 
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
@@ -127,51 +108,6 @@ fn warmup_fits_the_learned_shadow_to_the_transmittance() {
             after[0]
         );
     }
-}
-
-#[test]
-fn resume_continues_exactly() {
-    let mut cfg = config(Method::Teacher, 12);
-    cfg.warmup_steps = 6; // the resume point (8) lies after the warm-up switch
-    cfg.checkpoint_every = 4;
-    let full_dir = run_dir("resume-full");
-    let mut full = Trainer::new(cfg.clone(), capture(), &full_dir).unwrap();
-    let mut want = Vec::new();
-    full.train(|s, _| want.push((s.step, s.key, s.loss))).unwrap();
-
-    let dir = run_dir("resume-part");
-    let mut part_cfg = cfg.clone();
-    part_cfg.steps = 8;
-    let mut part = Trainer::new(part_cfg, capture(), &dir).unwrap();
-    part.train(|_, _| {}).unwrap();
-    drop(part);
-    let mut resumed = Trainer::resume(&dir, capture(), Some(12)).unwrap();
-    assert_eq!(resumed.step, 8);
-    let mut got = Vec::new();
-    resumed.train(|s, _| got.push((s.step, s.key, s.loss))).unwrap();
-    assert_eq!(got, want[8..].to_vec(), "steps 9..12 after a resume at 8");
-    // The log is continuous and the resolved config records the new length.
-    let steps: Vec<u64> = resumed.run.read_metrics().unwrap().iter().map(|l| l.step).collect();
-    assert_eq!(steps, (1..=12).collect::<Vec<_>>());
-    assert_eq!(TrainConfig::load(&resumed.run.config()).unwrap().steps, 12);
-    // A new run refuses a folder with checkpoints.
-    let e = Trainer::new(cfg, capture(), &dir).err().unwrap().to_string();
-    assert!(e.contains("checkpoints") && e.contains("--resume"), "{e}");
-
-    // A corrupt checkpoint is named; an unknown config key is named.
-    let latest = Checkpoint::latest(&resumed.run.checkpoints()).unwrap().unwrap();
-    std::fs::write(latest.join("weights.safetensors"), b"not a safetensors file").unwrap();
-    let e = Trainer::resume(&dir, capture(), None).err().unwrap().to_string();
-    assert!(e.contains("weights.safetensors"), "{e}");
-    std::fs::write(latest.join("state.json"), b"{\"state\": {\"step\": 3}}").unwrap();
-    let e = Trainer::resume(&dir, capture(), None).err().unwrap().to_string();
-    assert!(e.contains("state.json") && e.contains("missing field"), "{e}");
-    let text = std::fs::read_to_string(resumed.run.config()).unwrap();
-    std::fs::write(resumed.run.config(), format!("{text}\nlearning_rate = 0.1\n")).unwrap();
-    let e = Trainer::resume(&dir, capture(), None).err().unwrap().to_string();
-    assert!(e.contains("config.toml") && e.contains("learning_rate"), "{e}");
-    std::fs::remove_dir_all(dir).ok();
-    std::fs::remove_dir_all(full_dir).ok();
 }
 
 #[test]
@@ -404,7 +340,10 @@ fn envmaps() -> &'static Path {
 fn tiny_teacher() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
-        let dir = run_dir("env-teacher");
+        // Under Cargo's per-target temporary folder: a static is never dropped, so a folder in
+        // the system temp dir would outlive the run.
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("rh-train-env-teacher");
+        std::fs::remove_dir_all(&dir).ok();
         Trainer::new(config(Method::Teacher, 20), capture(), &dir).unwrap().train(|_, _| {}).unwrap();
         dir
     })

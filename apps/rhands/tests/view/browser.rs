@@ -128,6 +128,8 @@ fn start_browser(url: &str, profile: &std::path::Path) -> (Child, String) {
         .args(["--remote-debugging-port=0", "--window-size=1280,800", "--hide-scrollbars"])
         .arg(format!("--user-data-dir={}", profile.display()))
         .arg(url)
+        // Chromium's own temporary folders go inside the profile, removed with it.
+        .env("TMPDIR", profile)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -158,6 +160,7 @@ async fn the_page_shows_the_hand_and_reacts_to_drags_maps_and_the_point_light() 
     let url = format!("http://{addr}/");
     let _viewer = Kill(viewer);
     let profile = fresh_path("browser", "profile");
+    std::fs::create_dir_all(&profile).unwrap();
     let (browser, devtools) = start_browser(&url, &profile);
     let browser = Kill(browser);
     let (ws, _) = tokio_tungstenite::connect_async(devtools.as_str()).await.unwrap();
