@@ -395,7 +395,8 @@ fn bench_section(doc: &mut Doc, bench: Option<&Path>) -> Result<()> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let v: Value = serde_json::from_str(text.trim())
         .with_context(|| format!("parsing {} (rhands bench relight --json output)", path.display()))?;
-    let Value::Object(obj) = v else { bail!("parsing {}: expected one JSON object", path.display()) };
+    let Value::Object(mut obj) = v else { bail!("parsing {}: expected one JSON object", path.display()) };
+    let twin = obj.remove("twin");
     let mut groups = Vec::new();
     bench_walk("", "", &obj, &mut groups);
     doc.para("Median wall time per stage of one frame, in milliseconds, on the machine below.");
@@ -425,10 +426,55 @@ fn bench_section(doc: &mut Doc, bench: Option<&Path>) -> Result<()> {
         let rows = loose.drain(..).map(|(k, v)| vec![k, fmt_ms(v)]).collect();
         doc.table(vec!["stage".into(), "ms".into()], rows, 1);
     }
+    if let Some(t) = twin.filter(|t| !t.is_null()) {
+        twin_section(doc, &t);
+    }
     doc.para("The paper's student, one hand, on a V100 GPU (for scale; our numbers are from the machine above):");
     let rows = PAPER_RUNTIME.iter().map(|(k, v)| vec![k.to_string(), format!("{v:.1}")]).collect();
     doc.table(vec!["stage".into(), "ms".into()], rows, 1);
     Ok(())
+}
+
+/// The PyTorch twin of the benchmark (`crate::cmd::twin`): rhands and PyTorch side by side.
+fn twin_section(doc: &mut Doc, t: &Value) {
+    doc.h3("PyTorch twin");
+    if let Some(why) = t["skipped"].as_str() {
+        doc.para(&format!("Not run: {why}."));
+        return;
+    }
+    let f = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
+    doc.para(&format!(
+        "The same networks, weights, inputs, precision ({}), layouts and threads ({}), run by the pinned torch \
+         wheel's own Python (torch {}) in the same benchmark, repetitions alternating; medians of {}.",
+        t["precision"].as_str().unwrap_or("?"),
+        t["threads"],
+        t["pytorch"]["torch"].as_str().unwrap_or("?"),
+        t["reps"]
+    ));
+    let rows = [
+        ("student decoder forward", "decoder"),
+        ("U-Net forward (teacher, GGX)", "unet_forward"),
+        ("U-Net training step", "unet_step"),
+        ("GEMM 2048² (same precision)", "gemm"),
+    ]
+    .iter()
+    .map(|(label, k)| {
+        let key = format!("{k}_ms");
+        vec![
+            label.to_string(),
+            fmt_ms(f(&t["rhands"][&key])),
+            fmt_ms(f(&t["pytorch"][&key])),
+            format!("{:.2}", f(&t["rhands_over_pytorch"][*k])),
+        ]
+    })
+    .collect();
+    doc.table(vec!["network".into(), "rhands ms".into(), "PyTorch ms".into(), "rhands ÷ PyTorch".into()], rows, 1);
+    doc.para(&format!(
+        "Decoder: {:.2} GFLOP per frame at {:.0} GFLOP/s, {:.2} of the same-precision GEMM's rate.",
+        f(&t["decoder_gflop"]),
+        f(&t["decoder_gflops"]),
+        f(&t["decoder_gflops_over_gemm"])
+    ));
 }
 
 fn fmt_ms(v: f64) -> String {
@@ -588,7 +634,11 @@ mod tests {
         let bench = dir.join("bench.json");
         rh_core::io::write_atomic(
             &bench,
-            br#"{"preset":"tiny","machine":{"cpu":"Test CPU","cores":2},"one_hand":{"grid_ms":1.5,"total_ms":9.0,"meets_target":true},"speedup":12.3}"#,
+            br#"{"preset":"tiny","machine":{"cpu":"Test CPU","cores":2},"one_hand":{"grid_ms":1.5,"total_ms":9.0,"meets_target":true},"speedup":12.3,
+                "twin":{"precision":"fp32","threads":2,"reps":3,"decoder_gflop":0.6,"decoder_gflops":45.0,"decoder_gflops_over_gemm":0.28,
+                "rhands":{"decoder_ms":13.4,"unet_forward_ms":8.8,"unet_step_ms":26.0,"gemm_ms":107.6},
+                "pytorch":{"torch":"2.15.0","decoder_ms":13.7,"unet_forward_ms":12.7,"unet_step_ms":23.0,"gemm_ms":113.4},
+                "rhands_over_pytorch":{"decoder":0.978,"unet_forward":0.693,"unet_step":1.13,"gemm":0.949}}}"#,
         )
         .unwrap();
         let mut img = rh_core::RgbImage::new(8, 6);
@@ -685,6 +735,10 @@ mod tests {
                 "student MSE / dram MSE: right 0.67",
                 "| 1.50",
                 "speedup: 12.3",
+                "PyTorch twin",
+                "| 13.70",
+                "| 0.69",
+                "0.60 GFLOP per frame at 45 GFLOP/s, 0.28",
                 "preset: tiny",
                 "machine.cpu: Test CPU",
                 "meets_target: true",
