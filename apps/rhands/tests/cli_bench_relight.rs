@@ -98,11 +98,18 @@ fn bench_relight_json_has_every_stage() {
     // networks: the same libtorch, weights and layouts give the same outputs to rounding.
     let twin = &v["twin"];
     assert!(twin["skipped"].is_null(), "twin skipped: {twin}");
-    for key in ["decoder_rel_diff", "unet_rel_diff", "unet_step_rel_diff", "unet_step_grad_rel_diff"] {
+    for key in [
+        "decoder_rel_diff",
+        "decoder_step_rel_diff",
+        "decoder_step_grad_rel_diff",
+        "unet_rel_diff",
+        "unet_step_rel_diff",
+        "unet_step_grad_rel_diff",
+    ] {
         let d = ms(twin, "pytorch", key);
         assert!(d <= 1e-4, "pytorch.{key} = {d}");
     }
-    for key in ["decoder", "unet_forward", "unet_step", "gemm"] {
+    for key in ["decoder", "decoder_step", "unet_forward", "unet_step", "gemm"] {
         let r = ms(twin, "rhands_over_pytorch", key);
         let (a, b) = (ms(twin, "rhands", &format!("{key}_ms")), ms(twin, "pytorch", &format!("{key}_ms")));
         assert!(r.is_finite() && r > 0.0 && (r - a / b).abs() < 1e-9 * r, "{key}: {r} vs {a} / {b}");

@@ -685,6 +685,7 @@ fn print_twin(t: &Value) {
     println!("| --- | ---: | ---: | ---: |");
     for (label, key) in [
         ("student decoder forward", "decoder_ms"),
+        ("student decoder training step", "decoder_step_ms"),
         ("U-Net forward (teacher, GGX)", "unet_forward_ms"),
         ("U-Net training step", "unet_step_ms"),
         ("GEMM 2048² (same precision)", "gemm_ms"),

@@ -11,7 +11,8 @@ concatenations), in the same precision and thread count and with the same memory
 convolution takes its weight in its input's layout, as rhands' does; a concatenation of mixed
 layouts is contiguous, as libtorch makes it). The cases:
 
-  - the student decoder forward with weights prepared once (rhands' frozen path);
+  - the student decoder forward with weights prepared once (rhands' frozen path), and one
+    training step of a decoder of the same shapes (in the training layout);
   - the U-Net forward (teacher and GGX share it), weights prepared once;
   - one U-Net training step (in the training layout): the weight norm recomputed, forward,
     mean square, backward;
@@ -152,6 +153,22 @@ def main():
         n = m["gemm"]["n"]
         a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
 
+    ds = m["decoder_step"]
+    dconvs = [Conv(folder, c, dtype, True) for c in ds["convs"]]
+    dparams = [p for c in dconvs for p in c.params()]
+    dx = tensor(ds["input"])
+
+    def dstep():
+        for p in dparams:
+            p.grad = None
+        y = decoder_forward(dconvs, ups, dx, frozen=False)
+        y.float().square().mean().backward()
+        return y
+
+    y = dstep()
+    checks["decoder_step_rel_diff"] = rel_diff(y.detach(), load(folder, ds["output"]))
+    checks["decoder_step_grad_rel_diff"] = rel_diff(dconvs[0].v.grad, load(folder, ds["grad_conv0_v"]))
+
     tenc = [Conv(folder, c, dtype, True) for c in u["encoder"]]
     tdec = [Conv(folder, c, dtype, True) for c in u["decoder"]]
     params = [p for c in tenc + tdec for p in c.params()]
@@ -179,6 +196,7 @@ def main():
     cases = {
         "decoder_ms": no_grad(lambda: decoder_forward(convs, ups, x).sum().item()),
         "unet_forward_ms": no_grad(lambda: unet_forward(enc, dec, xu, ju).sum().item()),
+        "decoder_step_ms": dstep,
         "unet_step_ms": step,
         "gemm_ms": no_grad(lambda: torch.mm(a, b).sum().item()),
     }

@@ -70,6 +70,16 @@ impl Writer {
     }
 }
 
+/// Zeroes the gradients that exist (a training step's start).
+fn zero_grads(vars: &[Tensor]) {
+    for v in vars {
+        let mut g = v.grad();
+        if g.defined() {
+            let _ = g.zero_();
+        }
+    }
+}
+
 /// Floating-point operations of one decoder pass over `input` (multiply-adds count two).
 pub fn decoder_flops(s: &Student, input: &[i64]) -> f64 {
     let (mut h, mut w) = (input[2] as f64, input[3] as f64);
@@ -120,7 +130,7 @@ pub fn measure(s: &Student, input: &Tensor, preset: &str, rt: &Runtime, threads:
 }
 
 /// The cases rhands times itself and asks the twin for (the twin's own names).
-const CASES: [&str; 4] = ["decoder_ms", "unet_forward_ms", "unet_step_ms", "gemm_ms"];
+const CASES: [&str; 5] = ["decoder_ms", "decoder_step_ms", "unet_forward_ms", "unet_step_ms", "gemm_ms"];
 
 /// A case rhands times: its name and one repetition.
 type RhandsCase<'a> = (&'static str, Box<dyn Fn() + 'a>);
@@ -204,6 +214,29 @@ fn measure_in(
         )
     })?;
 
+    // A decoder training step: layers of the same shapes, unfrozen, on the same input in the
+    // training layout (channels-last for bf16 only); the loss is the mean square of the output.
+    let dvs = nn::VarStore::new(rt.device);
+    let (c_in, c_out) = (input.size()[1], s.layers.last().map_or(0, |c| c.v.size()[0]));
+    let slab = input.size()[2] * (1 << s.upsample_before.len());
+    let (dlayers, dups) = rh_nets::student::decoder(&dvs.root(), c_in, c_out, input.size()[2], slab);
+    let dinput = if rt.kind == Kind::BFloat16 { input.shallow_clone() } else { input.contiguous() };
+    let dvars = dvs.trainable_variables();
+    let dstep = || {
+        zero_grads(&dvars);
+        let y = decode(&dlayers, &dups, dinput.shallow_clone());
+        y.to_kind(Kind::Float).square().mean(Kind::Float).backward();
+        y
+    };
+    let dy = dstep();
+    let dgrad = dlayers[0].v.grad().copy();
+    let decoder_step = json!({
+        "convs": dlayers.iter().map(|c| w.conv(c)).collect::<Result<Vec<_>>>()?,
+        "input": w.tensor(&dinput)?,
+        "output": w.tensor(&dy)?,
+        "grad_conv0_v": w.tensor(&dgrad)?,
+    });
+
     // The U-Net: forward (frozen) and one training step (unfrozen), on the same weights.
     let (_fvs, frozen, train_vs, train) = unets(preset, rt)?;
     let cfg = TrainConfig::preset(Method::Teacher, preset)?;
@@ -220,12 +253,7 @@ fn measure_in(
     let run_unet = || tch::no_grad(|| sync(&frozen.forward_joint(&features, &joint)));
     let vars: Vec<Tensor> = train_vs.trainable_variables();
     let step = || {
-        for v in &vars {
-            let mut g = v.grad();
-            if g.defined() {
-                let _ = g.zero_();
-            }
-        }
+        zero_grads(&vars);
         let y = train.forward_joint(&step_features, &joint);
         y.to_kind(Kind::Float).square().mean(Kind::Float).backward();
         y
@@ -251,7 +279,10 @@ fn measure_in(
     let run_gemm = || sync(&a.mm(&b));
 
     let precision = if rt.kind == Kind::BFloat16 { "bf16" } else { "fp32" };
-    let manifest = json!({"threads": threads, "precision": precision, "reps": reps, "decoder": decoder, "unet": unet, "gemm": {"n": GEMM_N}});
+    let manifest = json!({
+        "threads": threads, "precision": precision, "reps": reps, "decoder": decoder,
+        "decoder_step": decoder_step, "unet": unet, "gemm": {"n": GEMM_N},
+    });
     let manifest_path = dir.join("manifest.json");
     std::fs::write(&manifest_path, serde_json::to_vec(&manifest)?)
         .with_context(|| format!("writing {}", manifest_path.display()))?;
@@ -269,11 +300,12 @@ fn measure_in(
     }
     // Alternating: one repetition of rhands, one of the twin, case by case; a warm-up of each
     // first. Medians of the repetitions.
-    let rh_runs: [RhandsCase; 4] = [
+    let rh_runs: [RhandsCase; 5] = [
         (CASES[0], Box::new(run_decoder)),
-        (CASES[1], Box::new(run_unet)),
-        (CASES[2], Box::new(|| drop(step()))),
-        (CASES[3], Box::new(run_gemm)),
+        (CASES[1], Box::new(|| drop(dstep()))),
+        (CASES[2], Box::new(run_unet)),
+        (CASES[3], Box::new(|| drop(step()))),
+        (CASES[4], Box::new(run_gemm)),
     ];
     let mut rh_ms: Vec<Vec<f64>> = vec![Vec::new(); CASES.len()];
     let mut py_ms: Vec<Vec<f64>> = vec![Vec::new(); CASES.len()];

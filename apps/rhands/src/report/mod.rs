@@ -453,6 +453,7 @@ fn twin_section(doc: &mut Doc, t: &Value) {
     ));
     let rows = [
         ("student decoder forward", "decoder"),
+        ("student decoder training step", "decoder_step"),
         ("U-Net forward (teacher, GGX)", "unet_forward"),
         ("U-Net training step", "unet_step"),
         ("GEMM 2048² (same precision)", "gemm"),
@@ -636,9 +637,9 @@ mod tests {
             &bench,
             br#"{"preset":"tiny","machine":{"cpu":"Test CPU","cores":2},"one_hand":{"grid_ms":1.5,"total_ms":9.0,"meets_target":true},"speedup":12.3,
                 "twin":{"precision":"fp32","threads":2,"reps":3,"decoder_gflop":0.6,"decoder_gflops":45.0,"decoder_gflops_over_gemm":0.28,
-                "rhands":{"decoder_ms":13.4,"unet_forward_ms":8.8,"unet_step_ms":26.0,"gemm_ms":107.6},
-                "pytorch":{"torch":"2.15.0","decoder_ms":13.7,"unet_forward_ms":12.7,"unet_step_ms":23.0,"gemm_ms":113.4},
-                "rhands_over_pytorch":{"decoder":0.978,"unet_forward":0.693,"unet_step":1.13,"gemm":0.949}}}"#,
+                "rhands":{"decoder_ms":13.4,"decoder_step_ms":40.0,"unet_forward_ms":8.8,"unet_step_ms":26.0,"gemm_ms":107.6},
+                "pytorch":{"torch":"2.15.0","decoder_ms":13.7,"decoder_step_ms":41.0,"unet_forward_ms":12.7,"unet_step_ms":23.0,"gemm_ms":113.4},
+                "rhands_over_pytorch":{"decoder":0.978,"decoder_step":0.976,"unet_forward":0.693,"unet_step":1.13,"gemm":0.949}}}"#,
         )
         .unwrap();
         let mut img = rh_core::RgbImage::new(8, 6);
