@@ -131,52 +131,19 @@ fn bench_relight_json_has_every_stage() {
 #[test]
 fn bench_relight_without_the_twin_says_so() {
     let env = env_map();
-    let out = rhands(&[
-        "bench",
-        "relight",
-        "--preset",
-        "tiny",
-        "--frames",
-        "1",
-        "--warmup",
-        "0",
-        "--teacher-frames",
-        "0",
-        "--dram-frames",
-        "0",
-        "--hands",
-        "1",
-        "--env",
-        &env,
-        "--no-twin",
-        "--json",
-    ]);
+    // One student frame, nothing else.
+    let args = |extra: &'static str| {
+        let mut a = vec!["bench", "relight", "--preset", "tiny", "--frames", "1", "--warmup", "0"];
+        a.extend(["--teacher-frames", "0", "--dram-frames", "0", "--hands", "1", "--json", extra, "--env"]);
+        a
+    };
+    let out = rhands(&[args("--no-twin"), vec![&env]].concat());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(v["twin"].is_null(), "{}", v["twin"]);
     // A Python named by RHANDS_TORCH_PYTHON that is not there is bad input: a clean error naming it.
-    let out = common::rhands_env(
-        &[
-            "bench",
-            "relight",
-            "--preset",
-            "tiny",
-            "--frames",
-            "1",
-            "--warmup",
-            "0",
-            "--teacher-frames",
-            "0",
-            "--dram-frames",
-            "0",
-            "--hands",
-            "1",
-            "--env",
-            &env,
-            "--json",
-        ],
-        &[("RHANDS_TORCH_PYTHON", "/nonexistent/python")],
-    );
+    let out =
+        common::rhands_env(&[args("--quiet"), vec![&env]].concat(), &[("RHANDS_TORCH_PYTHON", "/nonexistent/python")]);
     assert_clean_failure(&out, "/nonexistent/python");
     assert!(out.stdout.is_empty());
 }
