@@ -34,15 +34,17 @@ fn main() {
         })
         .unwrap_or_default();
     let units = rh_nets::device::cpu_vector_units().join(", ");
-    println!("machine: {cpu} ({units}), torch threads {threads}; preset cpu (S = 8, slab 128², student UV 32²)");
+    let p = rh_core::preset::Preset::cpu();
+    let (s, slab, uv) = (p.s as i64, p.slab as i64, p.student_uv as i64);
+    println!("machine: {cpu} ({units}), torch threads {threads}; preset cpu (S = {s}, slab {slab}², student UV {uv}²)");
     println!("| network | fp32 NCHW ms | fp32 channels-last ms | bf16 channels-last ms | max rel. diff bf16 |");
     println!("| --- | ---: | ---: | ---: | ---: |");
     let vs = nn::VarStore::new(Device::Cpu);
-    let teacher = OlatTeacher::new(&(vs.root() / "teacher"), 8, 128);
-    let student = Student::new(&(vs.root() / "student"), 8, 32, 128, true);
+    let teacher = OlatTeacher::new(&(vs.root() / "teacher"), s, slab);
+    let student = Student::new(&(vs.root() / "student"), s, uv, slab, true);
     let theta = Tensor::randn([1, 25], (Kind::Float, Device::Cpu)) * 0.3;
-    let xt = Tensor::randn([1, 56, 128, 128], (Kind::Float, Device::Cpu));
-    let xs = Tensor::randn([1, 12, 32, 32], (Kind::Float, Device::Cpu));
+    let xt = Tensor::randn([1, 7 * s, slab, slab], (Kind::Float, Device::Cpu));
+    let xs = Tensor::randn([1, 12, uv, uv], (Kind::Float, Device::Cpu));
     let nets: [(&str, Net, &Tensor); 2] = [
         ("teacher U-Net", Box::new(|x: &Tensor| teacher.forward_raw(x, &theta)), &xt),
         ("student CNN", Box::new(|x: &Tensor| student.forward_raw(x, &theta)), &xs),
