@@ -86,6 +86,13 @@ pub fn channels_last(x: &Tensor) -> Tensor {
     x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
 }
 
+/// `t` in the memory layout of `of` (channels-last or not), so that a concatenation of the two
+/// keeps that layout: libtorch makes a concatenation of mixed layouts contiguous (NCHW), which
+/// would drop a channels-last network back to the slower layout from there on.
+pub fn like(t: &Tensor, of: &Tensor) -> Tensor {
+    if is_channels_last(of) && !is_channels_last(t) { channels_last(t) } else { t.shallow_clone() }
+}
+
 impl WnConv2d {
     /// The plain path: the weight normalised, cast and laid out for this call.
     pub fn forward_reference(&self, x: &Tensor) -> Tensor {

@@ -28,8 +28,8 @@ use tch::Tensor;
 use tch::nn::{self, Module};
 
 use crate::joint_encoder::JointEncoder;
-use crate::layers::{Freeze, WnConv2d, leaky_relu};
-use crate::teacher::{LAMBDA_B, LAMBDA_S, like, resize};
+use crate::layers::{Freeze, WnConv2d, leaky_relu, like};
+use crate::teacher::{LAMBDA_B, LAMBDA_S, resize};
 
 /// Lighting feature channels: diffuse 3 + specular 9.
 pub const LIGHT_FEATURES: i64 = 12;

@@ -12,7 +12,7 @@ use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 use crate::joint_encoder::JointEncoder;
-use crate::layers::{Freeze, WnConv2d, channels_last, is_channels_last, leaky_relu};
+use crate::layers::{Freeze, WnConv2d, leaky_relu, like};
 
 /// Colour scale and bias of the teacher output (0–255 scale).
 pub const LAMBDA_S: f64 = 25.0;
@@ -29,13 +29,6 @@ pub fn resize(x: &Tensor, factor: f64) -> Tensor {
     let s = x.size();
     let (h, w) = ((s[2] as f64 * factor).round() as i64, (s[3] as f64 * factor).round() as i64);
     x.upsample_bilinear2d([h, w], false, None, None)
-}
-
-/// `t` in the memory layout of `of` (channels-last or not), so that a concatenation of the two
-/// keeps that layout: libtorch makes a concatenation of mixed layouts contiguous (NCHW), which
-/// would drop a channels-last network back to the slower layout from there on.
-pub fn like(t: &Tensor, of: &Tensor) -> Tensor {
-    if is_channels_last(of) && !is_channels_last(t) { channels_last(t) } else { t.shallow_clone() }
 }
 
 /// The U-Net shared by the teacher and the GGX baseline: features `[B, C_in, wS, wS]` and θ in,

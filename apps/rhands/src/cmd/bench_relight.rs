@@ -308,7 +308,7 @@ fn decoder_what_if(
     let hands = frame.theta.size()[0];
     let x = rt.layout(&split_hands(&features, hands).to_kind(rt.kind));
     // The concatenation as `Student::decode` makes it.
-    let j = rh_nets::teacher::like(&s.joint.forward_theta(&frame.theta.to_kind(rt.kind)).to_kind(x.kind()), &x);
+    let j = rh_nets::layers::like(&s.joint.forward_theta(&frame.theta.to_kind(rt.kind)).to_kind(x.kind()), &x);
     let cat = Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1);
     let (mut plain, mut nchw, mut unfrozen) = (Vec::new(), Vec::new(), Vec::new());
     let input = || Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1);

@@ -4,10 +4,11 @@
 //! same benchmark run, with a square GEMM of the same precision as the practical peak.
 //!
 //! rhands writes the weights (`v`, `g`, untied bias of every convolution), the inputs and its
-//! own outputs as raw little-endian fp32 files with a `manifest.json` into a temporary folder,
-//! runs `torch_twin.py` (embedded in the binary) there, and reads one JSON object back. The
-//! script checks its outputs against rhands' before any time counts, so a twin that computed
-//! something else would show as a large `*_rel_diff`, not as a speed-up.
+//! own outputs as raw little-endian fp32 files with a `manifest.json` into a temporary folder and
+//! starts `torch_twin.py` (embedded in the binary) there. The script answers first with its
+//! outputs' differences from rhands' (`*_rel_diff`; the benchmark stops if they exceed rounding,
+//! so a twin that computed something else cannot pass for a fast one), then with one timed
+//! repetition per case name rhands sends it, alternating with rhands' own repetitions.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -95,11 +96,9 @@ pub fn decoder_flops(s: &Student, input: &[i64]) -> f64 {
     flops
 }
 
-/// A U-Net at `preset`'s teacher sizes twice over: one frozen for inference and one with the same
-/// weights left unfrozen for the training step.
-fn unets(preset: &str, rt: &Runtime) -> Result<(nn::VarStore, UNet, nn::VarStore, UNet)> {
-    let cfg = TrainConfig::preset(Method::Teacher, preset)?;
-    let (s, slab) = (cfg.s as i64, cfg.slab() as i64);
+/// A U-Net at the teacher's sizes (`s`, `slab`) twice over: one frozen for inference and one with
+/// the same weights left unfrozen for the training step.
+fn unets(s: i64, slab: i64, rt: &Runtime) -> Result<(nn::VarStore, UNet, nn::VarStore, UNet)> {
     let train_vs = nn::VarStore::new(rt.device);
     let train = UNet::new(&train_vs.root(), 7 * s, 4 * s, slab);
     let mut frozen_vs = nn::VarStore::new(rt.device);
@@ -112,8 +111,8 @@ fn unets(preset: &str, rt: &Runtime) -> Result<(nn::VarStore, UNet, nn::VarStore
 /// rhands' and the twin's times for the student decoder (on `input`, the concatenation a frame
 /// feeds it, in the layout the model gives it), the U-Net at `preset` (forward and one training
 /// step) and the GEMM; `reps` timed repetitions each (medians). The JSON object is
-/// `{"rhands": {..}, "pytorch": {..}, "ratios": {..}, ..}`, or `{"skipped": why}` where the
-/// pinned Python cannot be found.
+/// `{"rhands": {..}, "pytorch": {..}, "rhands_over_pytorch": {..}, ..}`, or `{"skipped": why}`
+/// where the pinned Python cannot be found.
 pub fn measure(s: &Student, input: &Tensor, preset: &str, rt: &Runtime, threads: usize, reps: usize) -> Result<Value> {
     let Some(python) = torch_python()? else {
         return Ok(json!({"skipped": "the pinned torch wheel's Python was not found (set RHANDS_TORCH_PYTHON)"}));
@@ -140,25 +139,29 @@ struct Twin {
     child: std::process::Child,
     stdin: std::process::ChildStdin,
     stdout: std::io::Lines<std::io::BufReader<std::process::ChildStdout>>,
+    /// Where its stderr goes (a file, so that nothing blocks on a full pipe).
+    stderr: PathBuf,
 }
 
 impl Twin {
     fn start(python: &Path, script: &Path, dir: &Path, threads: usize) -> Result<(Twin, Map<String, Value>)> {
         use std::io::BufRead;
         use std::process::Stdio;
+        let stderr = dir.join("twin.stderr");
+        let err_file = std::fs::File::create(&stderr).with_context(|| format!("creating {}", stderr.display()))?;
         let mut child = Command::new(python)
             .arg(script)
             .arg(dir)
             .env("OMP_NUM_THREADS", threads.to_string())
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
+            .stderr(err_file)
             .spawn()
             .with_context(|| format!("running {}", python.display()))?;
         let (Some(stdin), Some(stdout)) = (child.stdin.take(), child.stdout.take()) else {
             bail!("the PyTorch twin's pipes were not opened");
         };
-        let mut twin = Twin { child, stdin, stdout: std::io::BufReader::new(stdout).lines() };
+        let mut twin = Twin { child, stdin, stdout: std::io::BufReader::new(stdout).lines(), stderr };
         let checks = twin.line()?;
         Ok((twin, checks))
     }
@@ -168,8 +171,8 @@ impl Twin {
         match self.stdout.next() {
             Some(Ok(l)) => serde_json::from_str(&l).with_context(|| format!("reading the PyTorch twin's answer {l:?}")),
             _ => {
-                let out = std::mem::replace(&mut self.child, Command::new("true").spawn()?).wait_with_output()?;
-                let err = String::from_utf8_lossy(&out.stderr);
+                let _ = self.child.wait();
+                let err = std::fs::read_to_string(&self.stderr).unwrap_or_default();
                 bail!("the PyTorch twin failed: {}", err.lines().last().unwrap_or("no message"))
             }
         }
@@ -238,9 +241,9 @@ fn measure_in(
     });
 
     // The U-Net: forward (frozen) and one training step (unfrozen), on the same weights.
-    let (_fvs, frozen, train_vs, train) = unets(preset, rt)?;
     let cfg = TrainConfig::preset(Method::Teacher, preset)?;
     let (sd, slab) = (cfg.s as i64, cfg.slab() as i64);
+    let (_fvs, frozen, train_vs, train) = unets(sd, slab, rt)?;
     tch::manual_seed(11);
     let features = Tensor::rand([1, 7 * sd, slab, slab], (Kind::Float, rt.device)).to_kind(rt.kind);
     // The model's input layouts (`Model::network_input`): inference's, and training's
