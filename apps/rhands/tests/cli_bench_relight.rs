@@ -77,6 +77,11 @@ fn bench_relight_json_has_every_stage() {
         assert!(scope > 0.0 && scope < total, "{section}: {scope} vs {total}");
         let dram = ms(&v, &format!("dram_{section}"), "total_ms");
         assert!(dram.is_finite() && dram > 0.0);
+        // Rays per second of the visibility stage follow from its rays and its time.
+        let rays = v[section]["visibility_rays"].as_f64().unwrap();
+        let rate = ms(&v, section, "visibility_rays_per_s");
+        let want = rays / (ms(&v, section, "visibility_ms") / 1e3);
+        assert!(rays > 0.0 && (rate - want).abs() < 1e-6 * want, "{section}: {rate} rays/s vs {rays} rays");
     }
     for key in ["shadows_ms", "network_ms", "plan_ms", "march_ms"] {
         let t = ms(&v, "teacher", key);

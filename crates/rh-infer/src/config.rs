@@ -148,6 +148,11 @@ pub struct TrainConfig {
     /// Ignored by the other models; absent in runs written before it existed: 0.
     #[serde(default)]
     pub lambda_smooth: f64,
+    /// Largest global L2 norm of the gradient an update may use: a step whose gradient is longer
+    /// is scaled down to this length before AdamW sees it (0: no clipping, also in runs written
+    /// before this field existed).
+    #[serde(default)]
+    pub grad_clip: f64,
     /// Write a checkpoint every this many steps (and at the end).
     pub checkpoint_every: u64,
     /// Keep this many newest checkpoints (older ones are deleted after a successful save).
@@ -299,6 +304,7 @@ impl TrainConfig {
             warmup_steps: warmup,
             lambda_shadow: if method.is_env() { 0.0 } else { 1.0 },
             lambda_smooth: if method == Method::Ggx { GGX_LAMBDA_SMOOTH } else { 0.0 },
+            grad_clip: 0.0,
             checkpoint_every: every,
             keep_checkpoints: 2,
             shadow_resolution: p.image,
@@ -378,6 +384,7 @@ impl TrainConfig {
             ("lambda_neg", self.lambda_neg),
             ("lambda_shadow", self.lambda_shadow),
             ("lambda_smooth", self.lambda_smooth),
+            ("grad_clip", self.grad_clip),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(f, "must be finite and ≥ 0");
@@ -436,6 +443,52 @@ impl TrainConfig {
         Ok(cfg)
     }
 
+    /// The config with `KEY=VALUE` overrides applied, as `rhands train --set` takes them: `KEY`
+    /// names a field of the config (`env.KEY` one of its `[env]` section), `VALUE` is a TOML value
+    /// (`0.5`, `true`, `"text"`; a bare word is read as a string). A key the config does not
+    /// have, a value of the wrong type, or a result that fails [`TrainConfig::validate`] is an
+    /// error naming the key; `method` and `preset` cannot be overridden.
+    pub fn with_overrides(&self, overrides: &[String]) -> Result<TrainConfig> {
+        let what = "--set";
+        let mut table: toml::Table =
+            toml::from_str(&self.to_toml()?).map_err(|e| InferError::invalid(what, e.to_string()))?;
+        for o in overrides {
+            let Some((key, value)) = o.split_once('=') else {
+                return Err(InferError::invalid(what, format!("{o:?}: expected KEY=VALUE")));
+            };
+            let key = key.trim();
+            if key == "method" || key == "preset" {
+                return Err(InferError::invalid(
+                    what,
+                    format!("{key}: cannot be overridden (it selects the defaults)"),
+                ));
+            }
+            let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {}", value.trim()))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(value.trim().to_string()));
+            let mut at = &mut table;
+            let mut parts: Vec<&str> = key.split('.').collect();
+            let last = parts.pop().unwrap_or_default();
+            for p in parts {
+                at = match at.get_mut(p) {
+                    Some(toml::Value::Table(t)) => t,
+                    _ => {
+                        return Err(InferError::invalid(what, format!("{key}: this run's config has no [{p}] section")));
+                    }
+                };
+            }
+            match at.get_mut(last) {
+                Some(slot) if !slot.is_table() => *slot = value,
+                _ => return Err(InferError::invalid(what, format!("{key}: not a key of this run's config"))),
+            }
+        }
+        let cfg: TrainConfig =
+            table.try_into().map_err(|e: toml::de::Error| InferError::invalid(what, e.to_string()))?;
+        cfg.validate(Path::new(what))?;
+        Ok(cfg)
+    }
+
     /// The TOML text (method first).
     pub fn to_toml(&self) -> Result<String> {
         toml::to_string(self).map_err(|e| InferError::invalid("config", e.to_string()))
@@ -445,6 +498,27 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn overrides_set_known_keys_and_reject_the_rest() {
+        let c = TrainConfig::preset(Method::Ggx, "tiny").unwrap();
+        let o = c.with_overrides(&["grad_clip=2.5".into(), "steps = 7".into(), "lr=1".into()]).unwrap();
+        assert_eq!((o.grad_clip, o.steps, o.lr), (2.5, 7, 1.0));
+        assert_eq!(TrainConfig { grad_clip: c.grad_clip, steps: c.steps, lr: c.lr, ..o }, c);
+        let s = TrainConfig::preset(Method::Student, "tiny").unwrap();
+        assert_eq!(s.with_overrides(&["env.draws=3".into()]).unwrap().env.unwrap().draws, 3);
+        for (bad, names) in [
+            ("learning_rate=1", "learning_rate"),
+            ("grad_clip", "KEY=VALUE"),
+            ("grad_clip=-1", "grad_clip"),
+            ("steps=\"many\"", "steps"),
+            ("method=teacher", "method"),
+            ("env.draws=3", "[env]"),
+        ] {
+            let e = c.with_overrides(&[bad.into()]).unwrap_err().to_string();
+            assert!(e.contains(names), "{bad}: {e}");
+        }
+    }
 
     #[test]
     fn round_trips_through_toml_with_method_at_the_top_and_rejects_unknown_keys() {

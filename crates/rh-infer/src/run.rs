@@ -32,6 +32,10 @@ pub struct MetricsLine {
     pub ssim: f64,
     /// Steps per second since the start (or resume) of this process.
     pub rate: f64,
+    /// Global L2 norm of the step's gradient before any clipping (absent in runs written before
+    /// it was logged).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grad_norm: Option<f64>,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> InferError + '_ {

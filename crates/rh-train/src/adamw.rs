@@ -39,6 +39,35 @@ impl AdamW {
         }
     }
 
+    /// The global L2 norm of the stored gradients (one reduction per parameter, one read-back).
+    pub fn grad_norm(&self) -> f64 {
+        let squares: Vec<Tensor> = self
+            .params
+            .iter()
+            .map(|(_, p)| p.grad())
+            .filter(|g| g.defined())
+            .map(|g| g.square().sum(Kind::Float))
+            .collect();
+        if squares.is_empty() { 0.0 } else { Tensor::stack(&squares, 0).sum(Kind::Double).double_value(&[]).sqrt() }
+    }
+
+    /// Scales the stored gradients by `max / norm` when their global norm `norm` exceeds `max`
+    /// (`max > 0`); a shorter gradient is left as it is.
+    pub fn clip_grad_norm(&mut self, norm: f64, max: f64) {
+        if !(max > 0.0 && norm > max) {
+            return;
+        }
+        let scale = max / norm;
+        tch::no_grad(|| {
+            for (_, p) in &self.params {
+                let mut g = p.grad();
+                if g.defined() {
+                    let _ = g.g_mul_scalar_(scale);
+                }
+            }
+        });
+    }
+
     /// One update from the gradients currently stored on the parameters.
     pub fn step(&mut self) {
         self.step += 1;
@@ -89,5 +118,39 @@ mod tests {
             assert!((p.double_value(&[0]) - x).abs() < 1e-5, "step {t}");
         }
         assert!(x.abs() < 1.5);
+    }
+
+    #[test]
+    fn clipping_shortens_long_gradients_to_the_limit_and_keeps_their_direction() {
+        let a = Tensor::from_slice(&[1.0f32, -2.0]).set_requires_grad(true);
+        let b = Tensor::from_slice(&[0.5f32]).set_requires_grad(true);
+        let mut opt =
+            AdamW::new(vec![("a".into(), a.shallow_clone()), ("b".into(), b.shallow_clone())], Default::default());
+        let grads = |opt: &AdamW| -> Vec<f64> {
+            opt.params.iter().flat_map(|(_, p)| Vec::<f64>::try_from(p.grad().to_kind(Kind::Double)).unwrap()).collect()
+        };
+        let backward = |opt: &mut AdamW| {
+            opt.zero_grad();
+            // Gradients 3a = (3, −6) and 4b = 2.
+            ((&a * &a * 1.5).sum(Kind::Float) + (&b * &b * 2.0).sum(Kind::Float)).backward();
+        };
+        backward(&mut opt);
+        let before = grads(&opt);
+        let norm = opt.grad_norm();
+        let want = before.iter().map(|g| g * g).sum::<f64>().sqrt();
+        assert!((norm - want).abs() < 1e-5 * want && (want - 7.0).abs() < 1e-5, "{norm} vs {want}");
+        // Shorter than the limit: untouched.
+        opt.clip_grad_norm(norm, 10.0);
+        assert_eq!(grads(&opt), before);
+        // Longer: scaled to the limit, the same direction.
+        opt.clip_grad_norm(norm, 3.5);
+        let after = grads(&opt);
+        assert!((opt.grad_norm() - 3.5).abs() < 1e-5);
+        for (x, y) in before.iter().zip(&after) {
+            assert!((y - x * 0.5).abs() < 1e-6, "{x} → {y}");
+        }
+        // No limit: untouched.
+        opt.clip_grad_norm(3.5, 0.0);
+        assert_eq!(grads(&opt), after);
     }
 }

@@ -65,6 +65,8 @@ pub struct StepStats {
     pub l2: f64,
     pub ssim: f64,
     pub negative: f64,
+    /// Global L2 norm of the gradient, before clipping.
+    pub grad_norm: f64,
     /// Whether the physical transmittance replaced σ(shadow).
     pub warmup: bool,
 }
@@ -354,20 +356,11 @@ impl Trainer {
         }
         self.opt.zero_grad();
         total.backward();
-        // One reduction per parameter, one read-back for all of them.
-        let squares: Vec<Tensor> = self
-            .opt
-            .params
-            .iter()
-            .map(|(_, p)| p.grad())
-            .filter(|g| g.defined())
-            .map(|g| g.square().sum(Kind::Float))
-            .collect();
-        let grad_sq =
-            if squares.is_empty() { 0.0 } else { Tensor::stack(&squares, 0).sum(Kind::Double).double_value(&[]) };
-        if !grad_sq.is_finite() {
+        let grad_norm = self.opt.grad_norm();
+        if !grad_norm.is_finite() {
             return Err(self.diverged(step, loss, "gradient not finite".into()));
         }
+        self.opt.clip_grad_norm(grad_norm, self.cfg.grad_clip);
         let t3 = Instant::now();
         self.opt.config.lr = self.cfg.lr_at(self.step) * self.lr_scale;
         self.opt.step();
@@ -383,6 +376,7 @@ impl Trainer {
             l2: l2.double_value(&[]),
             ssim: ssim.double_value(&[]),
             negative: neg.double_value(&[]),
+            grad_norm,
             warmup,
         };
         self.times.sample += t1 - t0;
@@ -457,7 +451,14 @@ impl Trainer {
                 Err(e) => return Err(e),
             };
             let rate = (self.step - first) as f64 / start.elapsed().as_secs_f64().max(1e-9);
-            self.run.append_metrics(&[MetricsLine { step: s.step, loss: s.loss, l2: s.l2, ssim: s.ssim, rate }])?;
+            self.run.append_metrics(&[MetricsLine {
+                step: s.step,
+                loss: s.loss,
+                l2: s.l2,
+                ssim: s.ssim,
+                rate,
+                grad_norm: Some(s.grad_norm),
+            }])?;
             recent.push(s.loss);
             on_step(&s, rate);
             if self.step.is_multiple_of(self.cfg.checkpoint_every) || self.step == self.cfg.steps {

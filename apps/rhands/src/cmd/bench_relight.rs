@@ -13,9 +13,10 @@
 //! render under the same map on the same frames; the speedup is teacher ÷ student total,
 //! measured in the same run.
 //!
-//! Two what-ifs follow the table (not part of the frames): the primitive grid built without
-//! `cover_surface` / `interpolate_sdf`, and the decoder in NCHW rather than channels-last and
-//! with its weight norm recomputed per call. Then the PyTorch twin ([`crate::cmd::twin`]). The output records `OMP_WAIT_POLICY`: under a loaded machine libgomp's default
+//! The visibility row gives the rays traced (texel-light pairs above the horizon) and rays per
+//! second. Two what-ifs follow the table (not part of the frames): the primitive grid built
+//! without `cover_surface` / `interpolate_sdf`, and the decoder in NCHW rather than
+//! channels-last and with its weight norm recomputed per call. Then the PyTorch twin ([`crate::cmd::twin`]). The output records `OMP_WAIT_POLICY`: under a loaded machine libgomp's default
 //! spinning makes 2-thread libtorch stages several times slower than `passive`.
 //!
 //! Tensor work is synchronised (one value read back) before a clock stops. Networks are randomly
@@ -332,6 +333,22 @@ fn decoder_what_if(
     Ok((m, cat))
 }
 
+/// The rays one frame's visibility stage traces: per texel of the first frame's hands, the lights
+/// above its horizon (`n·ω > 0`); every frame of a case traces about as many.
+fn visibility_rays(
+    cfg: &TrainConfig,
+    rt: &Runtime,
+    scene: &Scene,
+    lights: &[DirectionalLight],
+    res: usize,
+) -> Result<usize> {
+    let posed = scene.pose(0)?;
+    let templates = scene.templates(&posed)?;
+    let frame = HandsFrame::new(posed.meshes, &posed.thetas, posed.roots, &templates, cfg, rt.device)?;
+    let uv = StudentInputs::new(&frame, res)?.uv;
+    Ok(uv.points.iter().flatten().map(|(_, n)| lights.iter().filter(|l| n.dot(l.direction) > 0.0).count()).sum())
+}
+
 /// Median primitive-grid build time (ms) of `reps` of the scene's frames with the default
 /// [`GridConfig`] and with `cover_surface` / `interpolate_sdf` off (a diagnostic for where the
 /// per-pose geometry time goes).
@@ -457,6 +474,10 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
             }
             None => None,
         };
+        let rays = visibility_rays(&student.cfg, &rt, &scene, &lights, env.uv)?;
+        student_summary.insert("visibility_rays".into(), json!(rays));
+        student_summary
+            .insert("visibility_rays_per_s".into(), json!(rays as f64 / (ms(&student_summary, "visibility_ms") / 1e3)));
         cases.push(Case { name, hands: scene.hands(), student: student_summary, dram: dram_summary, scene });
     }
     // The teacher on the first case's frames (one hand unless --hands 2).
@@ -573,6 +594,17 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
     for (_, key, label) in student_stages() {
         let label = if key == "visibility_ms" { format!("{label} ({} lights)", lights.len()) } else { label.into() };
         row(&label, &|c| ms(&c.student, key));
+        if key == "visibility_ms" {
+            let mut r = "| visibility: rays traced (M rays/s) |".to_string();
+            for c in &cases {
+                r += &format!(
+                    " {} | ({:.1}) |",
+                    c.student["visibility_rays"],
+                    ms(&c.student, "visibility_rays_per_s") / 1e6
+                );
+            }
+            println!("{r}");
+        }
     }
     row("sum of stages without pose and grid (the paper's scope)", &|c| ms(&c.student, "without_pose_grid_ms"));
     row("median total − Σ stage medians", &|c| {

@@ -51,6 +51,10 @@ pub struct Args {
     /// libtorch threads (0: libtorch's default).
     #[arg(long)]
     threads: Option<usize>,
+    /// Override a key of the resolved config (repeatable), e.g. `--set grad_clip=1.0` or
+    /// `--set env.draws=64`; applied after the other flags. Unknown keys and bad values are errors.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -64,9 +68,10 @@ pub fn run(a: Args) -> Result<()> {
             || a.threads.is_some()
             || a.teacher.is_some()
             || a.envmaps.is_some()
+            || !a.set.is_empty()
         {
             bail!(
-                "--precision, --seed, --threads, --teacher and --envmaps cannot change on --resume (edit {}/config.toml)",
+                "--precision, --seed, --threads, --teacher, --envmaps and --set cannot change on --resume (edit {}/config.toml)",
                 a.out.display()
             );
         }
@@ -120,6 +125,7 @@ pub fn run(a: Args) -> Result<()> {
             a.capture.clone().context("--capture DIR is required")?
         };
         cfg.capture = Some(absolute(&capture)?);
+        let cfg = cfg.with_overrides(&a.set)?;
         let mut t = Trainer::new(cfg, &capture, &a.out).with_context(|| {
             format!("starting a {} run in {} on {}", a.method.name(), a.out.display(), capture.display())
         })?;

@@ -471,6 +471,7 @@ mod tests {
                     l2: 5.0 / s as f64,
                     ssim: 0.5 + 0.009 * s as f64,
                     rate: 3.0,
+                    grad_norm: Some(1.0 / s as f64),
                 };
                 serde_json::to_string(&l).unwrap() + "\n"
             })
