@@ -63,9 +63,10 @@ pub fn box_interval(o: Vec3, d: Vec3, t_min: f32, t_max: f32) -> Option<(f32, f3
 /// Trilinear corners (local voxel indices) and weights at local coordinates `y` ∈ (−1, 1)³.
 pub fn trilinear(y: Vec3, s: usize) -> ([u32; 8], [f32; 8]) {
     let f = ((y + Vec3::ONE) * 0.5 * (s - 1) as f32).clamp(Vec3::ZERO, Vec3::splat((s - 1) as f32));
-    let i0 = f.floor().min(Vec3::splat((s - 2) as f32));
-    let fr = f - i0;
-    let (ix, iy, iz) = (i0.x as usize, i0.y as usize, i0.z as usize);
+    // f ≥ 0, so truncation is the floor (without a libm call per component on CPUs where the
+    // build has no SSE4.1 rounding instruction).
+    let (ix, iy, iz) = ((f.x as usize).min(s - 2), (f.y as usize).min(s - 2), (f.z as usize).min(s - 2));
+    let fr = f - Vec3::new(ix as f32, iy as f32, iz as f32);
     let mut corners = [0u32; 8];
     let mut weights = [0f32; 8];
     for c in 0..8 {

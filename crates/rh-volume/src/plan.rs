@@ -122,8 +122,10 @@ impl RenderPlan {
         let rows: Vec<PlanRow> = (0..h)
             .into_par_iter()
             .map_init(
-                || (Scratch::default(), Vec::<(u32, f32)>::new()),
-                |(scratch, entries), y| {
+                // Per thread: the march's buffers, and a pixel's weights summed per slab voxel
+                // (dense, zero between pixels) with the voxels it touched.
+                || (Scratch::default(), vec![0f32; layout.voxels()], Vec::<u32>::new()),
+                |(scratch, sums, touched), y| {
                     let (mut counts, mut vox, mut wts, mut alpha) =
                         (Vec::with_capacity(w), Vec::new(), Vec::new(), Vec::with_capacity(w));
                     for x in 0..w {
@@ -136,7 +138,7 @@ impl RenderPlan {
                             alpha.push(c.alpha[p]);
                             continue;
                         }
-                        entries.clear();
+                        touched.clear();
                         let mut a = 0.0;
                         for &(ox, oy) in &offsets {
                             let ray = camera.ray(x as f32 + ox, y as f32 + oy);
@@ -153,26 +155,23 @@ impl RenderPlan {
                                         let b = base[ps.k as usize];
                                         for (c, wt) in ps.corners.iter().zip(ps.weights) {
                                             if wt > 0.0 {
-                                                entries.push((
-                                                    (b + local_offset[*c as usize] as usize) as u32,
-                                                    share * wt,
-                                                ));
+                                                let v = b + local_offset[*c as usize] as usize;
+                                                if sums[v] == 0.0 {
+                                                    touched.push(v as u32);
+                                                }
+                                                sums[v] += share * wt;
                                             }
                                         }
                                     }
                                 });
                         }
-                        entries.sort_unstable_by_key(|e| e.0);
+                        touched.sort_unstable();
                         let before = vox.len();
-                        let mut i = 0;
-                        while i < entries.len() {
-                            let v = entries[i].0;
-                            let mut sum = 0.0;
-                            while i < entries.len() && entries[i].0 == v {
-                                sum += entries[i].1;
-                                i += 1;
-                            }
-                            if sum >= min_weight {
+                        for &v in touched.iter() {
+                            // A weight that underflowed to 0 may list its voxel twice; the
+                            // second read finds 0.
+                            let sum = std::mem::take(&mut sums[v as usize]);
+                            if sum > 0.0 && sum >= min_weight {
                                 vox.push(v);
                                 wts.push(sum);
                             }

@@ -1,0 +1,50 @@
+//! Render-plan build time at the `cpu` preset's sizes (w 32, S 4, 128² image, one ray per pixel
+//! as the student's frame builds it), on posed procedural hands framed as the capture frames them,
+//! with 2 rayon threads; median of repeated builds per pose, and the plan's size.
+//! `cargo bench -p rh-volume --bench plan`.
+
+use std::time::Instant;
+
+use glam::Vec3;
+use rh_core::Framing;
+use rh_hand::{HandModel, RootTransform, Side, random_pose};
+use rh_volume::march::Marcher;
+use rh_volume::plan::DEFAULT_MIN_WEIGHT;
+use rh_volume::{GridConfig, PrimitiveGrid, RenderPlan};
+
+fn main() {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("a 2-thread pool");
+    let p = rh_core::preset::Preset::cpu();
+    let model = HandModel::load("procedural", Side::Right).expect("the built-in procedural hand");
+    println!("preset cpu: w {}, S {}, image {}², 2 threads; median of 9 builds per pose", p.w, p.s, p.image);
+    println!("| pose | camera | ms | entries | pixels with entries |");
+    println!("| --- | --- | ---: | ---: | ---: |");
+    let mut all = Vec::new();
+    for seed in 0..4u64 {
+        let mesh = model.pose(&random_pose(seed), &RootTransform::default());
+        let grid = PrimitiveGrid::build(&[&mesh], p.w, p.s, &GridConfig::default()).expect("a primitive grid");
+        let marcher = Marcher::new(&grid);
+        let dir = [Vec3::Z, Vec3::new(1.0, 0.3, 0.4), Vec3::new(-0.6, -0.2, 1.0), Vec3::new(0.2, 1.0, -0.5)]
+            [seed as usize]
+            .normalize();
+        let camera = Framing::fit(dir, 0.6, Vec3::Y, &mesh.positions, 0.08, 1.0)
+            .and_then(|f| f.camera(p.image as u32, p.image as u32))
+            .expect("a framed camera");
+        let mut t: Vec<f64> = (0..10)
+            .map(|_| {
+                let s = Instant::now();
+                let plan = pool.install(|| RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT));
+                std::hint::black_box(&plan);
+                s.elapsed().as_secs_f64() * 1e3
+            })
+            .skip(1)
+            .collect();
+        t.sort_by(f64::total_cmp);
+        let plan = RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT);
+        let rows = plan.row_ptr.windows(2).filter(|w| w[1] > w[0]).count();
+        println!("| {seed} | {:.2} {:.2} {:.2} | {:.2} | {} | {rows} |", dir.x, dir.y, dir.z, t[4], plan.nnz());
+        all.push(t[4]);
+    }
+    all.sort_by(f64::total_cmp);
+    println!("median over poses: {:.2} ms", (all[1] + all[2]) / 2.0);
+}
