@@ -45,6 +45,10 @@ pub const MAX_MAP_ROWS: u32 = 64;
 pub const MAX_DRAWS: usize = 100_000;
 /// The GGX preset's `lambda_smooth` (see the field).
 pub const GGX_LAMBDA_SMOOTH: f64 = 0.3;
+/// The GGX preset's `grad_clip` (see the field): about 2.5 × the median gradient norm of its
+/// steps, so that the rare steps whose gradient is 10–1000 × longer (a highlight or a grazing
+/// light in the sample) no longer knock the material map off after the warm-up.
+pub const GGX_GRAD_CLIP: f64 = 5.0;
 
 /// Which model a run trains.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -304,7 +308,7 @@ impl TrainConfig {
             warmup_steps: warmup,
             lambda_shadow: if method.is_env() { 0.0 } else { 1.0 },
             lambda_smooth: if method == Method::Ggx { GGX_LAMBDA_SMOOTH } else { 0.0 },
-            grad_clip: 0.0,
+            grad_clip: if method == Method::Ggx { GGX_GRAD_CLIP } else { 0.0 },
             checkpoint_every: every,
             keep_checkpoints: 2,
             shadow_resolution: p.image,
@@ -474,7 +478,10 @@ impl TrainConfig {
                 at = match at.get_mut(p) {
                     Some(toml::Value::Table(t)) => t,
                     _ => {
-                        return Err(InferError::invalid(what, format!("{key}: this run's config has no [{p}] section")));
+                        return Err(InferError::invalid(
+                            what,
+                            format!("{key}: this run's config has no [{p}] section"),
+                        ));
                     }
                 };
             }
@@ -551,6 +558,12 @@ mod tests {
         let old: String = text.lines().filter(|l| !l.starts_with("plan_rays")).map(|l| format!("{l}\n")).collect();
         std::fs::write(&p, &old).unwrap();
         assert_eq!(TrainConfig::load(&p).unwrap().plan_rays, 1);
+        // GGX clips its gradient; a run written before `grad_clip` existed does not.
+        assert_eq!(c.grad_clip, GGX_GRAD_CLIP);
+        assert_eq!(TrainConfig::preset(Method::Teacher, "cpu").unwrap().grad_clip, 0.0);
+        let old: String = text.lines().filter(|l| !l.starts_with("grad_clip")).map(|l| format!("{l}\n")).collect();
+        std::fs::write(&p, &old).unwrap();
+        assert_eq!(TrainConfig::load(&p).unwrap().grad_clip, 0.0);
         // So does the warm-up's shadow supervision (absent: none).
         assert_eq!(c.lambda_shadow, 1.0);
         let old: String = text.lines().filter(|l| !l.starts_with("lambda_shadow")).map(|l| format!("{l}\n")).collect();

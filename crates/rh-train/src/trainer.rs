@@ -13,7 +13,9 @@
 //! 1 (at a typical mid-training L2 of 0.2–0.5 it makes the structural term about a third of the
 //! loss) and λ_neg = 0.01 (per unit of 0–255 colour below zero). GGX adds `λ_smooth` × its material
 //! map's roughness ([`rh_infer::Model::regulariser`]). AdamW (lr 5e-4). For the first
-//! `warmup_steps` the physical transmittance T replaces σ(shadow logit).
+//! `warmup_steps` the physical transmittance T replaces σ(shadow logit). Each step's gradient norm
+//! is logged, and a gradient longer than `grad_clip` (when > 0) is scaled down to it before the
+//! update.
 //!
 //! A non-finite loss or gradient, or a loss above `explode_factor` × its running mean for
 //! `explode_patience` consecutive steps (armed after 20 steps), is a divergence, caught before the
