@@ -1,6 +1,7 @@
 //! The report's training-curve chart: `metrics.jsonl` of each run read back (a resumed run's
 //! re-logged steps replace the earlier lines), smoothed with a centred moving average, and drawn
-//! as one SVG (loss on a log scale, training SSIM) with numeric ticks and a legend.
+//! as one SVG (loss on a log scale, training SSIM, and the gradient norm where the runs logged it)
+//! with numeric ticks and a legend.
 
 use std::path::Path;
 
@@ -172,7 +173,13 @@ pub(super) fn panel(
         if pts.is_empty() {
             continue;
         }
-        let smoothed = smooth(&pts.iter().map(|p| p.1).collect::<Vec<_>>());
+        // A log panel averages the logarithms (a geometric mean): one spike 1000× the rest would
+        // otherwise lift the whole window.
+        let smoothed = if log {
+            smooth(&pts.iter().map(|p| p.1.ln()).collect::<Vec<_>>()).into_iter().map(f64::exp).collect()
+        } else {
+            smooth(&pts.iter().map(|p| p.1).collect::<Vec<_>>())
+        };
         // At most ~800 vertices per line keeps the page small.
         let stride = pts.len().div_ceil(800).max(1);
         let line = |vals: &mut dyn Iterator<Item = (f64, f64)>| -> String {
@@ -191,11 +198,15 @@ pub(super) fn panel(
     }
 }
 
-/// The curves chart: loss (log y) and SSIM side by side, a legend below.
+/// The curves chart: loss (log y) and SSIM side by side; below them, when any run logged it, the
+/// gradient norm before clipping (log y, where a spike that would knock a run off shows); a legend
+/// below.
 pub(super) fn curves_svg(runs: &[Curve]) -> String {
     let (width, pw, ph, top) = (980.0, 400.0, 280.0, 40.0);
+    let grads = runs.iter().any(|r| r.points.iter().any(|p| p.grad_norm.is_some()));
+    let row2 = if grads { ph + 80.0 } else { 0.0 };
     let legend_rows = runs.len().div_ceil(2);
-    let height = top + ph + 50.0 + 20.0 * legend_rows as f64 + 10.0;
+    let height = top + ph + row2 + 50.0 + 20.0 * legend_rows as f64 + 10.0;
     let mut svg = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{width}\" height=\"{height}\" viewBox=\"0 0 {width} {height}\" \
          font-family=\"sans-serif\" role=\"img\" aria-label=\"training curves\">\n\
@@ -203,8 +214,12 @@ pub(super) fn curves_svg(runs: &[Curve]) -> String {
     );
     panel(&mut svg, runs, (70.0, top, pw, ph), "loss (log scale)", true, |p| p.loss);
     panel(&mut svg, runs, (70.0 + pw + 90.0, top, pw, ph), "training SSIM", false, |p| p.ssim);
+    if grads {
+        let title = "gradient norm before clipping (log scale)";
+        panel(&mut svg, runs, (70.0, top + row2, pw, ph), title, true, |p| p.grad_norm.unwrap_or(f64::NAN));
+    }
     for (i, r) in runs.iter().enumerate() {
-        let (x, y) = (70.0 + (i % 2) as f64 * (pw + 90.0), top + ph + 50.0 + 20.0 * (i / 2) as f64);
+        let (x, y) = (70.0 + (i % 2) as f64 * (pw + 90.0), top + ph + row2 + 50.0 + 20.0 * (i / 2) as f64);
         svg.push_str(&format!(
             "<line x1=\"{x:.1}\" y1=\"{y:.1}\" x2=\"{:.1}\" y2=\"{y:.1}\" stroke=\"{}\" stroke-width=\"3\"/>\
              <text x=\"{:.1}\" y=\"{:.1}\" font-size=\"12\">{}</text>\n",
@@ -217,4 +232,34 @@ pub(super) fn curves_svg(runs: &[Curve]) -> String {
     }
     svg.push_str("</svg>\n");
     svg
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(grad: bool) -> Curve {
+        let points = (1..=20u64)
+            .map(|s| MetricsLine {
+                step: s,
+                loss: 1.0 / s as f64,
+                l2: 0.5 / s as f64,
+                ssim: 0.5,
+                rate: 1.0,
+                grad_norm: grad.then_some(s as f64),
+            })
+            .collect();
+        Curve { label: "run".into(), points }
+    }
+
+    #[test]
+    fn the_gradient_panel_appears_only_for_runs_that_logged_gradients() {
+        let old = curves_svg(&[run(false)]);
+        assert_eq!(old.matches("<polyline").count(), 4);
+        assert!(!old.contains("gradient norm"));
+        let new = curves_svg(&[run(false), run(true)]);
+        // Loss and SSIM for both runs, the gradient norm for the one that has it.
+        assert_eq!(new.matches("<polyline").count(), 10);
+        assert!(new.contains("gradient norm before clipping"));
+    }
 }

@@ -100,8 +100,9 @@ pub fn write_report(inputs: &ReportInputs, out_dir: &Path) -> Result<(PathBuf, P
         let runs: Vec<Curve> = inputs.curves.iter().map(|(l, p)| read_curve(l, p)).collect::<Result<_>>()?;
         let svg = curves_svg(&runs);
         doc.para(&format!(
-            "Loss (log scale) and training SSIM against the step; thin lines are the raw values, thick lines a \
-             centred moving average over ≈2% of each run's steps. {}.",
+            "Loss (log scale) and training SSIM against the step, and below them each step's gradient norm before \
+             clipping (log scale; runs that logged it); thin lines are the raw values, thick lines a centred moving \
+             average over ≈2% of each run's steps (of the logarithm on the log scales). {}.",
             runs.iter()
                 .map(|r| format!("{}: {} steps", r.label, r.points.last().map_or(0, |p| p.step)))
                 .collect::<Vec<_>>()
@@ -614,8 +615,8 @@ mod tests {
         assert!(svg.starts_with("<svg"));
         assert_eq!(svg.matches("<svg").count(), 1);
         assert_eq!(svg.matches("</svg>").count(), 1);
-        assert_eq!(svg.matches("<polyline").count(), 4, "2 panels × (raw + smoothed)");
-        for needle in ["teacher (subject procedural)", ">0.2<", ">10<", ">50<", "loss (log scale)"] {
+        assert_eq!(svg.matches("<polyline").count(), 6, "3 panels × (raw + smoothed)");
+        for needle in ["teacher (subject procedural)", ">0.2<", ">10<", ">50<", "loss (log scale)", "gradient norm"] {
             assert!(svg.contains(needle), "curves.svg lacks {needle:?}");
         }
         assert!(html.contains(svg.trim_end()), "the SVG is inlined in the HTML");
