@@ -11,7 +11,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use rh_core::io;
 use rh_eval::olat_eval::EvalReport;
-use rh_train::{Checkpoint, EnvConfig, Method, RunDir, TrainConfig, Trainer};
+use rh_train::{Checkpoint, Decoder, EnvConfig, Method, RunDir, TrainConfig, Trainer};
 
 /// Sizes and step counts of one demo preset.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -218,6 +218,17 @@ pub fn env_config(method: Method, preset: &str, teacher: &Path, envmaps: &Path, 
     env.draws = draws;
     cfg.env = Some(env);
     Ok(cfg)
+}
+
+/// `cfg` with the other decoder than its own (`rh_train::Decoder`), and that decoder's name.
+pub fn other_decoder(cfg: &TrainConfig) -> (&'static str, TrainConfig) {
+    let mut other = cfg.clone();
+    let mut name = "paper";
+    if let Some(e) = other.env.as_mut() {
+        e.decoder = if e.decoder == Decoder::Fast { Decoder::Paper } else { Decoder::Fast };
+        name = e.decoder.name();
+    }
+    (name, other)
 }
 
 /// Writes `bytes` to `path` unless it exists; returns whether it wrote.

@@ -105,8 +105,8 @@ pub fn evaluate_env(
     let loaded: Vec<LoadedRun> = runs.iter().map(|r| Ok(load_run(r)?)).collect::<Result<_>>()?;
     let mut seen = std::collections::HashSet::new();
     for l in &loaded {
-        if !seen.insert(l.cfg.method) {
-            return Err(TrainError::invalid("--run", format!("two runs train {}", l.cfg.method.name())));
+        if !seen.insert(l.cfg.label()) {
+            return Err(TrainError::invalid("--run", format!("two runs train {}", l.cfg.label())));
         }
     }
     let root = out.join("env");
@@ -147,7 +147,7 @@ pub fn evaluate_env(
         chroma: BTreeMap::new(),
     };
     for r in &loaded {
-        report.runs.insert(r.cfg.method.name().into(), (r.dir.display().to_string(), r.step));
+        report.runs.insert(r.cfg.label(), (r.dir.display().to_string(), r.step));
     }
     let mut sources: Vec<SampleSource> = loaded
         .iter()
@@ -268,7 +268,7 @@ pub fn evaluate_env(
             row.push(gts[0].0.clone());
         }
         for (run, source) in loaded.iter().zip(sources.iter_mut()) {
-            let name = run.cfg.method.name().to_string();
+            let name = run.cfg.label();
             let frame_hands: HandsFrame = source.hands_frame(seq, frame, &run.cfg)?;
             let renderer = Renderer { model: &run.model, rt: &run.rt, cfg: &run.cfg };
             for (ci, &cam) in cam_list.iter().enumerate() {
@@ -317,7 +317,8 @@ pub fn evaluate_env(
     mkdir(&grid_dir)?;
     let mut keys: Vec<usize> = grid_rows.keys().copied().collect();
     keys.sort();
-    let order: Vec<&str> = loaded.iter().map(|r| r.cfg.method.name()).collect();
+    let labels: Vec<String> = loaded.iter().map(|r| r.cfg.label()).collect();
+    let order: Vec<&str> = labels.iter().map(String::as_str).collect();
     let rows: Vec<(String, Vec<RgbImage>)> = keys
         .iter()
         .map(|k| {
@@ -330,14 +331,12 @@ pub fn evaluate_env(
             (name, grid_rows[k].clone())
         })
         .collect();
-    let shown = |m: &str| {
-        if m == "ggx" {
-            "GGX".to_string()
-        } else if m == "dram" {
-            "DRAM".to_string()
-        } else {
-            m.to_string()
-        }
+    let shown = |m: &str| match m {
+        "ggx" => "GGX".to_string(),
+        "dram" => "DRAM".to_string(),
+        "dram_fast" => "DRAM fast".to_string(),
+        "student_fast" => "student fast".to_string(),
+        m => m.to_string(),
     };
     let mut columns = vec!["map".to_string()];
     for _ in 0..2 {

@@ -10,6 +10,7 @@ use std::path::Path;
 
 use rh_core::Preset;
 use rh_nets::Precision;
+pub use rh_nets::student::Decoder;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{InferError, Result};
@@ -223,6 +224,12 @@ pub struct EnvConfig {
     /// existed (their checkpoints are plain students).
     #[serde(default)]
     pub transfer: bool,
+    /// The texture decoder's widths, the student's and DRAM's alike: `paper` or `fast` (half
+    /// the widths, `rh_nets::student::Decoder`). A new config gets this machine's default
+    /// ([`Decoder::machine_default`]: fast on CPUs without bf16 units); runs written before the
+    /// field load as `paper`, which they are.
+    #[serde(default)]
+    pub decoder: Decoder,
     /// Deep-shadow rays per side for the environment's directional lights.
     pub shadow_resolution: usize,
     /// Lights per teacher batch when summing OLATs.
@@ -251,6 +258,7 @@ impl EnvConfig {
             cameras_per_frame: e.cameras_per_frame,
             procedural: e.procedural,
             transfer: true,
+            decoder: Decoder::machine_default(),
             shadow_resolution: e.shadow_resolution,
             light_chunk: e.light_chunk,
         }
@@ -339,6 +347,16 @@ impl TrainConfig {
         let t = if self.steps > 1 { (step as f64 / (self.steps - 1) as f64).min(1.0) } else { 1.0 };
         let f = self.lr_final;
         self.lr * (f + (1.0 - f) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
+    }
+
+    /// The name a run of this config goes by in evaluations, tables and file names: the
+    /// method's, with `_fast` for a student or DRAM with the fast decoder (so that a student of
+    /// each decoder can be evaluated side by side).
+    pub fn label(&self) -> String {
+        match &self.env {
+            Some(e) if self.method.is_env() && e.decoder == Decoder::Fast => format!("{}_fast", self.method.name()),
+            _ => self.method.name().to_string(),
+        }
     }
 
     /// Slab side `w·S`.

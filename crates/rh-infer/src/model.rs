@@ -41,9 +41,12 @@ impl Model {
         match cfg.method {
             Method::Teacher => Model::Teacher(Box::new(OlatTeacher::new(&vs.root(), s, slab))),
             Method::Ggx => Model::Ggx(Box::new(GgxBaseline::new(&vs.root(), s, slab))),
-            Method::Student => Model::Student(Box::new(Student::new(&vs.root(), s, env.uv as i64, slab, env.transfer))),
+            Method::Student => {
+                Model::Student(Box::new(Student::new(&vs.root(), s, env.uv as i64, slab, env.transfer, env.decoder)))
+            }
             Method::Dram => {
-                Model::Dram(Box::new(Dram::new(&vs.root(), s, env.uv as i64, slab, env.rows as i64, env.cols as i64)))
+                let (uv, rows, cols) = (env.uv as i64, env.rows as i64, env.cols as i64);
+                Model::Dram(Box::new(Dram::new(&vs.root(), s, uv, slab, rows, cols, env.decoder)))
             }
         }
     }

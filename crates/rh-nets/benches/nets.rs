@@ -5,6 +5,7 @@
 use std::time::Instant;
 
 use rh_nets::layers::channels_last;
+use rh_nets::student::Decoder;
 use rh_nets::{OlatTeacher, Student};
 use tch::{Device, Kind, Tensor, nn};
 
@@ -41,13 +42,15 @@ fn main() {
     println!("| --- | ---: | ---: | ---: | ---: |");
     let vs = nn::VarStore::new(Device::Cpu);
     let teacher = OlatTeacher::new(&(vs.root() / "teacher"), s, slab);
-    let student = Student::new(&(vs.root() / "student"), s, uv, slab, true);
+    let student = Student::new(&(vs.root() / "student"), s, uv, slab, true, Decoder::Paper);
+    let fast = Student::new(&(vs.root() / "fast"), s, uv, slab, true, Decoder::Fast);
     let theta = Tensor::randn([1, 25], (Kind::Float, Device::Cpu)) * 0.3;
     let xt = Tensor::randn([1, 7 * s, slab, slab], (Kind::Float, Device::Cpu));
     let xs = Tensor::randn([1, 12, uv, uv], (Kind::Float, Device::Cpu));
-    let nets: [(&str, Net, &Tensor); 2] = [
+    let nets: [(&str, Net, &Tensor); 3] = [
         ("teacher U-Net", Box::new(|x: &Tensor| teacher.forward_raw(x, &theta)), &xt),
         ("student CNN", Box::new(|x: &Tensor| student.forward_raw(x, &theta)), &xs),
+        ("fast student CNN", Box::new(|x: &Tensor| fast.forward_raw(x, &theta)), &xs),
     ];
     for (name, run, x) in &nets {
         let inputs = [x.shallow_clone(), channels_last(x), channels_last(&x.to_kind(Kind::BFloat16))];

@@ -37,7 +37,7 @@ use tch::{Kind, Tensor};
 
 use crate::joint_encoder::{JOINT_FEATURES, JointEncoder};
 use crate::layers::{Freeze, WnConv2d, leaky_relu};
-use crate::student::{decode, decoder};
+use crate::student::{Decoder, decode, decoder};
 use crate::teacher::resize;
 
 /// Widths of the environment encoder's convolutions.
@@ -73,8 +73,9 @@ impl Freeze for Dram {
 
 impl Dram {
     /// `uv` = U; `slab` = wS must be U, 2U or 4U; the env map is `env_rows × env_cols`, both
-    /// multiples of 4 (configs are validated before networks are built).
-    pub fn new(path: &nn::Path, s: i64, uv: i64, slab: i64, env_rows: i64, env_cols: i64) -> Dram {
+    /// multiples of 4 (configs are validated before networks are built); `kind` picks the
+    /// decoder's widths (the student's choice, so that the two compare like for like).
+    pub fn new(path: &nn::Path, s: i64, uv: i64, slab: i64, env_rows: i64, env_cols: i64, kind: Decoder) -> Dram {
         assert!(
             env_rows >= 4 && env_cols >= 4 && env_rows % 4 == 0 && env_cols % 4 == 0,
             "DRAM env map {env_rows}×{env_cols} must have sides that are multiples of 4"
@@ -93,7 +94,7 @@ impl Dram {
         let last = ENV_WIDTHS.len() - 1;
         let flat = ENV_WIDTHS[last] * (env_rows >> last) * (env_cols >> last);
         let env_fc = nn::linear(&env / "fc", flat, ENV_CODE, Default::default());
-        let (layers, upsample_before) = decoder(path, ENV_CODE + JOINT_FEATURES, 3 * s, uv, slab);
+        let (layers, upsample_before) = decoder(path, ENV_CODE + JOINT_FEATURES, 3 * s, uv, slab, kind);
         Dram {
             env_convs,
             env_fc,
@@ -192,7 +193,7 @@ mod tests {
 
     fn build(s: i64, uv: i64, slab: i64, rows: i64, cols: i64) -> (VarStore, Dram) {
         let vs = VarStore::new(Device::Cpu);
-        let d = Dram::new(&vs.root(), s, uv, slab, rows, cols);
+        let d = Dram::new(&vs.root(), s, uv, slab, rows, cols, crate::student::Decoder::Paper);
         (vs, d)
     }
 

@@ -33,8 +33,47 @@ use crate::teacher::{LAMBDA_B, LAMBDA_S, resize};
 
 /// Lighting feature channels: diffuse 3 + specular 9.
 pub const LIGHT_FEATURES: i64 = 12;
-/// Decoder widths after the 76-channel input (the last, 3S, is added per preset).
+/// The paper's decoder widths after the 76-channel input (the last, 3S, is added per preset).
 pub const WIDTHS: [i64; 7] = [256, 256, 128, 128, 64, 64, 32];
+/// The fast decoder's widths: every layer of [`WIDTHS`] halved, about a quarter of the
+/// arithmetic (2.6 against 9.6 GFLOP per frame at `cpu`).
+pub const FAST_WIDTHS: [i64; 7] = [128, 128, 64, 64, 32, 32, 16];
+
+/// Which texture decoder a student (or DRAM) has: the paper's, or the fast one for CPUs without
+/// bf16 units, where the paper's 9.6 GFLOP per frame cannot fit a real-time frame
+/// (`docs/ARCHITECTURE.md`, "Fast decoder"). Same layers, upsamplings and heads; only the
+/// widths differ.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Decoder {
+    #[default]
+    Paper,
+    Fast,
+}
+
+impl Decoder {
+    /// The hidden widths after the input.
+    pub fn widths(self) -> &'static [i64; 7] {
+        match self {
+            Decoder::Paper => &WIDTHS,
+            Decoder::Fast => &FAST_WIDTHS,
+        }
+    }
+
+    /// The decoder a new run gets on this machine: the paper's where networks run in bf16 (a
+    /// CUDA device, or a CPU with AMX-BF16 or AVX-512-BF16 units), the fast one on CPUs with
+    /// neither, where they run in fp32 at a quarter to a third of the speed.
+    pub fn machine_default() -> Decoder {
+        if tch::Cuda::is_available() || crate::device::cpu_has_native_bf16() { Decoder::Paper } else { Decoder::Fast }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Decoder::Paper => "paper",
+            Decoder::Fast => "fast",
+        }
+    }
+}
 /// Layers (0-based) that may be preceded by a bilinear ×2 upsampling, in order of use.
 pub const UPSAMPLE_BEFORE: [usize; 2] = [2, 4];
 
@@ -49,6 +88,8 @@ pub struct Student {
     pub upsample_before: Vec<usize>,
     /// Whether the head is the transfer head (see the module doc).
     pub transfer: bool,
+    /// The decoder's widths.
+    pub decoder: Decoder,
 }
 
 /// `4d = 1` on an unshadowed surface under a uniform map (see the module doc).
@@ -63,12 +104,21 @@ impl Freeze for Student {
 
 impl Student {
     /// `uv` = U, the student feature resolution; `slab` = wS must be U, 2U or 4U (every preset's
-    /// is; configs are validated before networks are built); `transfer` picks the head.
-    pub fn new(path: &nn::Path, s: i64, uv: i64, slab: i64, transfer: bool) -> Student {
+    /// is; configs are validated before networks are built); `transfer` picks the head and
+    /// `kind` the decoder's widths.
+    pub fn new(path: &nn::Path, s: i64, uv: i64, slab: i64, transfer: bool, kind: Decoder) -> Student {
         let out = if transfer { 6 * s } else { 3 * s };
         let (layers, upsample_before) =
-            decoder(path, LIGHT_FEATURES + crate::joint_encoder::JOINT_FEATURES, out, uv, slab);
-        Student { joint: JointEncoder::new(&(path / "joint"), uv), layers, s, uv, upsample_before, transfer }
+            decoder(path, LIGHT_FEATURES + crate::joint_encoder::JOINT_FEATURES, out, uv, slab, kind);
+        Student {
+            joint: JointEncoder::new(&(path / "joint"), uv),
+            layers,
+            s,
+            uv,
+            upsample_before,
+            transfer,
+            decoder: kind,
+        }
     }
 
     /// Raw output `T` `[B, 3S, 4U, 4U]` (`[B, 6S, ..]` with the transfer head: `T_a` then `T_r`)
@@ -106,10 +156,17 @@ pub fn plain_colour(raw: &Tensor) -> Tensor {
 
 /// The student's texture decoder, shared with the DRAM baseline ([`crate::dram`]): 3×3
 /// weight-normalised convolutions named `conv0..conv7` under `path`, with channels
-/// (`c_in`, [`WIDTHS`], `c_out`) and a bilinear ×2 before the layers of a prefix of
+/// (`c_in`, `kind`'s widths, `c_out`) and a bilinear ×2 before the layers of a prefix of
 /// [`UPSAMPLE_BEFORE`] (none, one or both for `slab / uv` = 1, 2 or 4). Returns the layers and
 /// the indices of the layers preceded by an upsampling.
-pub fn decoder(path: &nn::Path, c_in: i64, c_out: i64, uv: i64, slab: i64) -> (Vec<WnConv2d>, Vec<usize>) {
+pub fn decoder(
+    path: &nn::Path,
+    c_in: i64,
+    c_out: i64,
+    uv: i64,
+    slab: i64,
+    kind: Decoder,
+) -> (Vec<WnConv2d>, Vec<usize>) {
     assert_eq!(slab % uv, 0, "student slab {slab} must be a multiple of the UV resolution {uv}");
     let ups = match slab / uv {
         1 => 0,
@@ -119,7 +176,7 @@ pub fn decoder(path: &nn::Path, c_in: i64, c_out: i64, uv: i64, slab: i64) -> (V
     };
     let upsample_before = UPSAMPLE_BEFORE[..ups].to_vec();
     let mut chans = vec![c_in];
-    chans.extend_from_slice(&WIDTHS);
+    chans.extend_from_slice(kind.widths());
     chans.push(c_out);
     let mut res = uv;
     let mut layers = Vec::new();
@@ -170,7 +227,7 @@ mod tests {
     #[test]
     fn paper_preset_shapes_and_parameter_count() {
         let vs = VarStore::new(Device::Cpu);
-        let _ = Student::new(&vs.root(), 8, 128, 512, false);
+        let _ = Student::new(&vs.root(), 8, 128, 512, false, Decoder::Paper);
         let conv = |ci: i64, co: i64, hw: i64| co * ci * 9 + co + co * hw * hw;
         let chans = [76, 256, 256, 128, 128, 64, 64, 32, 24];
         let res = [128, 128, 256, 256, 512, 512, 512, 512];
@@ -181,7 +238,7 @@ mod tests {
         };
         assert_eq!(crate::layers::parameter_count(&vs), layers + jb(25, 16) + jb(16, 64));
         let vs = VarStore::new(Device::Cpu);
-        let tiny = Student::new(&vs.root(), 4, 8, 16, false);
+        let tiny = Student::new(&vs.root(), 4, 8, 16, false, Decoder::Paper);
         let out = tiny.forward_raw(
             &Tensor::zeros([1, 12, 8, 8], (Kind::Float, Device::Cpu)),
             &Tensor::zeros([1, 25], (Kind::Float, Device::Cpu)),
@@ -195,9 +252,36 @@ mod tests {
     }
 
     #[test]
+    fn fast_decoder_has_half_the_widths_and_a_quarter_of_the_arithmetic() {
+        // The same layers, resolutions and heads as the paper's; every hidden width halved.
+        let flops = |widths: &[i64; 7]| -> i64 {
+            let mut chans = vec![76];
+            chans.extend_from_slice(widths);
+            chans.push(24);
+            let res = [32, 32, 64, 64, 128, 128, 128, 128];
+            (0..8).map(|i| 2 * 9 * chans[i] * chans[i + 1] * res[i] * res[i]).sum()
+        };
+        let (paper, fast) = (flops(&WIDTHS), flops(&FAST_WIDTHS));
+        assert!((paper as f64 / 1e9 - 9.64).abs() < 0.01, "paper decoder {paper} FLOP");
+        assert!((fast as f64 / paper as f64 - 0.266).abs() < 0.01, "fast / paper {fast} / {paper}");
+        let cpu = (Kind::Float, Device::Cpu);
+        for (kind, widths) in [(Decoder::Paper, WIDTHS), (Decoder::Fast, FAST_WIDTHS)] {
+            let vs = VarStore::new(Device::Cpu);
+            let st = Student::new(&vs.root(), 4, 8, 32, true, kind);
+            let got: Vec<i64> = st.layers[..7].iter().map(|c| c.g.size()[0]).collect();
+            assert_eq!(got, widths.to_vec(), "{kind:?}");
+            let out = st.forward_raw(&Tensor::zeros([1, 12, 8, 8], cpu), &Tensor::zeros([1, 25], cpu));
+            assert_eq!(out.size(), vec![1, 24, 32, 32], "{kind:?}: the same slab and head");
+        }
+        let parsed: Decoder = serde_json::from_str("\"fast\"").unwrap();
+        assert_eq!(parsed, Decoder::Fast);
+        assert!(serde_json::from_str::<Decoder>("\"narrow\"").is_err());
+    }
+
+    #[test]
     fn transfer_head_carries_the_diffuse_light_multiplicatively() {
         let vs = VarStore::new(Device::Cpu);
-        let st = Student::new(&vs.root(), 4, 8, 16, true);
+        let st = Student::new(&vs.root(), 4, 8, 16, true, Decoder::Paper);
         let cpu = (Kind::Float, Device::Cpu);
         let out = st.forward_raw(&Tensor::zeros([2, 12, 8, 8], cpu), &Tensor::zeros([2, 25], cpu));
         assert_eq!(out.size(), vec![2, 24, 16, 16], "T_a and T_r: 2 × 3S channels");
@@ -231,7 +315,7 @@ mod tests {
     fn transfer_head_gradients_match_finite_differences() {
         // d/d(raw) and d/d(features) of Σ w ⊙ colour, in f64, away from the ReLU kinks.
         let vs = VarStore::new(Device::Cpu);
-        let st = Student::new(&vs.root(), 2, 4, 8, true);
+        let st = Student::new(&vs.root(), 2, 4, 8, true, Decoder::Fast);
         let f64c = (Kind::Double, Device::Cpu);
         tch::manual_seed(5);
         let raw = (Tensor::randn([1, 12, 8, 8], f64c) * 0.5).set_requires_grad(true);

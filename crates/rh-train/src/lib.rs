@@ -19,6 +19,6 @@ pub mod trainer;
 pub use adamw::AdamW;
 pub use checkpoint::Checkpoint;
 pub use error::{Result, TrainError};
-pub use rh_infer::{EnvConfig, Method, RunDir, TrainConfig};
+pub use rh_infer::{Decoder, EnvConfig, Method, RunDir, TrainConfig};
 pub use sample::{Sample, SampleKey, SampleSource, Split};
 pub use trainer::{StepStats, TrainSummary, Trainer};

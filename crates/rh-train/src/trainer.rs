@@ -498,8 +498,12 @@ impl Trainer {
 
     /// One line: method, preset, sizes, precision, device, samples and the steps still to run.
     pub fn describe(&self) -> String {
+        let decoder = match &self.cfg.env {
+            Some(e) => format!(", {} decoder", e.decoder.name()),
+            None => String::new(),
+        };
         format!(
-            "{} at preset {} (w {}, S {}), {} on {:?}, {} training samples, steps {}..{}",
+            "{}{decoder} at preset {} (w {}, S {}), {} on {:?}, {} training samples, steps {}..{}",
             self.cfg.method.name(),
             self.cfg.preset,
             self.cfg.w,

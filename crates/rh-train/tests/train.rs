@@ -13,7 +13,7 @@ use common::{capture, config, run_dir};
 
 use rh_light::Light;
 use rh_train::trainer::{MAX_ROLLBACKS, losses};
-use rh_train::{Checkpoint, Method, SampleSource, Split, TrainConfig, Trainer};
+use rh_train::{Checkpoint, Decoder, Method, SampleSource, Split, TrainConfig, Trainer};
 use rh_volume::march::Marcher;
 use rh_volume::{DeepShadow, RenderPlan};
 use tch::Kind;
@@ -358,9 +358,11 @@ fn env_config(method: Method, steps: u64) -> TrainConfig {
 /// The student and DRAM learn the teacher's env-map renders: a target (a weighted sum of the
 /// frame's per-light teacher images) equals the teacher's render under the draw's map, the loss
 /// falls, and the basis files are on disk for a rerun.
-fn env_loss_falls(method: Method, steps: u64, factor: f64) {
-    let dir = run_dir(&format!("env-{}", method.name()));
-    let mut t = Trainer::new(env_config(method, steps), capture(), &dir).unwrap();
+fn env_loss_falls(method: Method, decoder: Decoder, steps: u64, factor: f64) {
+    let dir = run_dir(&format!("env-{}-{}", method.name(), decoder.name()));
+    let mut cfg = env_config(method, steps);
+    cfg.env.as_mut().unwrap().decoder = decoder;
+    let mut t = Trainer::new(cfg, capture(), &dir).unwrap();
     let env = t.env.as_ref().unwrap();
     assert_eq!(env.draws.len(), 8 + 4, "8 captured-map draws, 4 procedural maps");
     assert!(env.draws[8..].iter().all(|d| d.name.starts_with("procedural_")));
@@ -404,17 +406,42 @@ fn env_loss_falls(method: Method, steps: u64, factor: f64) {
     let body: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
     assert_eq!(body[0], format!("method = \"{}\"", method.name()));
     assert!(body.contains(&"[env]"), "{text}");
+    let line = format!("decoder = \"{}\"", decoder.name());
+    assert!(body.contains(&line.as_str()), "{text}");
+    // The run loads with its decoder's widths; read as the other decoder, its checkpoint is
+    // refused with the tensor named, not loaded into the wrong shapes.
+    let loaded = rh_infer::load_run(&dir).unwrap();
+    assert_eq!(
+        loaded.cfg.label(),
+        if decoder == Decoder::Fast { format!("{}_fast", method.name()) } else { method.name().into() }
+    );
+    let widths: Vec<i64> = match &loaded.model {
+        rh_infer::Model::Student(s) => s.layers[..7].iter().map(|c| c.g.size()[0]).collect(),
+        rh_infer::Model::Dram(d) => d.layers[..7].iter().map(|c| c.g.size()[0]).collect(),
+        _ => unreachable!("an env-map run"),
+    };
+    assert_eq!(widths, decoder.widths().to_vec());
+    let other = if decoder == Decoder::Fast { "paper" } else { "fast" };
+    let wrong = text.replace(&line, &format!("decoder = \"{other}\""));
+    std::fs::write(t.run.config(), wrong).unwrap();
+    let err = format!("{:#}", rh_infer::load_run(&dir).err().expect("a checkpoint of the other decoder is refused"));
+    assert!(err.contains("shape") && err.contains("conv"), "{err}");
     std::fs::remove_dir_all(dir).ok();
 }
 
 #[test]
 fn student_loss_falls() {
-    env_loss_falls(Method::Student, 30, 0.7);
+    env_loss_falls(Method::Student, Decoder::Paper, 30, 0.7);
+}
+
+#[test]
+fn fast_student_loss_falls() {
+    env_loss_falls(Method::Student, Decoder::Fast, 30, 0.7);
 }
 
 #[test]
 fn dram_loss_falls() {
-    env_loss_falls(Method::Dram, 30, 0.8);
+    env_loss_falls(Method::Dram, Decoder::Paper, 30, 0.8);
 }
 
 /// The distillation target is the teacher's render under the map's directional lights: the sum

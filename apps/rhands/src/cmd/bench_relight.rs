@@ -36,7 +36,7 @@ use rh_infer::model::split_hands;
 use rh_infer::times::sync;
 use rh_infer::{EnvConfig, HandsFrame, InferTimes, Lighting, Method, Model, Renderer, TrainConfig};
 use rh_light::{DirectionalLight, EnvMap};
-use rh_nets::student::{decode, decode_reference};
+use rh_nets::student::{Decoder, decode, decode_reference};
 use rh_nets::{Precision, Runtime, Student};
 use rh_stage::CaptureConfig;
 use rh_stage::capture::framed_rig;
@@ -158,9 +158,13 @@ struct Net {
 
 impl Net {
     fn random(method: Method, preset: &str, rt: &Runtime) -> Result<Net> {
-        let device = rt.device;
-        let cfg = TrainConfig::preset(method, preset)?;
-        let vs = nn::VarStore::new(device);
+        Net::random_with(TrainConfig::preset(method, preset)?, rt)
+    }
+
+    /// Random weights for the network of `cfg`, frozen.
+    fn random_with(cfg: TrainConfig, rt: &Runtime) -> Result<Net> {
+        let preset = cfg.preset.clone();
+        let vs = nn::VarStore::new(rt.device);
         let mut model = Model::new(&vs, &cfg);
         // Prepared for inference, as a loaded run is.
         model.freeze(rt);
@@ -380,6 +384,8 @@ struct Case {
     name: &'static str,
     hands: usize,
     student: Map<String, Value>,
+    /// The same frames through a student with the other decoder ([`Decoder`]).
+    other_decoder: Option<Map<String, Value>>,
     dram: Option<Map<String, Value>>,
     scene: Scene,
 }
@@ -433,6 +439,19 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         Some(n)
     };
 
+    // A student with the other decoder (random weights, the same sizes and head), timed on the
+    // same frames: the paper's where the default is the fast one, and the other way round.
+    let other = match &student.cfg.env {
+        Some(e) => {
+            let mut cfg = student.cfg.clone();
+            let other = if e.decoder == Decoder::Fast { Decoder::Paper } else { Decoder::Fast };
+            cfg.env = Some(EnvConfig { decoder: other, ..e.clone() });
+            Some(Net::random_with(cfg, &rt)?)
+        }
+        None => None,
+    };
+    let decoder_name = |n: &Net| n.cfg.env.as_ref().map_or("paper", |e| e.decoder.name());
+
     let mut cases = Vec::new();
     let mut decoder_variants = None;
     let mut twin = None;
@@ -478,7 +497,30 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         student_summary.insert("visibility_rays".into(), json!(rays));
         student_summary
             .insert("visibility_rays_per_s".into(), json!(rays as f64 / (ms(&student_summary, "visibility_ms") / 1e3)));
-        cases.push(Case { name, hands: scene.hands(), student: student_summary, dram: dram_summary, scene });
+        student_summary.insert("decoder".into(), json!(decoder_name(&student)));
+        let other_decoder = match &other {
+            Some(o) => {
+                tracing::info!("student with the {} decoder, {name}: 1 warm-up + {} frames", decoder_name(o), a.frames);
+                let mut runs = Vec::new();
+                // One untimed frame, then the frames the default student was timed on.
+                time_frame(o, &rt, &scene, 0, &map)?;
+                for i in a.warmup..a.warmup + a.frames {
+                    runs.push(time_frame(o, &rt, &scene, i, &map)?);
+                }
+                let mut m = summary(&stages, &runs);
+                m.insert("decoder".into(), json!(decoder_name(o)));
+                Some(m)
+            }
+            None => None,
+        };
+        cases.push(Case {
+            name,
+            hands: scene.hands(),
+            student: student_summary,
+            other_decoder,
+            dram: dram_summary,
+            scene,
+        });
     }
     // The teacher on the first case's frames (one hand unless --hands 2).
     let teacher_summary = match &teacher {
@@ -536,6 +578,10 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
             m.insert("target_ms".into(), json!(TARGET_MS * c.hands as f64));
             m.insert("meets_target".into(), json!(ms(&c.student, "total_ms") <= TARGET_MS * c.hands as f64));
             o.insert(c.name.into(), Value::Object(m));
+            if let Some(m) = &c.other_decoder {
+                let key = format!("{}_{}_decoder", c.name, m["decoder"].as_str().unwrap_or("other"));
+                o.insert(key, Value::Object(m.clone()));
+            }
             if let Some(d) = &c.dram {
                 o.insert(format!("dram_{}", c.name), Value::Object(d.clone()));
             }
@@ -557,13 +603,14 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         "machine: {cpu}, {cores} logical cores; libtorch + rayon threads: {threads}; OMP_WAIT_POLICY {omp}; load average {load} (other jobs make these upper bounds)"
     );
     println!(
-        "preset: {preset} (w {}, S {}, slab {}², student UV {}², image {}×{}); {device}, {precision}; weights: {} (timings do not depend on them)",
+        "preset: {preset} (w {}, S {}, slab {}², student UV {}², image {}×{}); {device}, {precision}; {} decoder; weights: {} (timings do not depend on them)",
         cfg.w,
         cfg.s,
         cfg.slab(),
         env.uv,
         image.0,
         image.1,
+        decoder_name(&student),
         student.weights
     );
     println!(
@@ -616,6 +663,19 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         r += &format!(" {:.1} | |", 1e3 / ms(&c.student, "total_ms"));
     }
     println!("{r}");
+    if let Some(o) = &other {
+        let name = decoder_name(o);
+        for (label, key) in [("texture decoding", "decoder_ms"), ("end to end", "total_ms")] {
+            let mut r = format!("| {label}, {name} decoder instead (same frames) |");
+            for c in &cases {
+                match &c.other_decoder {
+                    Some(m) => r += &format!(" {:.2} | |", ms(m, key)),
+                    None => r += " – | |",
+                }
+            }
+            println!("{r}");
+        }
+    }
     if cases.iter().any(|c| c.dram.is_some()) {
         let mut r = "| DRAM end to end (same frames) |".to_string();
         for c in &cases {

@@ -54,6 +54,10 @@ pub struct Args {
     /// reports each cell as mean ± standard deviation over the seeds (`eval_seeds/`).
     #[arg(long, default_value_t = 1)]
     seeds: u64,
+    /// Also train the student with the other decoder than this machine's default (the paper's
+    /// where the default is the fast one, and the other way round) and evaluate both side by side.
+    #[arg(long)]
+    compare_decoders: bool,
 }
 
 /// The settings the demo resolved, saved as `config.toml` in the output folder.
@@ -166,13 +170,24 @@ pub fn run(args: Args) -> Result<()> {
     let (cap, teacher) = (dir.join("capture"), dir.join("teacher"));
     let (student, dram) = (dir.join("student"), dir.join("dram"));
     let scfg = st::env_config(Method::Student, p, &teacher, &envmaps, plan.env_draws)?;
+    let other_cfg = st::other_decoder(&scfg);
     times.run("student", || Ok(((), st::train(&student, &cap, scfg, plan.student_steps)?)))?;
     let dcfg = st::env_config(Method::Dram, p, &teacher, &envmaps, plan.env_draws)?;
     times.run("dram", || Ok(((), st::train(&dram, &cap, dcfg, plan.dram_steps)?)))?;
     curves.push((format!("student ({})", first.name), student.join("metrics.jsonl")));
     curves.push((format!("DRAM ({})", first.name), dram.join("metrics.jsonl")));
+    let mut env_runs = vec![student.clone()];
+    if args.compare_decoders {
+        let (name, cfg) = other_cfg;
+        let other = dir.join(format!("student_{name}"));
+        times.run(&format!("student ({name} decoder)"), || {
+            Ok(((), st::train(&other, &cap, cfg, plan.student_steps)?))
+        })?;
+        curves.push((format!("student, {name} decoder ({})", first.name), other.join("metrics.jsonl")));
+        env_runs.push(other);
+    }
+    env_runs.extend([dram.clone(), teacher.clone()]);
     let eval = dir.join("eval");
-    let env_runs = [student.clone(), dram.clone(), teacher.clone()];
     times.run("eval env", || Ok(((), st::eval_env(&eval, &cap, &envmaps, &env_runs, &plan)?)))?;
     figures.push((
         "Held-out environment maps (left) and poses: ground truth, student, DRAM, teacher".to_string(),

@@ -46,6 +46,7 @@ pub fn run(_args: Args) -> Result<()> {
         "cuda_devices": tch::Cuda::device_count(),
         "auto_device": format!("{:?}", auto.device),
         "auto_precision": format!("{:?}", auto.kind),
+        "default_student_decoder": rh_nets::student::Decoder::machine_default().name(),
     });
     println!("{}", serde_json::to_string_pretty(&info)?);
     Ok(())

@@ -222,7 +222,7 @@ fn measure_in(
     let dvs = nn::VarStore::new(rt.device);
     let (c_in, c_out) = (input.size()[1], s.layers.last().map_or(0, |c| c.v.size()[0]));
     let slab = input.size()[2] * (1 << s.upsample_before.len());
-    let (dlayers, dups) = rh_nets::student::decoder(&dvs.root(), c_in, c_out, input.size()[2], slab);
+    let (dlayers, dups) = rh_nets::student::decoder(&dvs.root(), c_in, c_out, input.size()[2], slab, s.decoder);
     let dinput = if rt.kind == Kind::BFloat16 { input.shallow_clone() } else { input.contiguous() };
     let dvars = dvs.trainable_variables();
     let dstep = || {

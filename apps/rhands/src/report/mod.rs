@@ -319,13 +319,25 @@ fn env_section(doc: &mut Doc, env: Option<&Path>) -> Result<()> {
         "Held-out environment maps and rotations against the synthetic stage's ground truth (a finer light set than \
          any model uses). Lower MSE and higher SSIM are better.",
     );
-    let rows = methods_of(&r, &["student", "dram", "teacher", "ggx"])
+    let rows = methods_of(&r, &["student", "student_fast", "dram", "dram_fast", "teacher", "ggx"])
         .into_iter()
         .map(|m| metrics_row(m, &r.methods[m], &seqs))
         .collect();
     doc.table(metrics_header(&seqs), rows, 1);
-    let lines: Vec<String> =
-        [("student", "teacher"), ("student", "dram")].iter().filter_map(|(a, b)| ratio_line(&r, a, b, &seqs)).collect();
+    if r.methods.contains_key("student_fast") {
+        doc.para(
+            "student_fast is the student with the fast decoder (every width halved, a quarter of the arithmetic), the \
+             default on CPUs without bf16 units; student and DRAM without the suffix have the paper's decoder.",
+        );
+    }
+    let pairs = [
+        ("student", "teacher"),
+        ("student_fast", "teacher"),
+        ("student_fast", "student"),
+        ("student", "dram"),
+        ("student_fast", "dram_fast"),
+    ];
+    let lines: Vec<String> = pairs.iter().filter_map(|(a, b)| ratio_line(&r, a, b, &seqs)).collect();
     for line in lines {
         doc.para(&format!("{line}."));
     }
