@@ -82,6 +82,17 @@ fn bench_relight_json_has_every_stage() {
         let rate = ms(&v, section, "visibility_rays_per_s");
         let want = rays / (ms(&v, section, "visibility_ms") / 1e3);
         assert!(rays > 0.0 && (rate - want).abs() < 1e-6 * want, "{section}: {rate} rays/s vs {rays} rays");
+        // The default student has this machine's decoder (fast without bf16 units); the other
+        // decoder is timed on the same frames, under its own key.
+        let decoder = v[section]["decoder"].as_str().unwrap();
+        assert_eq!(decoder == "fast", v["precision"] == "fp32" && v["device"] == "cpu", "{decoder}");
+        let other = if decoder == "fast" { "paper" } else { "fast" };
+        let key = format!("{section}_{other}_decoder");
+        assert_eq!(v[&key]["decoder"], other, "{key}");
+        for stage in ["decoder_ms", "total_ms"] {
+            let t = ms(&v, &key, stage);
+            assert!(t.is_finite() && t > 0.0, "{key}.{stage} = {t}");
+        }
     }
     for key in ["shadows_ms", "network_ms", "plan_ms", "march_ms"] {
         let t = ms(&v, "teacher", key);
