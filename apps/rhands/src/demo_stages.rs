@@ -162,7 +162,7 @@ fn eval_current(metrics: &Path, runs: &[PathBuf]) -> bool {
     runs.iter().all(|run| {
         let Ok(cfg) = RunDir::new(run).load_config() else { return false };
         let step = Checkpoint::latest_step(&RunDir::new(run).checkpoints()).ok().flatten();
-        r.runs.get(cfg.method.name()).is_some_and(|(_, s)| Some(*s) == step)
+        r.runs.get(&cfg.label()).is_some_and(|(_, s)| Some(*s) == step)
     })
 }
 

@@ -19,7 +19,7 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
     let cwd = fresh_path("demo", "cwd");
     std::fs::create_dir_all(&cwd).unwrap();
     let o = out.to_str().unwrap();
-    let args = ["demo", "--quick", "--subjects", "1", "--out", o, "--preview-size", "32"];
+    let args = ["demo", "--quick", "--subjects", "1", "--out", o, "--preview-size", "32", "--compare-decoders"];
     // Killed (SIGKILL) while it trains the teacher, after the teacher's first checkpoint.
     let teacher_run = out.join("subjects/subject0/teacher");
     let mut child = Command::new(env!("CARGO_BIN_EXE_rhands"))
@@ -93,6 +93,17 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
     ] {
         assert!(subject.join(f).exists(), "{f}");
     }
+    // Both decoders' students, evaluated side by side: the machine's default in student/, the
+    // other in student_<name>/.
+    let env_m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(subject.join("eval/env/metrics.json")).unwrap()).unwrap();
+    let fast_default = rh_train::Decoder::machine_default() == rh_train::Decoder::Fast;
+    let other = subject.join(if fast_default { "student_paper" } else { "student_fast" });
+    assert!(other.join("config.toml").exists(), "{}", other.display());
+    for m in ["student", "student_fast", "teacher"] {
+        assert!(env_m["methods"][m]["right"]["mse_e3"].as_f64().is_some(), "{m} in the env-map table");
+    }
+    assert!(md.contains("student_fast MSE / student MSE"), "the two decoders' ratio");
     let gif = std::fs::read(out.join("turntable").join("turntable.gif")).unwrap();
     assert!(gif.starts_with(b"GIF89a"));
     let bench: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("bench.json")).unwrap()).unwrap();
@@ -107,6 +118,7 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
         "ggx subject0",
         "eval subject0",
         "student",
+        if fast_default { "student (paper decoder)" } else { "student (fast decoder)" },
         "dram",
         "eval env",
         "turntable",
@@ -149,9 +161,10 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
         serde_json::from_slice(&std::fs::read(p.join("env/metrics.json")).unwrap()).unwrap()
     };
     let (first_m, again_m) = (metrics(&subject.join("eval")), metrics(&again));
+    let label = if fast_default { "student_fast" } else { "student" };
     for seq in ["right", "left", "both"] {
         for field in ["mse_e3", "ssim"] {
-            let (a, b) = (&first_m["methods"]["student"][seq][field], &again_m["methods"]["student"][seq][field]);
+            let (a, b) = (&first_m["methods"][label][seq][field], &again_m["methods"][label][seq][field]);
             let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
             // The same images up to the last bits of a bf16 reduction; a changed mask moves MSE
             // by whole percents.

@@ -286,13 +286,27 @@ fn differences(plan: &DemoPlan) -> Result<String> {
 - Render plan: at our 128² images one ray per pixel leaves stair-stepped silhouettes where the stage's camera integrates its pixels, so the teacher and GGX march 2×2 rays at silhouette pixels (the student and DRAM keep one ray: their plan is rebuilt every real-time frame). During the shadow warm-up, where the physical transmittance replaces the learned shadow, the learned shadow is also fitted to it, so it takes over where the transmittance left off.
 - Environment maps: {} training-map draws for distillation (rotations on the light grid) plus {} procedural maps (sky, ground and coloured lobes: lighting augmentation, since only 7 captured maps train), each a weighted sum of the teacher's per-light images of a frame and camera (the teacher is linear in the lights); {}×{} directional lights per map (the paper's code: 16×32).
 - Student head: the paper's student regresses colour directly; ours predicts an effective albedo that multiplies its visibility-aware diffuse feature, plus a residual, so a held-out map's colour and shadows reach the image multiplicatively (with the direct head and 7 training maps the student's held-out images were tinted toward the training maps' colour balance, about 2× the teacher's error).
-- Metrics: MSE and SSIM on images tone-mapped with srgb(clamp(x, 0, 1)) within the foreground mask; the paper's exact tone map and masks are not published.",
+- Metrics: MSE and SSIM on images tone-mapped with srgb(clamp(x, 0, 1)) within the foreground mask; the paper's exact tone map and masks are not published.
+- Decoder: {}",
         plan.preset,
         plan.env_draws,
         env.procedural,
         env.rows,
         env.cols,
+        decoder_note(env.decoder),
     ))
+}
+
+/// The report's line on the student's and DRAM's texture decoder on this machine.
+fn decoder_note(d: rh_train::Decoder) -> &'static str {
+    match d {
+        rh_train::Decoder::Paper => {
+            "the student and DRAM have the paper's texture decoder (this machine runs the networks in bf16); `--compare-decoders` also trains a student with the fast decoder (every width halved)."
+        }
+        rh_train::Decoder::Fast => {
+            "this CPU has no bf16 units, so the student and DRAM have the fast texture decoder (the paper's with every width halved: 2.6 instead of 9.6 GFLOP per frame at cpu), which keeps the frame near real time here; `--compare-decoders` also trains the paper's decoder and evaluates both side by side."
+        }
+    }
 }
 
 /// The hand sheet: meshes, previews and a contact sheet; returns the sheet's path.
