@@ -1,0 +1,56 @@
+//! Student visibility time at the `cpu` preset's sizes: 32² texels per posed procedural hand, 128
+//! light directions on the 8 × 16 lat-long grid of an environment map's cells, one shadow ray per
+//! texel and light above the texel's horizon through the hand's triangle BVH, 2 rayon threads;
+//! median of repeated passes per pose, rays traced and rays per second.
+//! `cargo bench -p rh-volume --bench visibility`.
+
+use std::time::Instant;
+
+use glam::Vec3;
+use rh_hand::{HandModel, RootTransform, Side, random_pose};
+use rh_volume::uvfeatures::{DEFAULT_OFFSET, StudentUv};
+
+fn main() {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("a 2-thread pool");
+    let p = rh_core::preset::Preset::cpu();
+    let res = p.student_uv;
+    let (rows, cols) = (8usize, 16usize);
+    // Cell centres of the lat-long grid (θ from +y, φ around it), as the map's lights lie.
+    let dirs: Vec<Vec3> = (0..rows * cols)
+        .map(|i| {
+            let (r, c) = (i / cols, i % cols);
+            let theta = std::f32::consts::PI * (r as f32 + 0.5) / rows as f32;
+            let phi = 2.0 * std::f32::consts::PI * ((c as f32 + 0.5) / cols as f32 - 0.5);
+            Vec3::new(theta.sin() * phi.sin(), theta.cos(), -theta.sin() * phi.cos())
+        })
+        .collect();
+    let model = HandModel::load("procedural", Side::Right).expect("the built-in procedural hand");
+    println!("preset cpu: {res}² texels, {} lights, 2 threads; median of 9 passes per pose", dirs.len());
+    println!("| pose | triangles | rays | ms | M rays/s |");
+    println!("| --- | ---: | ---: | ---: | ---: |");
+    let mut all = Vec::new();
+    for seed in 0..4u64 {
+        let mesh = model.pose(&random_pose(seed), &RootTransform::default());
+        let uv = StudentUv::new(&[&mesh], res, DEFAULT_OFFSET).expect("texel points");
+        let rays: usize = uv
+            .points
+            .iter()
+            .flatten()
+            .map(|(_, n)| dirs.iter().filter(|d| n.dot(**d) > 0.0).count())
+            .sum();
+        let mut t: Vec<f64> = (0..10)
+            .map(|_| {
+                let s = Instant::now();
+                let vis = pool.install(|| uv.visibility(&dirs));
+                std::hint::black_box(&vis);
+                s.elapsed().as_secs_f64() * 1e3
+            })
+            .skip(1)
+            .collect();
+        t.sort_by(f64::total_cmp);
+        println!("| {seed} | {} | {rays} | {:.2} | {:.2} |", mesh.triangles.len(), t[4], rays as f64 / t[4] / 1e3);
+        all.push(t[4]);
+    }
+    all.sort_by(f64::total_cmp);
+    println!("median over poses: {:.2} ms", (all[1] + all[2]) / 2.0);
+}
