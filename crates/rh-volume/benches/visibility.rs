@@ -32,12 +32,8 @@ fn main() {
     for seed in 0..4u64 {
         let mesh = model.pose(&random_pose(seed), &RootTransform::default());
         let uv = StudentUv::new(&[&mesh], res, DEFAULT_OFFSET).expect("texel points");
-        let rays: usize = uv
-            .points
-            .iter()
-            .flatten()
-            .map(|(_, n)| dirs.iter().filter(|d| n.dot(**d) > 0.0).count())
-            .sum();
+        let rays: usize =
+            uv.points.iter().flatten().map(|(_, n)| dirs.iter().filter(|d| n.dot(**d) > 0.0).count()).sum();
         let mut t: Vec<f64> = (0..10)
             .map(|_| {
                 let s = Instant::now();

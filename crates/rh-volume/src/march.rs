@@ -92,6 +92,16 @@ pub fn sample_primitive(grid: &PrimitiveGrid, k: u32, o: Vec3, d: Vec3, t: f32) 
     Some(PrimSample { k, corners, weights, alpha: occ * fade(y) })
 }
 
+/// Appends box `k`'s segment of the local ray `(o, d)` within `[t_min, t_max]`, if it crosses
+/// the box, padded by a thousandth of a step so that lattice samples on its faces are kept.
+#[inline]
+fn push_segment(segments: &mut Vec<Segment>, k: u32, o: Vec3, d: Vec3, t_min: f32, t_max: f32, dt: f32) {
+    if let Some((t0, t1)) = box_interval(o, d, t_min, t_max) {
+        let pad = 1e-3 * dt;
+        segments.push(Segment { k, t0: t0 - pad, t1: t1 + pad, o, d });
+    }
+}
+
 /// Reusable per-thread buffers.
 #[derive(Default)]
 pub struct Scratch {
@@ -139,23 +149,56 @@ impl<'g> Marcher<'g> {
         t_max: f32,
         terminate: f32,
         scratch: &mut Scratch,
+        visit: impl FnMut(&Step),
+    ) -> f32 {
+        let grid = self.grid;
+        let dt = grid.step;
+        scratch.segments.clear();
+        let segments = &mut scratch.segments;
+        self.bvh.for_each_hit(ray.origin, ray.dir, t_min, t_max, |k| {
+            let (o, d) = local_ray(&grid.primitives[k as usize], ray);
+            push_segment(segments, k, o, d, t_min, t_max, dt);
+        });
+        self.march_segments(t_min, t_max, terminate, scratch, visit)
+    }
+
+    /// [`Marcher::march`] over the boxes of `candidates` only, each with its local ray
+    /// `(o, d)` (as [`local_ray`] gives it), instead of the boxes the BVH finds: the same march
+    /// whenever `candidates` holds every box the ray crosses (boxes it misses are dropped by the
+    /// exact box test), whatever their order.
+    pub fn march_candidates(
+        &self,
+        candidates: impl Iterator<Item = (u32, Vec3, Vec3)>,
+        t_min: f32,
+        t_max: f32,
+        scratch: &mut Scratch,
+        visit: impl FnMut(&Step),
+    ) -> f32 {
+        let dt = self.grid.step;
+        scratch.segments.clear();
+        for (k, o, d) in candidates {
+            push_segment(&mut scratch.segments, k, o, d, t_min, t_max, dt);
+        }
+        self.march_segments(t_min, t_max, TERMINATE, scratch, visit)
+    }
+
+    /// The march over the segments in `scratch.segments`.
+    fn march_segments(
+        &self,
+        t_min: f32,
+        t_max: f32,
+        terminate: f32,
+        scratch: &mut Scratch,
         mut visit: impl FnMut(&Step),
     ) -> f32 {
         let grid = self.grid;
         let dt = grid.step;
         let Scratch { segments, active, samples } = scratch;
-        segments.clear();
-        self.bvh.for_each_hit(ray.origin, ray.dir, t_min, t_max, |k| {
-            let (o, d) = local_ray(&grid.primitives[k as usize], ray);
-            if let Some((t0, t1)) = box_interval(o, d, t_min, t_max) {
-                let pad = 1e-3 * dt;
-                segments.push(Segment { k, t0: t0 - pad, t1: t1 + pad, o, d });
-            }
-        });
         if segments.is_empty() {
             return 0.0;
         }
-        segments.sort_unstable_by(|a, b| a.t0.total_cmp(&b.t0));
+        // By entry, ties by primitive: the march does not depend on the order segments were found in.
+        segments.sort_unstable_by(|a, b| a.t0.total_cmp(&b.t0).then(a.k.cmp(&b.k)));
         active.clear();
         let lattice = |t: f32| (t.max(t_min) / dt).ceil() as i64;
         let mut next = 0usize;

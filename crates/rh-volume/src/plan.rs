@@ -13,12 +13,101 @@
 //! the trilinear weight; repeated voxels of a pixel are merged and weights below `min_weight`
 //! dropped. `alpha[p]` is the pixel's accumulated opacity.
 
-use glam::Vec3;
+use glam::{Mat3, Vec2, Vec3};
 use rayon::prelude::*;
 use rh_core::{Camera, GrayImage, RgbImage};
 
-use crate::march::{Marcher, Scratch};
-use crate::{Result, SlabLayout, VolumeError};
+use crate::march::{Marcher, Scratch, Step};
+use crate::{PrimitiveGrid, Result, SlabLayout, VolumeError};
+
+/// The boxes each pixel's rays can cross, for one camera (all of a plan's rays start at its
+/// centre): every box's 8 corners are projected and the box is listed at every pixel whose square
+/// `[x, x + 1] × [y, y + 1]` meets the corners' bounding rectangle widened by one pixel. A box
+/// wholly in front of a pinhole camera projects inside the convex hull of its corners, so a
+/// pixel's list holds every box its rays cross; the march's exact box test drops the others.
+/// This replaces the box BVH's traversal per ray (about a quarter of the build), and each box's
+/// local camera origin is computed once instead of once per ray.
+struct PixelBins {
+    width: usize,
+    /// `width·height + 1` offsets into `prims`.
+    start: Vec<u32>,
+    prims: Vec<u32>,
+    /// Per primitive: the camera origin in local coordinates, `Rᵀ` and the half-size, as
+    /// [`crate::march::local_ray`] computes them.
+    local: Vec<(Vec3, Mat3, Vec3)>,
+}
+
+impl PixelBins {
+    /// `None` when a box reaches the camera plane or behind it, or a corner is not finite (the
+    /// build then traverses the BVH per ray).
+    fn new(grid: &PrimitiveGrid, camera: &Camera) -> Option<PixelBins> {
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let origin = camera.origin();
+        let mut rects = Vec::with_capacity(grid.primitives.len());
+        for p in &grid.primitives {
+            let (mut lo, mut hi) = (Vec2::splat(f32::INFINITY), Vec2::splat(f32::NEG_INFINITY));
+            for c in 0..8 {
+                let sign = Vec3::new(
+                    if c & 1 == 0 { -1.0 } else { 1.0 },
+                    if c & 2 == 0 { -1.0 } else { 1.0 },
+                    if c & 4 == 0 { -1.0 } else { 1.0 },
+                );
+                let q = camera.to_camera(p.center + p.rotation * (sign * p.half_size));
+                if !(q.is_finite() && q.z > 1e-6) {
+                    return None;
+                }
+                let uv = Vec2::new(camera.fx * q.x / q.z + camera.cx, camera.fy * q.y / q.z + camera.cy);
+                lo = lo.min(uv);
+                hi = hi.max(uv);
+            }
+            let (lo, hi) = (lo - Vec2::ONE, hi + Vec2::ONE);
+            let inside = hi.x >= 0.0 && hi.y >= 0.0 && lo.x <= w as f32 && lo.y <= h as f32;
+            rects.push(inside.then(|| {
+                let clamp = |v: f32, n: usize| (v.max(0.0).floor() as usize).min(n - 1);
+                (clamp(lo.x, w), clamp(hi.x, w), clamp(lo.y, h), clamp(hi.y, h))
+            }));
+        }
+        let mut start = vec![0u32; w * h + 1];
+        for &(x0, x1, y0, y1) in rects.iter().flatten() {
+            for y in y0..=y1 {
+                start[y * w + x0 + 1..=y * w + x1 + 1].iter_mut().for_each(|c| *c += 1);
+            }
+        }
+        for i in 1..start.len() {
+            start[i] += start[i - 1];
+        }
+        let mut fill = start.clone();
+        let mut prims = vec![0u32; start[w * h] as usize];
+        for (k, r) in rects.iter().enumerate() {
+            if let Some((x0, x1, y0, y1)) = *r {
+                for y in y0..=y1 {
+                    for f in &mut fill[y * w + x0..=y * w + x1] {
+                        prims[*f as usize] = k as u32;
+                        *f += 1;
+                    }
+                }
+            }
+        }
+        let local = grid
+            .primitives
+            .iter()
+            .map(|p| {
+                let rt = p.rotation.transpose();
+                ((rt * (origin - p.center)) / p.half_size, rt, p.half_size)
+            })
+            .collect();
+        Some(PixelBins { width: w, start, prims, local })
+    }
+
+    /// The candidate boxes of pixel `(x, y)` with their local rays for the world direction `dir`.
+    fn candidates(&self, x: usize, y: usize, dir: Vec3) -> impl Iterator<Item = (u32, Vec3, Vec3)> + '_ {
+        let p = y * self.width + x;
+        self.prims[self.start[p] as usize..self.start[p + 1] as usize].iter().map(move |&k| {
+            let (o, rt, half) = self.local[k as usize];
+            (k, o, (rt * dir) / half)
+        })
+    }
+}
 
 /// One image row of a plan: entry counts per pixel, voxels, weights, alphas.
 type PlanRow = (Vec<u32>, Vec<u32>, Vec<f32>, Vec<f32>);
@@ -65,7 +154,13 @@ impl RenderPlan {
     /// merged, so a plan has fewer than `rays²` times the entries of a one-ray plan. `rays = 1`
     /// is [`RenderPlan::build`] (one ray through the pixel centre); 0 is taken as 1.
     pub fn build_rays(marcher: &Marcher, camera: &Camera, min_weight: f32, rays: u32) -> RenderPlan {
-        RenderPlan::build_with(marcher, camera, min_weight, rays.max(1), None)
+        RenderPlan::build_with(marcher, camera, min_weight, rays.max(1), None, true)
+    }
+
+    /// [`RenderPlan::build_rays`] with every ray's boxes found by traversing the box BVH: the
+    /// plain path that the per-pixel candidate lists of the default build are tested against.
+    pub fn build_rays_reference(marcher: &Marcher, camera: &Camera, min_weight: f32, rays: u32) -> RenderPlan {
+        RenderPlan::build_with(marcher, camera, min_weight, rays.max(1), None, false)
     }
 
     /// [`RenderPlan::build_rays`] where it matters: one ray through the pixel centre, and
@@ -94,19 +189,22 @@ impl RenderPlan {
                 hi - lo <= SILHOUETTE_ALPHA_RANGE
             })
             .collect();
-        RenderPlan::build_with(marcher, camera, min_weight, rays, Some((&centre, &keep)))
+        RenderPlan::build_with(marcher, camera, min_weight, rays, Some((&centre, &keep)), true)
     }
 
     /// The plan with `rays²` rays per pixel (`rays` ≥ 1), except at pixels `p` with `keep[p]`,
-    /// whose row is copied from the `reuse` plan.
+    /// whose row is copied from the `reuse` plan; `binned`: the boxes of a ray from the pixel's
+    /// candidate list ([`PixelBins`]) where the camera allows it, else from the box BVH.
     fn build_with(
         marcher: &Marcher,
         camera: &Camera,
         min_weight: f32,
         rays: u32,
         reuse: Option<(&RenderPlan, &[bool])>,
+        binned: bool,
     ) -> RenderPlan {
         let grid = marcher.grid;
+        let bins = if binned { PixelBins::new(grid, camera) } else { None };
         let layout = grid.layout;
         let s = layout.s;
         let (w, h) = (camera.width as usize, camera.height as usize);
@@ -142,28 +240,38 @@ impl RenderPlan {
                         let mut a = 0.0;
                         for &(ox, oy) in &offsets {
                             let ray = camera.ray(x as f32 + ox, y as f32 + oy);
-                            a += inv
-                                * marcher.march(&ray, 0.0, f32::INFINITY, scratch, |st| {
-                                    if st.contrib <= 0.0 || st.alpha <= 0.0 {
-                                        return;
+                            let visit = |st: &Step| {
+                                if st.contrib <= 0.0 || st.alpha <= 0.0 {
+                                    return;
+                                }
+                                for ps in st.samples {
+                                    if ps.alpha <= 0.0 {
+                                        continue;
                                     }
-                                    for ps in st.samples {
-                                        if ps.alpha <= 0.0 {
-                                            continue;
-                                        }
-                                        let share = inv * st.contrib * ps.alpha / st.alpha;
-                                        let b = base[ps.k as usize];
-                                        for (c, wt) in ps.corners.iter().zip(ps.weights) {
-                                            if wt > 0.0 {
-                                                let v = b + local_offset[*c as usize] as usize;
-                                                if sums[v] == 0.0 {
-                                                    touched.push(v as u32);
-                                                }
-                                                sums[v] += share * wt;
+                                    let share = inv * st.contrib * ps.alpha / st.alpha;
+                                    let b = base[ps.k as usize];
+                                    for (c, wt) in ps.corners.iter().zip(ps.weights) {
+                                        if wt > 0.0 {
+                                            let v = b + local_offset[*c as usize] as usize;
+                                            if sums[v] == 0.0 {
+                                                touched.push(v as u32);
                                             }
+                                            sums[v] += share * wt;
                                         }
                                     }
-                                });
+                                }
+                            };
+                            a += inv
+                                * match &bins {
+                                    Some(b) => marcher.march_candidates(
+                                        b.candidates(x, y, ray.dir),
+                                        0.0,
+                                        f32::INFINITY,
+                                        scratch,
+                                        visit,
+                                    ),
+                                    None => marcher.march(&ray, 0.0, f32::INFINITY, scratch, visit),
+                                };
                         }
                         touched.sort_unstable();
                         let before = vox.len();
