@@ -23,7 +23,11 @@ pub struct DemoPlan {
     pub seeds: u64,
     pub teacher_steps: u64,
     pub ggx_steps: u64,
+    /// Student steps with the paper's decoder.
     pub student_steps: u64,
+    /// Student steps with the fast decoder: about the wall time of the paper decoder's
+    /// `student_steps` on a CPU without bf16 units, where the fast one is the default.
+    pub fast_student_steps: u64,
     pub dram_steps: u64,
     /// Training-map draws the student and DRAM see (targets are sums of per-light teacher images).
     pub env_draws: usize,
@@ -44,6 +48,7 @@ impl DemoPlan {
                 teacher_steps: 60,
                 ggx_steps: 60,
                 student_steps: 40,
+                fast_student_steps: 40,
                 dram_steps: 40,
                 env_draws: 4,
                 eval_draws: 1,
@@ -63,6 +68,11 @@ impl DemoPlan {
                 teacher_steps: 2000,
                 ggx_steps: 800,
                 student_steps: 1500,
+                // Measured on subject 0 on a 2-core AVX2 CPU: 3600 fast-decoder steps took 854 s,
+                // 1500 paper-decoder steps 785 s; under held-out maps the fast student scored
+                // 1.73 / 1.91 / 1.77 ×10⁻³ at 3600 steps, 2.46 / 2.36 / 2.25 at 1500, and the
+                // paper decoder's 3.20 / 3.18 / 3.00 at 1500.
+                fast_student_steps: 3600,
                 dram_steps: 1500,
                 env_draws: 64,
                 eval_draws: 3,
@@ -218,6 +228,17 @@ pub fn env_config(method: Method, preset: &str, teacher: &Path, envmaps: &Path, 
     env.draws = draws;
     cfg.env = Some(env);
     Ok(cfg)
+}
+
+impl DemoPlan {
+    /// The student steps of a student config: [`DemoPlan::fast_student_steps`] with the fast
+    /// decoder, [`DemoPlan::student_steps`] with the paper's.
+    pub fn student_steps_for(&self, cfg: &TrainConfig) -> u64 {
+        match &cfg.env {
+            Some(e) if e.decoder == Decoder::Fast => self.fast_student_steps,
+            _ => self.student_steps,
+        }
+    }
 }
 
 /// `cfg` with the other decoder than its own (`rh_train::Decoder`), and that decoder's name.

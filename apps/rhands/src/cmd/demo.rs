@@ -171,7 +171,9 @@ pub fn run(args: Args) -> Result<()> {
     let (student, dram) = (dir.join("student"), dir.join("dram"));
     let scfg = st::env_config(Method::Student, p, &teacher, &envmaps, plan.env_draws)?;
     let other_cfg = st::other_decoder(&scfg);
-    times.run("student", || Ok(((), st::train(&student, &cap, scfg, plan.student_steps)?)))?;
+    let student_steps = plan.student_steps_for(&scfg);
+    let student_decoder = scfg.env.as_ref().map_or("paper", |e| e.decoder.name());
+    times.run("student", || Ok(((), st::train(&student, &cap, scfg, student_steps)?)))?;
     let dcfg = st::env_config(Method::Dram, p, &teacher, &envmaps, plan.env_draws)?;
     times.run("dram", || Ok(((), st::train(&dram, &cap, dcfg, plan.dram_steps)?)))?;
     curves.push((format!("student ({})", first.name), student.join("metrics.jsonl")));
@@ -180,9 +182,8 @@ pub fn run(args: Args) -> Result<()> {
     if args.compare_decoders {
         let (name, cfg) = other_cfg;
         let other = dir.join(format!("student_{name}"));
-        times.run(&format!("student ({name} decoder)"), || {
-            Ok(((), st::train(&other, &cap, cfg, plan.student_steps)?))
-        })?;
+        let steps = plan.student_steps_for(&cfg);
+        times.run(&format!("student ({name} decoder)"), || Ok(((), st::train(&other, &cap, cfg, steps)?)))?;
         curves.push((format!("student, {name} decoder ({})", first.name), other.join("metrics.jsonl")));
         env_runs.push(other);
     }
@@ -212,8 +213,8 @@ pub fn run(args: Args) -> Result<()> {
         (
             "steps".to_string(),
             format!(
-                "teacher {}, GGX {}, student {}, DRAM {}",
-                plan.teacher_steps, plan.ggx_steps, plan.student_steps, plan.dram_steps
+                "teacher {}, GGX {}, student {student_steps} ({student_decoder} decoder), DRAM {}",
+                plan.teacher_steps, plan.ggx_steps, plan.dram_steps
             ),
         ),
         (
