@@ -37,9 +37,13 @@ struct PixelBins {
     local: Vec<(Vec3, Mat3, Vec3)>,
 }
 
+/// [`PixelBins`] gives up past this many candidate boxes per pixel on average.
+const MAX_CANDIDATES: usize = 64;
+
 impl PixelBins {
-    /// `None` when a box reaches the camera plane or behind it, or a corner is not finite (the
-    /// build then traverses the BVH per ray).
+    /// `None` when a box reaches the camera plane or behind it, a corner is not finite, or the
+    /// lists would average more than [`MAX_CANDIDATES`] boxes per pixel (the build then
+    /// traverses the BVH per ray).
     fn new(grid: &PrimitiveGrid, camera: &Camera) -> Option<PixelBins> {
         let (w, h) = (camera.width as usize, camera.height as usize);
         let origin = camera.origin();
@@ -75,6 +79,11 @@ impl PixelBins {
         }
         for i in 1..start.len() {
             start[i] += start[i - 1];
+        }
+        // A camera among the boxes can make the lists far longer than the BVH's work; past an
+        // average of MAX_CANDIDATES per pixel the build traverses the BVH instead.
+        if start[w * h] as usize > MAX_CANDIDATES * w * h {
+            return None;
         }
         let mut fill = start.clone();
         let mut prims = vec![0u32; start[w * h] as usize];
