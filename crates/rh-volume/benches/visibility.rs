@@ -1,12 +1,14 @@
 //! Student visibility time at the `cpu` preset's sizes: 32² texels per posed procedural hand, 128
 //! light directions on the 8 × 16 lat-long grid of an environment map's cells, one shadow ray per
 //! texel and light above the texel's horizon through the hand's triangle BVH, 2 rayon threads;
-//! median of repeated passes per pose, rays traced and rays per second.
+//! median of repeated passes per pose, rays traced and rays per second, through a tree built for
+//! the pose and through the bind pose's tree refitted to it (what a frame uses).
 //! `cargo bench -p rh-volume --bench visibility`.
 
 use std::time::Instant;
 
 use glam::Vec3;
+use rh_core::bvh::TriangleBvh;
 use rh_hand::{HandModel, RootTransform, Side, random_pose};
 use rh_volume::uvfeatures::{DEFAULT_OFFSET, StudentUv};
 
@@ -26,27 +28,50 @@ fn main() {
         .collect();
     let model = HandModel::load("procedural", Side::Right).expect("the built-in procedural hand");
     println!("preset cpu: {res}² texels, {} lights, 2 threads; median of 9 passes per pose", dirs.len());
-    println!("| pose | triangles | rays | ms | M rays/s |");
-    println!("| --- | ---: | ---: | ---: | ---: |");
-    let mut all = Vec::new();
+    println!("| pose | triangles | rays | built ms | M rays/s | refitted ms | M rays/s |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: |");
+    let (mut all, mut all_refit, mut build_ms) = (Vec::new(), Vec::new(), Vec::new());
     for seed in 0..4u64 {
         let mesh = model.pose(&random_pose(seed), &RootTransform::default());
-        let uv = StudentUv::new(&[&mesh], res, DEFAULT_OFFSET).expect("texel points");
+        let built = StudentUv::new(&[&mesh], res, DEFAULT_OFFSET).expect("texel points");
+        let mut tree = TriangleBvh::new(model.bind_mesh());
+        let corners: Vec<[Vec3; 3]> = (0..mesh.triangles.len()).map(|i| mesh.corners(i)).collect();
+        tree.refit(&corners).expect("the same triangles");
+        let refitted = StudentUv::with_bvh(&[&mesh], res, DEFAULT_OFFSET, tree).expect("texel points");
         let rays: usize =
-            uv.points.iter().flatten().map(|(_, n)| dirs.iter().filter(|d| n.dot(**d) > 0.0).count()).sum();
-        let mut t: Vec<f64> = (0..10)
+            built.points.iter().flatten().map(|(_, n)| dirs.iter().filter(|d| n.dot(**d) > 0.0).count()).sum();
+        let time = |uv: &StudentUv| {
+            let mut t: Vec<f64> = (0..10)
+                .map(|_| {
+                    let s = Instant::now();
+                    let vis = pool.install(|| uv.visibility(&dirs));
+                    std::hint::black_box(&vis);
+                    s.elapsed().as_secs_f64() * 1e3
+                })
+                .skip(1)
+                .collect();
+            t.sort_by(f64::total_cmp);
+            t[4]
+        };
+        let (a, b) = (time(&built), time(&refitted));
+        let mut builds: Vec<f64> = (0..5)
             .map(|_| {
                 let s = Instant::now();
-                let vis = pool.install(|| uv.visibility(&dirs));
-                std::hint::black_box(&vis);
+                std::hint::black_box(pool.install(|| TriangleBvh::new(&mesh)));
                 s.elapsed().as_secs_f64() * 1e3
             })
-            .skip(1)
             .collect();
-        t.sort_by(f64::total_cmp);
-        println!("| {seed} | {} | {rays} | {:.2} | {:.2} |", mesh.triangles.len(), t[4], rays as f64 / t[4] / 1e3);
-        all.push(t[4]);
+        builds.sort_by(f64::total_cmp);
+        build_ms.push(builds[2]);
+        let rate = |ms: f64| rays as f64 / ms / 1e3;
+        println!("| {seed} | {} | {rays} | {a:.2} | {:.2} | {b:.2} | {:.2} |", mesh.triangles.len(), rate(a), rate(b));
+        all.push(a);
+        all_refit.push(b);
     }
+    all_refit.sort_by(f64::total_cmp);
+    build_ms.sort_by(f64::total_cmp);
+    println!("building a tree for the pose (median over poses): {:.2} ms", (build_ms[1] + build_ms[2]) / 2.0);
+    println!("median over poses, refitted tree: {:.2} ms", (all_refit[1] + all_refit[2]) / 2.0);
     all.sort_by(f64::total_cmp);
-    println!("median over poses: {:.2} ms", (all[1] + all[2]) / 2.0);
+    println!("median over poses, built tree: {:.2} ms", (all[1] + all[2]) / 2.0);
 }
