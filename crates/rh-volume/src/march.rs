@@ -89,7 +89,9 @@ pub fn sample_primitive(grid: &PrimitiveGrid, k: u32, o: Vec3, d: Vec3, t: f32) 
     let s = grid.s();
     let (corners, weights) = trilinear(y, s);
     let occ = grid.sample_density(k as usize, &corners, &weights);
-    Some(PrimSample { k, corners, weights, alpha: occ * fade(y) })
+    // Outside the skin's shell the density is 0, and so is α whatever the fade (one `exp` saved).
+    let alpha = if occ == 0.0 { 0.0 } else { occ * fade(y) };
+    Some(PrimSample { k, corners, weights, alpha })
 }
 
 /// Appends box `k`'s segment of the local ray `(o, d)` within `[t_min, t_max]`, if it crosses
