@@ -246,7 +246,7 @@ pub fn other_decoder(cfg: &TrainConfig) -> (&'static str, TrainConfig) {
     let mut other = cfg.clone();
     let mut name = "paper";
     if let Some(e) = other.env.as_mut() {
-        e.decoder = if e.decoder == Decoder::Fast { Decoder::Paper } else { Decoder::Fast };
+        e.decoder = e.decoder.other();
         name = e.decoder.name();
     }
     (name, other)

@@ -103,10 +103,12 @@ pub fn evaluate_env(
     let envs = EnvSet::open(envmaps_dir)?;
     let draws = envs.draws(EnvSplit::Test, opts.draws, opts.seed ^ 0xE7A1)?;
     let loaded: Vec<LoadedRun> = runs.iter().map(|r| Ok(load_run(r)?)).collect::<Result<_>>()?;
+    // What each run is called in the tables, file names and figures.
+    let labels: Vec<String> = loaded.iter().map(|r| r.cfg.label()).collect();
     let mut seen = std::collections::HashSet::new();
-    for l in &loaded {
-        if !seen.insert(l.cfg.label()) {
-            return Err(TrainError::invalid("--run", format!("two runs train {}", l.cfg.label())));
+    for label in &labels {
+        if !seen.insert(label) {
+            return Err(TrainError::invalid("--run", format!("two runs train {label}")));
         }
     }
     let root = out.join("env");
@@ -146,8 +148,8 @@ pub fn evaluate_env(
         regions: BTreeMap::new(),
         chroma: BTreeMap::new(),
     };
-    for r in &loaded {
-        report.runs.insert(r.cfg.label(), (r.dir.display().to_string(), r.step));
+    for (r, label) in loaded.iter().zip(&labels) {
+        report.runs.insert(label.clone(), (r.dir.display().to_string(), r.step));
     }
     let mut sources: Vec<SampleSource> = loaded
         .iter()
@@ -267,8 +269,7 @@ pub fn evaluate_env(
             }
             row.push(gts[0].0.clone());
         }
-        for (run, source) in loaded.iter().zip(sources.iter_mut()) {
-            let name = run.cfg.label();
+        for ((run, source), name) in loaded.iter().zip(sources.iter_mut()).zip(&labels) {
             let frame_hands: HandsFrame = source.hands_frame(seq, frame, &run.cfg)?;
             let renderer = Renderer { model: &run.model, rt: &run.rt, cfg: &run.cfg };
             for (ci, &cam) in cam_list.iter().enumerate() {
@@ -317,7 +318,6 @@ pub fn evaluate_env(
     mkdir(&grid_dir)?;
     let mut keys: Vec<usize> = grid_rows.keys().copied().collect();
     keys.sort();
-    let labels: Vec<String> = loaded.iter().map(|r| r.cfg.label()).collect();
     let order: Vec<&str> = labels.iter().map(String::as_str).collect();
     let rows: Vec<(String, Vec<RgbImage>)> = keys
         .iter()

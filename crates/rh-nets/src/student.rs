@@ -67,6 +67,14 @@ impl Decoder {
         if tch::Cuda::is_available() || crate::device::cpu_has_native_bf16() { Decoder::Paper } else { Decoder::Fast }
     }
 
+    /// The other decoder: the fast one for the paper's and the other way round.
+    pub fn other(self) -> Decoder {
+        match self {
+            Decoder::Paper => Decoder::Fast,
+            Decoder::Fast => Decoder::Paper,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Decoder::Paper => "paper",
@@ -74,6 +82,7 @@ impl Decoder {
         }
     }
 }
+
 /// Layers (0-based) that may be preceded by a bilinear ×2 upsampling, in order of use.
 pub const UPSAMPLE_BEFORE: [usize; 2] = [2, 4];
 

@@ -421,8 +421,7 @@ fn env_loss_falls(method: Method, decoder: Decoder, steps: u64, factor: f64) {
         _ => unreachable!("an env-map run"),
     };
     assert_eq!(widths, decoder.widths().to_vec());
-    let other = if decoder == Decoder::Fast { "paper" } else { "fast" };
-    let wrong = text.replace(&line, &format!("decoder = \"{other}\""));
+    let wrong = text.replace(&line, &format!("decoder = \"{}\"", decoder.other().name()));
     std::fs::write(t.run.config(), wrong).unwrap();
     let err = format!("{:#}", rh_infer::load_run(&dir).err().expect("a checkpoint of the other decoder is refused"));
     assert!(err.contains("shape") && err.contains("conv"), "{err}");

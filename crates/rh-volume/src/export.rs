@@ -5,8 +5,6 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use glam::Vec3;
-
 use crate::{PrimitiveGrid, Result};
 
 /// The PLY text of the grid's boxes.
@@ -31,13 +29,7 @@ pub fn boxes_ply(grid: &PrimitiveGrid) -> String {
             1 => [70.0, 130.0, 230.0],
             _ => [160.0, 160.0, 160.0],
         };
-        for c in 0..8 {
-            let y = Vec3::new(
-                if c & 1 == 1 { 1.0 } else { -1.0 },
-                if c & 2 == 2 { 1.0 } else { -1.0 },
-                if c & 4 == 4 { 1.0 } else { -1.0 },
-            );
-            let x = p.world(y);
+        for (c, x) in p.corners().into_iter().enumerate() {
             let shade = if c & 4 == 4 { 1.0 } else { 0.6 };
             let _ = writeln!(
                 s,
@@ -71,6 +63,7 @@ pub fn write_boxes_ply(grid: &PrimitiveGrid, path: &Path) -> Result<()> {
 mod tests {
     use super::*;
     use crate::GridConfig;
+    use glam::Vec3;
     use rh_core::TriMesh;
 
     #[test]

@@ -46,8 +46,7 @@ pub struct PrimSample {
 
 /// The local ray of a primitive: `y(t) = o + t·d`.
 pub fn local_ray(p: &Primitive, ray: &Ray) -> (Vec3, Vec3) {
-    let rt = p.rotation.transpose();
-    ((rt * (ray.origin - p.center)) / p.half_size, (rt * ray.dir) / p.half_size)
+    (p.local(ray.origin), (p.rotation.transpose() * ray.dir) / p.half_size)
 }
 
 /// The interval of `t ∈ [t_min, t_max]` where `o + t·d` lies in [−1, 1]³.

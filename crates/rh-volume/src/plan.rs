@@ -33,7 +33,7 @@ struct PixelBins {
     start: Vec<u32>,
     prims: Vec<u32>,
     /// Per primitive: the camera origin in local coordinates, `Rᵀ` and the half-size, as
-    /// [`crate::march::local_ray`] computes them.
+    /// [`crate::march::local_ray`] uses them.
     local: Vec<(Vec3, Mat3, Vec3)>,
 }
 
@@ -50,13 +50,8 @@ impl PixelBins {
         let mut rects = Vec::with_capacity(grid.primitives.len());
         for p in &grid.primitives {
             let (mut lo, mut hi) = (Vec2::splat(f32::INFINITY), Vec2::splat(f32::NEG_INFINITY));
-            for c in 0..8 {
-                let sign = Vec3::new(
-                    if c & 1 == 0 { -1.0 } else { 1.0 },
-                    if c & 2 == 0 { -1.0 } else { 1.0 },
-                    if c & 4 == 0 { -1.0 } else { 1.0 },
-                );
-                let q = camera.to_camera(p.center + p.rotation * (sign * p.half_size));
+            for corner in p.corners() {
+                let q = camera.to_camera(corner);
                 if !(q.is_finite() && q.z > 1e-6) {
                     return None;
                 }
@@ -97,14 +92,7 @@ impl PixelBins {
                 }
             }
         }
-        let local = grid
-            .primitives
-            .iter()
-            .map(|p| {
-                let rt = p.rotation.transpose();
-                ((rt * (origin - p.center)) / p.half_size, rt, p.half_size)
-            })
-            .collect();
+        let local = grid.primitives.iter().map(|p| (p.local(origin), p.rotation.transpose(), p.half_size)).collect();
         Some(PixelBins { width: w, start, prims, local })
     }
 

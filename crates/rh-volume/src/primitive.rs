@@ -33,6 +33,14 @@ impl Primitive {
     pub fn world(&self, y: Vec3) -> Vec3 {
         self.center + self.rotation * (y * self.half_size)
     }
+    /// The box's 8 corners in world space; corner `c` is local `(±1, ±1, ±1)` with bit 0, 1, 2 of
+    /// `c` set for +1 in x, y, z.
+    pub fn corners(&self) -> [Vec3; 8] {
+        std::array::from_fn(|c| {
+            let sign = |bit: usize| if c & bit == bit { 1.0 } else { -1.0 };
+            self.world(Vec3::new(sign(1), sign(2), sign(4)))
+        })
+    }
     /// Axis-aligned world bounds of the box.
     pub fn aabb(&self) -> Aabb {
         let r = self.rotation;

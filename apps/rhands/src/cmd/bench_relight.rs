@@ -36,7 +36,7 @@ use rh_infer::model::split_hands;
 use rh_infer::times::sync;
 use rh_infer::{EnvConfig, HandsFrame, InferTimes, Lighting, Method, Model, Renderer, TrainConfig};
 use rh_light::{DirectionalLight, EnvMap};
-use rh_nets::student::{Decoder, decode, decode_reference};
+use rh_nets::student::{decode, decode_reference};
 use rh_nets::{Precision, Runtime, Student};
 use rh_stage::CaptureConfig;
 use rh_stage::capture::framed_rig;
@@ -384,7 +384,7 @@ struct Case {
     name: &'static str,
     hands: usize,
     student: Map<String, Value>,
-    /// The same frames through a student with the other decoder ([`Decoder`]).
+    /// The same frames through a student with the other decoder ([`rh_nets::student::Decoder`]).
     other_decoder: Option<Map<String, Value>>,
     dram: Option<Map<String, Value>>,
     scene: Scene,
@@ -444,8 +444,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
     let other = match &student.cfg.env {
         Some(e) => {
             let mut cfg = student.cfg.clone();
-            let other = if e.decoder == Decoder::Fast { Decoder::Paper } else { Decoder::Fast };
-            cfg.env = Some(EnvConfig { decoder: other, ..e.clone() });
+            cfg.env = Some(EnvConfig { decoder: e.decoder.other(), ..e.clone() });
             Some(Net::random_with(cfg, &rt)?)
         }
         None => None,
