@@ -1,8 +1,10 @@
 //! Student visibility time at the `cpu` preset's sizes: 32² texels per posed procedural hand, 128
 //! light directions on the 8 × 16 lat-long grid of an environment map's cells, one shadow ray per
 //! texel and light above the texel's horizon through the hand's triangle BVH, 2 rayon threads;
-//! median of repeated passes per pose, rays traced and rays per second, through a tree built for
-//! the pose and through the bind pose's tree refitted to it (what a frame uses).
+//! median of repeated passes per pose, rays traced and rays per second: the per-ray reference
+//! through a tree built for the pose and through the bind pose's tree refitted to it, and the
+//! ray stream (what a frame uses: `StudentUv::visibility`, all texels' rays toward a chunk of
+//! the lights traced together, culling what faces away) through the refitted tree.
 //! `cargo bench -p rh-volume --bench visibility`.
 
 use std::time::Instant;
@@ -28,23 +30,27 @@ fn main() {
         .collect();
     let model = HandModel::load("procedural", Side::Right).expect("the built-in procedural hand");
     println!("preset cpu: {res}² texels, {} lights, 2 threads; median of 9 passes per pose", dirs.len());
-    println!("| pose | triangles | rays | built ms | M rays/s | refitted ms | M rays/s |");
-    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: |");
-    let (mut all, mut all_refit, mut build_ms) = (Vec::new(), Vec::new(), Vec::new());
+    println!(
+        "| pose | triangles | rays | per ray, built ms | M rays/s | per ray, refitted ms | M rays/s | stream, refitted ms | M rays/s |"
+    );
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    let (mut all, mut all_refit, mut all_packet, mut build_ms) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for seed in 0..4u64 {
         let mesh = model.pose(&random_pose(seed), &RootTransform::default());
         let built = StudentUv::new(&[&mesh], res, DEFAULT_OFFSET).expect("texel points");
         let mut tree = TriangleBvh::new(model.bind_mesh());
+        tree.set_closed(true);
         let corners: Vec<[Vec3; 3]> = (0..mesh.triangles.len()).map(|i| mesh.corners(i)).collect();
         tree.refit(&corners).expect("the same triangles");
         let refitted = StudentUv::with_bvh(&[&mesh], res, DEFAULT_OFFSET, tree).expect("texel points");
         let rays: usize =
             built.points.iter().flatten().map(|(_, n)| dirs.iter().filter(|d| n.dot(**d) > 0.0).count()).sum();
-        let time = |uv: &StudentUv| {
+        let time = |uv: &StudentUv, packets: bool| {
             let mut t: Vec<f64> = (0..10)
                 .map(|_| {
                     let s = Instant::now();
-                    let vis = pool.install(|| uv.visibility(&dirs));
+                    let vis =
+                        pool.install(|| if packets { uv.visibility(&dirs) } else { uv.visibility_reference(&dirs) });
                     std::hint::black_box(&vis);
                     s.elapsed().as_secs_f64() * 1e3
                 })
@@ -53,7 +59,7 @@ fn main() {
             t.sort_by(f64::total_cmp);
             t[4]
         };
-        let (a, b) = (time(&built), time(&refitted));
+        let (a, b, c) = (time(&built, false), time(&refitted, false), time(&refitted, true));
         let mut builds: Vec<f64> = (0..5)
             .map(|_| {
                 let s = Instant::now();
@@ -64,14 +70,23 @@ fn main() {
         builds.sort_by(f64::total_cmp);
         build_ms.push(builds[2]);
         let rate = |ms: f64| rays as f64 / ms / 1e3;
-        println!("| {seed} | {} | {rays} | {a:.2} | {:.2} | {b:.2} | {:.2} |", mesh.triangles.len(), rate(a), rate(b));
+        println!(
+            "| {seed} | {} | {rays} | {a:.2} | {:.2} | {b:.2} | {:.2} | {c:.2} | {:.2} |",
+            mesh.triangles.len(),
+            rate(a),
+            rate(b),
+            rate(c)
+        );
         all.push(a);
         all_refit.push(b);
+        all_packet.push(c);
     }
     all_refit.sort_by(f64::total_cmp);
+    all_packet.sort_by(f64::total_cmp);
+    println!("median over poses, ray stream through the refitted tree: {:.2} ms", (all_packet[1] + all_packet[2]) / 2.0);
     build_ms.sort_by(f64::total_cmp);
     println!("building a tree for the pose (median over poses): {:.2} ms", (build_ms[1] + build_ms[2]) / 2.0);
-    println!("median over poses, refitted tree: {:.2} ms", (all_refit[1] + all_refit[2]) / 2.0);
+    println!("median over poses, per ray, refitted tree: {:.2} ms", (all_refit[1] + all_refit[2]) / 2.0);
     all.sort_by(f64::total_cmp);
-    println!("median over poses, built tree: {:.2} ms", (all[1] + all[2]) / 2.0);
+    println!("median over poses, per ray, built tree: {:.2} ms", (all[1] + all[2]) / 2.0);
 }

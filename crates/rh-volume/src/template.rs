@@ -84,7 +84,11 @@ impl HandTemplate {
             voxel_offsets,
             growth,
             config: config.clone(),
-            bvh: TriangleBvh::new(bind),
+            bvh: {
+                let mut bvh = TriangleBvh::new(bind);
+                bvh.set_closed(bind.non_manifold_edges().is_empty() && bind.signed_volume() > 0.0);
+                bvh
+            },
             vertices: bind.positions.len(),
             triangles: bind.triangles.len(),
         })

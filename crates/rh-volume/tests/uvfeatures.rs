@@ -71,3 +71,41 @@ fn visibility_matches_brute_force_ray_casting() {
     assert!(f.iter().all(|v| (0.0..=1.0 + 1e-5).contains(v)));
     assert!(uv.features(Vec3::ZERO, &lights[1..], &vis).is_err());
 }
+
+#[test]
+fn stream_visibility_matches_the_per_ray_reference_on_posed_hands() {
+    let model = rh_hand::HandModel::load("procedural", rh_hand::Side::Right).unwrap();
+    // Lat-long cell centres, as an environment map's lights lie.
+    let dirs: Vec<Vec3> = (0..128)
+        .map(|i| {
+            let theta = std::f32::consts::PI * ((i / 16) as f32 + 0.5) / 8.0;
+            let phi = 2.0 * std::f32::consts::PI * ((i % 16) as f32 + 0.5) / 16.0;
+            Vec3::new(theta.sin() * phi.sin(), theta.cos(), -theta.sin() * phi.cos())
+        })
+        .collect();
+    let (mut rays, mut differ, mut shadowed) = (0usize, 0usize, 0usize);
+    for seed in 0..3 {
+        let mesh = model.pose(&rh_hand::random_pose(seed), &rh_hand::RootTransform::default());
+        let uv = StudentUv::new(&[&mesh], 32, DEFAULT_OFFSET).unwrap();
+        let (fast, reference) = (uv.visibility(&dirs), uv.visibility_reference(&dirs));
+        for (t, pt) in uv.points.iter().enumerate() {
+            let Some((_, n)) = pt else {
+                assert!((0..dirs.len()).all(|l| !fast.get(t, l)), "an uncovered texel sees no light");
+                continue;
+            };
+            for (l, d) in dirs.iter().enumerate() {
+                if n.dot(*d) <= 0.0 {
+                    assert!(!fast.get(t, l), "a light below the horizon is not seen");
+                    continue;
+                }
+                rays += 1;
+                shadowed += !reference.get(t, l) as usize;
+                differ += (fast.get(t, l) != reference.get(t, l)) as usize;
+            }
+        }
+    }
+    // The hand shadows itself often enough for the comparison to mean something, and only
+    // rays grazing an edge may round differently.
+    assert!(shadowed * 20 > rays, "{shadowed} of {rays} rays shadowed");
+    assert!(differ * 2000 <= rays, "{differ} of {rays} rays differ");
+}

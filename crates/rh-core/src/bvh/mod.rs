@@ -18,6 +18,8 @@ use glam::Vec3;
 
 use crate::{Aabb, Ray, TriMesh};
 
+mod stream;
+
 /// A ray-triangle intersection.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Hit {
@@ -55,6 +57,66 @@ pub struct TriangleBvh {
     tris: Vec<Tri>,
     /// Original triangle index of each stored triangle.
     ids: Vec<u32>,
+    /// Per node: a cone bounding the normals of its triangles.
+    cones: Vec<Cone>,
+    /// The triangles form closed, outward-oriented surfaces ([`TriangleBvh::set_closed`]).
+    closed: bool,
+}
+
+/// Bounds of the unit normals `n̂ = e1 × e2 / |e1 × e2|` of a node's triangles: each within `θ`
+/// of `axis`, with `θ < 90°`, stored as `sin θ`; `sin = NO_CONE` when there is no such bound.
+/// Every triangle shows its back along a unit direction `d` (`n̂·d > 0` for all) when
+/// `φ + θ < 90°`, `φ` the angle between `d` and the axis, i.e. when `axis·d > sin θ`; `NO_CONE`
+/// is above any cosine.
+#[derive(Clone, Copy, Debug)]
+struct Cone {
+    axis: Vec3,
+    sin: f32,
+}
+
+const NO_CONE: f32 = 2.0;
+
+impl Cone {
+    const NONE: Cone = Cone { axis: Vec3::ZERO, sin: NO_CONE };
+
+    /// The cone of half-angle `theta` (radians) about `axis` (unit), or none past 90°. A small
+    /// angle is added against rounding, so the bound errs on the side of not culling.
+    fn new(axis: Vec3, theta: f32) -> Cone {
+        let theta = theta + 1e-3;
+        // (NaN angles fail the first test too.)
+        if theta.is_nan() || theta >= std::f32::consts::FRAC_PI_2 || !axis.is_finite() {
+            return Cone::NONE;
+        }
+        Cone { axis, sin: theta.sin() }
+    }
+
+    fn theta(&self) -> f32 {
+        self.sin.clamp(-1.0, 1.0).asin()
+    }
+
+    /// A cone holding both (none if either is none).
+    fn union(a: Cone, b: Cone) -> Cone {
+        if a.sin == NO_CONE || b.sin == NO_CONE {
+            return Cone::NONE;
+        }
+        let axis = (a.axis + b.axis).normalize_or_zero();
+        if axis == Vec3::ZERO {
+            return Cone::NONE;
+        }
+        let reach = |c: Cone| axis.dot(c.axis).clamp(-1.0, 1.0).acos() + c.theta();
+        Cone::new(axis, reach(a).max(reach(b)))
+    }
+
+    /// The cone of a leaf's triangles (degenerate ones, which no ray hits, ignored).
+    fn of(tris: &[Tri]) -> Cone {
+        let normals = || tris.iter().map(|t| t.e1.cross(t.e2).normalize_or_zero()).filter(|n| *n != Vec3::ZERO);
+        let axis = normals().sum::<Vec3>().normalize_or_zero();
+        if axis == Vec3::ZERO {
+            return Cone::NONE;
+        }
+        let cos = normals().map(|n| axis.dot(n)).fold(1.0f32, f32::min);
+        Cone::new(axis, cos.clamp(-1.0, 1.0).acos())
+    }
 }
 
 const BINS: usize = 16;
@@ -139,7 +201,39 @@ impl TriangleBvh {
                 Tri { v0: a, e1: b - a, e2: c - a }
             })
             .collect();
-        TriangleBvh { nodes, tris, ids: order }
+        let mut bvh = TriangleBvh { nodes, tris, ids: order, cones: Vec::new(), closed: false };
+        bvh.compute_cones();
+        bvh
+    }
+
+    /// Declares that the triangles form closed, consistently outward-oriented surfaces (each edge
+    /// shared by two triangles in opposite directions, positive enclosed volume: what
+    /// [`TriMesh::non_manifold_edges`] and [`TriMesh::signed_volume`] check). Then a ray from a
+    /// point outside every solid that hits anything first enters a solid through a triangle
+    /// facing it, so [`TriangleBvh::occluded_rays`] may skip triangles and whole subtrees that
+    /// face away from the rays. [`TriangleBvh::refit`] keeps the claim only while the enclosed
+    /// volume stays positive (a mirroring pose would turn every triangle inside out).
+    pub fn set_closed(&mut self, closed: bool) {
+        self.closed = closed;
+    }
+
+    /// Whether [`TriangleBvh::set_closed`] holds.
+    pub fn is_closed(&self) -> bool {
+        self.closed
+    }
+
+    /// Normal cones of every node, children before parents.
+    fn compute_cones(&mut self) {
+        self.cones.clear();
+        self.cones.resize(self.nodes.len(), Cone::NONE);
+        for i in (0..self.nodes.len()).rev() {
+            let n = self.nodes[i];
+            self.cones[i] = if n.count > 0 {
+                Cone::of(&self.tris[n.offset as usize..(n.offset + n.count) as usize])
+            } else {
+                Cone::union(self.cones[i + 1], self.cones[n.offset as usize])
+            };
+        }
     }
 
     /// Moves the triangles to `corners` (indexed by original triangle, as the soup or mesh the
@@ -173,6 +267,9 @@ impl TriangleBvh {
             self.nodes[i].min = min;
             self.nodes[i].max = max;
         }
+        self.compute_cones();
+        // Σ v0·(e1 × e2) = 6 × the enclosed volume.
+        self.closed &= self.tris.iter().map(|t| t.v0.dot(t.e1.cross(t.e2))).sum::<f32>() > 0.0;
         Ok(())
     }
 
@@ -188,7 +285,7 @@ impl TriangleBvh {
         }
         fn merge(mut parts: Vec<TriangleBvh>) -> TriangleBvh {
             if parts.len() <= 1 {
-                return parts.pop().unwrap_or(TriangleBvh { nodes: Vec::new(), tris: Vec::new(), ids: Vec::new() });
+                return parts.pop().unwrap_or_else(|| TriangleBvh::from_triangles(&[]));
             }
             let right = merge(parts.split_off(parts.len() / 2));
             let left = merge(parts);
@@ -210,7 +307,9 @@ impl TriangleBvh {
             tris.extend(right.tris);
             let mut ids = left.ids;
             ids.extend(right.ids);
-            TriangleBvh { nodes, tris, ids }
+            let mut bvh = TriangleBvh { nodes, tris, ids, cones: Vec::new(), closed: left.closed && right.closed };
+            bvh.compute_cones();
+            bvh
         }
         merge(parts)
     }
@@ -232,12 +331,26 @@ impl TriangleBvh {
 
     /// The closest hit with `t_min < t < t_max`.
     pub fn intersect(&self, ray: &Ray, t_min: f32, t_max: f32) -> Option<Hit> {
-        self.traverse::<false>(ray, t_min, t_max)
+        self.traverse::<false>(ray, t_min, t_max).map(|(t, i, b1, b2)| Hit {
+            t,
+            triangle: self.ids[i as usize],
+            b1,
+            b2,
+        })
     }
 
     /// Whether anything is hit with `t_min < t < t_max` (any hit; shadow rays).
     pub fn occluded(&self, ray: &Ray, t_min: f32, t_max: f32) -> bool {
         self.traverse::<true>(ray, t_min, t_max).is_some()
+    }
+
+    /// Whether the closest hit along `ray` (`0 < t < ∞`) meets its triangle from behind
+    /// (`dir·(e1 × e2) > 0`): on closed, outward-oriented surfaces, the ray is leaving a solid.
+    pub fn first_hit_from_behind(&self, ray: &Ray) -> bool {
+        self.traverse::<false>(ray, 0.0, f32::INFINITY).is_some_and(|(_, i, _, _)| {
+            let t = &self.tris[i as usize];
+            ray.dir.dot(t.e1.cross(t.e2)) > 0.0
+        })
     }
 
     #[inline]
@@ -249,7 +362,8 @@ impl TriangleBvh {
         (t0 <= t1).then_some(t0)
     }
 
-    fn traverse<const ANY: bool>(&self, ray: &Ray, t_min: f32, mut t_max: f32) -> Option<Hit> {
+    /// The closest (or, with `ANY`, some) hit as (t, stored triangle index, b1, b2).
+    fn traverse<const ANY: bool>(&self, ray: &Ray, t_min: f32, mut t_max: f32) -> Option<(f32, u32, f32, f32)> {
         if self.nodes.is_empty() {
             return None;
         }
@@ -268,7 +382,7 @@ impl TriangleBvh {
                     if let Some((t, b1, b2)) = intersect_tri(o, d, tri.v0, tri.e1, tri.e2, t_min, t_max) {
                         best = Some((t, (first + k) as u32, b1, b2));
                         if ANY {
-                            return best.map(|(t, i, b1, b2)| Hit { t, triangle: self.ids[i as usize], b1, b2 });
+                            return best;
                         }
                         t_max = t;
                     }
@@ -292,12 +406,7 @@ impl TriangleBvh {
                                 t_max = h.0;
                                 best = Some(h);
                                 if ANY {
-                                    return best.map(|(t, i, b1, b2)| Hit {
-                                        t,
-                                        triangle: self.ids[i as usize],
-                                        b1,
-                                        b2,
-                                    });
+                                    return best;
                                 }
                             }
                         }
@@ -317,7 +426,7 @@ impl TriangleBvh {
             // Pop the next node that can still contain a closer hit.
             loop {
                 if sp == 0 {
-                    return best.map(|(t, i, b1, b2)| Hit { t, triangle: self.ids[i as usize], b1, b2 });
+                    return best;
                 }
                 sp -= 1;
                 let c = stack[sp] as usize;
@@ -589,6 +698,46 @@ mod tests {
             occl += occluded as usize;
         }
         assert!(hits > 1000 && occl == hits, "{hits} hits, {occl} occluded");
+    }
+
+    #[test]
+    fn streams_of_parallel_rays_agree_with_single_rays() {
+        let mesh = scene();
+        let mut bvh = TriangleBvh::new(&mesh);
+        let mut rng = Rng(31);
+        let (mut rays, mut differ, mut hits) = (0usize, 0usize, 0usize);
+        for pass in 0..2 {
+            if pass == 1 {
+                // A refitted tree (looser boxes) must give the same answers.
+                let corners: Vec<_> =
+                    (0..mesh.triangles.len()).map(|i| mesh.corners(i).map(|p| p * 1.1 + Vec3::Y * 0.05)).collect();
+                bvh.refit(&corners).unwrap();
+            }
+            for k in 0..60 {
+                // Axis-aligned directions too: their zero components must not make NaNs.
+                let dir = if k < 3 { Vec3::AXES[k] } else { rng.v().normalize() };
+                let origins: Vec<Vec3> = (0..300).map(|_| rng.v() * 1.2).collect();
+                // Flags already set stay set and are not traced.
+                let mut occluded: Vec<bool> = (0..origins.len()).map(|i| i % 50 == 0).collect();
+                bvh.occluded_rays(&origins, &vec![dir; origins.len()], &mut occluded);
+                for (i, o) in origins.iter().enumerate() {
+                    if i % 50 == 0 {
+                        assert!(occluded[i]);
+                        continue;
+                    }
+                    let want = bvh.occluded(&Ray::new(*o, dir), 0.0, f32::INFINITY);
+                    rays += 1;
+                    hits += want as usize;
+                    differ += (want != occluded[i]) as usize;
+                }
+            }
+        }
+        assert!(hits > rays / 5 && hits < rays * 4 / 5, "{hits} of {rays} rays occluded");
+        // Only rays grazing an edge may round differently.
+        assert!(differ * 2000 <= rays, "{differ} of {rays} rays differ");
+        let mut none = vec![false; 4];
+        TriangleBvh::from_triangles(&[]).occluded_rays(&[Vec3::ZERO; 4], &[Vec3::X; 4], &mut none);
+        assert_eq!(none, [false; 4]);
     }
 
     #[test]

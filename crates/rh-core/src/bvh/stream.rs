@@ -1,0 +1,405 @@
+//! Any-hit tests of many rays at once through a [`TriangleBvh`]: a ray stream (Barringer and
+//! Akenine-Möller, "Dynamic ray stream traversal", SIGGRAPH 2014).
+//!
+//! The tree is walked once, depth first, with the list of rays whose path crosses the current
+//! box. At an interior node the list is filtered against both children's boxes in one pass into
+//! two new lists (copies of the rays, every column contiguous), and a leaf tests its triangles
+//! against every ray of its list. Each ray meets the boxes its own traversal would, but the cost
+//! of visiting a node (loads, loop control, mispredicted branches) is paid once per node and list
+//! instead of once per node and ray, and the filter is a straight loop over contiguous columns:
+//! eight rays per step with AVX2 where the CPU has it (a left-packing permutation writes the kept
+//! rays), the same arithmetic one ray at a time elsewhere. Both give the same bits (same
+//! operations in the same order, no fused multiply-adds; a test compares them).
+//!
+//! On a tree declared closed ([`TriangleBvh::set_closed`]) a child whose normal cone faces away
+//! from a ray leaves it out of its list, and a triangle seen from behind is not tested.
+
+use std::ops::Range;
+
+use glam::Vec3;
+
+use super::{NO_CONE, Node, TriangleBvh};
+
+/// Rays per SIMD step; every list has this much slack after it for whole-vector stores.
+const LANES: usize = 8;
+
+/// Columns of a ray: origin, inverse direction, direction.
+const COLUMNS: usize = 9;
+
+/// The stacked ray lists: per column one array, and the rays' indices. Entries past `top` are
+/// scratch.
+struct Lists {
+    f: [Vec<f32>; COLUMNS],
+    id: Vec<u32>,
+    top: usize,
+    /// Rays found occluded so far.
+    hits: usize,
+}
+
+impl Lists {
+    /// Room for `n` entries (and a vector's slack) from `top`.
+    fn ensure(&mut self, n: usize) {
+        let need = self.top + n + 2 * LANES;
+        if self.id.len() < need {
+            let cap = need.max(2 * self.id.len());
+            self.f.iter_mut().for_each(|c| c.resize(cap, 0.0));
+            self.id.resize(cap, 0);
+        }
+    }
+}
+
+/// What a child's filter tests: its box, its normal cone's axis and the cone's cull bound
+/// (`NO_CONE` when nothing may be culled).
+#[derive(Clone, Copy)]
+struct Filter {
+    min: Vec3,
+    max: Vec3,
+    axis: Vec3,
+    cull: f32,
+}
+
+/// Which filter loop runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) enum Path {
+    /// One ray at a time.
+    Scalar,
+    /// Eight rays per step (x86-64 with AVX2 only).
+    Avx2,
+}
+
+impl Path {
+    /// The fastest path this CPU runs.
+    pub(super) fn best() -> Path {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Path::Avx2;
+        }
+        Path::Scalar
+    }
+}
+
+#[inline(always)]
+fn fmax(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
+}
+
+#[inline(always)]
+fn fmin(a: f32, b: f32) -> f32 {
+    if a < b { a } else { b }
+}
+
+impl TriangleBvh {
+    /// Any-hit test of many rays `origins[i] + t·dirs[i]` (unit directions), `0 < t < ∞`:
+    /// `occluded[i]` is set for each ray that hits a triangle (flags already set stay set and
+    /// those rays are not traced). Equal to [`TriangleBvh::occluded`] per ray up to rounding on
+    /// an open tree; on a closed one, to what it would be without the triangles facing away from
+    /// the ray, which changes nothing for rays from outside the closed surfaces. See the
+    /// module's doc for how.
+    pub fn occluded_rays(&self, origins: &[Vec3], dirs: &[Vec3], occluded: &mut [bool]) {
+        self.occluded_rays_on(Path::best(), origins, dirs, occluded);
+    }
+
+    pub(super) fn occluded_rays_on(&self, path: Path, origins: &[Vec3], dirs: &[Vec3], occluded: &mut [bool]) {
+        assert!(origins.len() == dirs.len() && dirs.len() == occluded.len(), "one direction and flag per origin");
+        if self.nodes.is_empty() || origins.is_empty() {
+            return;
+        }
+        let path = if path == Path::Avx2 && Path::best() != Path::Avx2 { Path::Scalar } else { path };
+        // The lists' memory is kept per thread from call to call: growing fresh columns (page
+        // faults, zeroing) would cost more than the traversal.
+        thread_local! {
+            static LISTS: std::cell::RefCell<Lists> =
+                std::cell::RefCell::new(Lists { f: Default::default(), id: Vec::new(), top: 0, hits: 0 });
+        }
+        LISTS.with_borrow_mut(|s| self.trace_stream(path, origins, dirs, occluded, s));
+    }
+
+    fn trace_stream(&self, path: Path, origins: &[Vec3], dirs: &[Vec3], occluded: &mut [bool], s: &mut Lists) {
+        let n = origins.len();
+        (s.top, s.hits) = (0, 0);
+        s.ensure(2 * n);
+        for (i, (o, d)) in origins.iter().zip(dirs).enumerate() {
+            // A zero direction component gives a huge finite inverse instead of ∞, so no box
+            // test computes 0·∞ and the compare-and-select min/max never see a NaN.
+            let inv = (Vec3::ONE / *d).clamp(Vec3::splat(-1e30), Vec3::splat(1e30));
+            for (c, v) in [o.x, o.y, o.z, inv.x, inv.y, inv.z, d.x, d.y, d.z].into_iter().enumerate() {
+                s.f[c][i] = v;
+            }
+            s.id[i] = i as u32;
+        }
+        s.top = n;
+        let mut occ: Vec<u32> = occluded.iter().map(|&o| o as u32).collect();
+        let alive = compact(0..n, s, &occ);
+        // The root's box: filtered as the first of a pair whose second is the root again.
+        let [root, _] = self.filter(path, [0, 0], alive, s);
+        if !root.is_empty() {
+            self.walk(path, 0, root, s, &mut occ);
+        }
+        for (o, &w) in occluded.iter_mut().zip(&occ) {
+            *o = w != 0;
+        }
+    }
+
+    fn filter_of(&self, k: usize) -> Filter {
+        let Node { min, max, .. } = self.nodes[k];
+        let cone = &self.cones[k];
+        Filter { min, max, axis: cone.axis, cull: if self.closed { cone.sin } else { NO_CONE } }
+    }
+
+    /// Filters list `list` against nodes `a` and `b`: the rays that cross the node's box and may
+    /// meet one of its triangles from the front (`axis·d ≤ cull`), written from `s.top` (room for
+    /// the whole list and a vector's slack each, `b`'s after `a`'s); returns both ranges and
+    /// raises `top` past them.
+    fn filter(&self, path: Path, [a, b]: [usize; 2], list: Range<usize>, s: &mut Lists) -> [Range<usize>; 2] {
+        let len = list.len();
+        s.ensure(2 * (len + LANES));
+        let (top, stride) = (s.top, len + LANES);
+        let (fa, fb) = (self.filter_of(a), self.filter_of(b));
+        let (na, nb) = match path {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Path::Avx2` is only used where the CPU has AVX2 (`occluded_rays_on`), and
+            // `ensure` made the columns long enough for the reads and writes it does.
+            Path::Avx2 => unsafe { avx2::filter(fa, fb, list, top, stride, s) },
+            _ => filter_scalar(fa, fb, list, top, stride, s),
+        };
+        s.top = top + 2 * stride;
+        [top..top + na, top + stride..top + stride + nb]
+    }
+
+    /// Traces the rays of list `list` through the subtree of node `k`, whose box they cross.
+    fn walk(&self, path: Path, k: usize, list: Range<usize>, s: &mut Lists, occ: &mut [u32]) {
+        let n = self.nodes[k];
+        if n.count > 0 {
+            let first = n.offset as usize;
+            for tri in &self.tris[first..first + n.count as usize] {
+                let (v0, e1, e2) = (tri.v0, tri.e1, tri.e2);
+                for i in list.clone() {
+                    let f = |c: usize| s.f[c][i];
+                    let d = Vec3::new(f(6), f(7), f(8));
+                    // Möller–Trumbore as in the per-ray test; det = −d·(e1 × e2) is negative for
+                    // a triangle seen from behind, skipped on a closed tree.
+                    let p = d.cross(e2);
+                    let det = e1.dot(p);
+                    let inv = 1.0 / det;
+                    let o = Vec3::new(f(0), f(1), f(2)) - v0;
+                    let b1 = o.dot(p) * inv;
+                    let q = o.cross(e1);
+                    let b2 = d.dot(q) * inv;
+                    let t = e2.dot(q) * inv;
+                    let front = if self.closed { det > 0.0 } else { det != 0.0 };
+                    let hit = front
+                        & det.is_finite()
+                        & (0.0..=1.0).contains(&b1)
+                        & (b2 >= 0.0)
+                        & (b1 + b2 <= 1.0)
+                        & (t > 0.0)
+                        & (t < f32::INFINITY);
+                    let id = s.id[i] as usize;
+                    s.hits += (hit & (occ[id] == 0)) as usize;
+                    occ[id] |= hit as u32;
+                }
+            }
+            return;
+        }
+        let top = s.top;
+        let children = [k + 1, n.offset as usize];
+        // Every ray of `list` is unoccluded here: the list was just filtered, or compacted below.
+        let [sa, sb] = self.filter(path, children, list, s);
+        if !sa.is_empty() {
+            self.walk(path, children[0], sa, s, occ);
+        }
+        let hits = s.hits;
+        // Rays the first child's subtree retired leave the second's list.
+        let sb = if s.hits != hits { compact(sb, s, occ) } else { sb };
+        if !sb.is_empty() {
+            self.walk(path, children[1], sb, s, occ);
+        }
+        s.top = top;
+    }
+}
+
+/// Drops the occluded rays from list `list`, in place; returns what is left of it.
+fn compact(list: Range<usize>, s: &mut Lists, occ: &[u32]) -> Range<usize> {
+    let mut k = list.start;
+    for i in list.clone() {
+        let id = s.id[i];
+        for c in 0..COLUMNS {
+            s.f[c][k] = s.f[c][i];
+        }
+        s.id[k] = id;
+        k += (occ[id as usize] == 0) as usize;
+    }
+    list.start..k
+}
+
+/// Whether the ray with columns `r` passes filter `f`.
+#[inline(always)]
+fn keeps(f: &Filter, r: &[f32; COLUMNS]) -> bool {
+    let [x, y, z, ix, iy, iz, dx, dy, dz] = *r;
+    // Slab test: the entry and exit distances of the box's three slabs.
+    let (ax, bx) = ((f.min.x - x) * ix, (f.max.x - x) * ix);
+    let (ay, by) = ((f.min.y - y) * iy, (f.max.y - y) * iy);
+    let (az, bz) = ((f.min.z - z) * iz, (f.max.z - z) * iz);
+    let t0 = fmax(fmax(fmin(ax, bx), fmin(ay, by)), fmax(fmin(az, bz), 0.0));
+    let t1 = fmin(fmin(fmax(ax, bx), fmax(ay, by)), fmax(az, bz));
+    (t0 <= t1) & (f.axis.x * dx + f.axis.y * dy + f.axis.z * dz <= f.cull)
+}
+
+/// The plain filter: one ray at a time, written to `top` (kept by `a`) and `top + stride`.
+fn filter_scalar(a: Filter, b: Filter, list: Range<usize>, top: usize, stride: usize, s: &mut Lists) -> (usize, usize) {
+    let (mut na, mut nb) = (0, 0);
+    for i in list {
+        let r: [f32; COLUMNS] = std::array::from_fn(|c| s.f[c][i]);
+        let id = s.id[i];
+        let (ka, kb) = (keeps(&a, &r), keeps(&b, &r));
+        // Branchless compaction: always write, advance only for a kept ray.
+        for (c, v) in r.into_iter().enumerate() {
+            s.f[c][top + na] = v;
+            s.f[c][top + stride + nb] = v;
+        }
+        s.id[top + na] = id;
+        s.id[top + stride + nb] = id;
+        na += ka as usize;
+        nb += kb as usize;
+    }
+    (na, nb)
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+    use std::ops::Range;
+
+    use super::{COLUMNS, Filter, LANES, Lists};
+
+    /// For each 8-bit mask, the lane permutation that moves the set lanes to the front in order.
+    static LEFT_PACK: [[u32; LANES]; 256] = {
+        let mut t = [[0u32; LANES]; 256];
+        let mut m = 0;
+        while m < 256 {
+            let (mut k, mut lane) = (0, 0);
+            while lane < LANES {
+                if m >> lane & 1 == 1 {
+                    t[m][k] = lane as u32;
+                    k += 1;
+                }
+                lane += 1;
+            }
+            m += 1;
+        }
+        t
+    };
+
+    /// The lanes of `r` that pass `f`, as a mask vector (same operations as `super::keeps`).
+    #[target_feature(enable = "avx2")]
+    fn keeps(f: &Filter, r: &[__m256; COLUMNS]) -> __m256 {
+        let s = _mm256_set1_ps;
+        // _mm256_min_ps(a, b) is `a < b ? a : b`, as `fmin`; likewise max.
+        macro_rules! slab {
+            ($lo:expr, $hi:expr, $o:expr, $inv:expr) => {{
+                let a = _mm256_mul_ps(_mm256_sub_ps(s($lo), $o), $inv);
+                let b = _mm256_mul_ps(_mm256_sub_ps(s($hi), $o), $inv);
+                (_mm256_min_ps(a, b), _mm256_max_ps(a, b))
+            }};
+        }
+        let (nx, fx) = slab!(f.min.x, f.max.x, r[0], r[3]);
+        let (ny, fy) = slab!(f.min.y, f.max.y, r[1], r[4]);
+        let (nz, fz) = slab!(f.min.z, f.max.z, r[2], r[5]);
+        let t0 = _mm256_max_ps(_mm256_max_ps(nx, ny), _mm256_max_ps(nz, _mm256_setzero_ps()));
+        let t1 = _mm256_min_ps(_mm256_min_ps(fx, fy), fz);
+        let dot = _mm256_add_ps(
+            _mm256_add_ps(_mm256_mul_ps(s(f.axis.x), r[6]), _mm256_mul_ps(s(f.axis.y), r[7])),
+            _mm256_mul_ps(s(f.axis.z), r[8]),
+        );
+        _mm256_and_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(t0, t1), _mm256_cmp_ps::<_CMP_LE_OQ>(dot, s(f.cull)))
+    }
+
+    /// `super::filter_scalar`, eight rays per step.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, and every column of `s` must hold `top + 2·stride` entries, with
+    /// `list.end + LANES ≤ top` or the columns long enough past `list.end` for a vector read.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn filter(
+        a: Filter,
+        b: Filter,
+        list: Range<usize>,
+        top: usize,
+        stride: usize,
+        s: &mut Lists,
+    ) -> (usize, usize) {
+        let (mut na, mut nb) = (0usize, 0usize);
+        let cols: [*mut f32; COLUMNS] = std::array::from_fn(|c| s.f[c].as_mut_ptr());
+        let ids = s.id.as_mut_ptr();
+        let lane_index = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mut i = list.start;
+        while i < list.end {
+            let rest = (list.end - i).min(LANES) as i32;
+            let tail = _mm256_cmpgt_epi32(_mm256_set1_epi32(rest), lane_index);
+            // SAFETY (all pointer use below): reads of lanes i..i + 8 stay inside the columns
+            // (the caller's contract); lanes past the list are masked out of the kept mask, and
+            // the writes at `top + na` and `top + stride + nb` stay below
+            // `top + 2·stride` because at most `list.len()` rays are kept per child.
+            unsafe {
+                let r: [__m256; COLUMNS] = std::array::from_fn(|c| _mm256_loadu_ps(cols[c].add(i)));
+                let id = _mm256_loadu_si256(ids.add(i) as *const __m256i);
+                let alive = _mm256_castsi256_ps(tail);
+                for (f, base, n) in [(&a, top, &mut na), (&b, top + stride, &mut nb)] {
+                    let m = _mm256_movemask_ps(_mm256_and_ps(alive, keeps(f, &r))) as usize;
+                    let perm = _mm256_loadu_si256(LEFT_PACK[m].as_ptr() as *const __m256i);
+                    let at = base + *n;
+                    for c in 0..COLUMNS {
+                        _mm256_storeu_ps(cols[c].add(at), _mm256_permutevar8x32_ps(r[c], perm));
+                    }
+                    _mm256_storeu_si256(ids.add(at) as *mut __m256i, _mm256_permutevar8x32_epi32(id, perm));
+                    *n += m.count_ones() as usize;
+                }
+            }
+            i += LANES;
+        }
+        (na, nb)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Ray, TriMesh};
+
+    /// The vector filter keeps exactly the rays the scalar one keeps, on open and closed trees,
+    /// for lists of every length modulo eight.
+    #[test]
+    fn vector_and_scalar_filters_give_the_same_bits() {
+        let mut mesh = TriMesh::uv_sphere(Vec3::ZERO, 0.5, 16, 32);
+        mesh.append(&TriMesh::uv_sphere(Vec3::new(0.6, 0.2, 0.0), 0.3, 12, 24));
+        let mut bvh = TriangleBvh::new(&mesh);
+        let mut x = 0x9e37_79b9u32;
+        let mut f = move || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x as f32 / u32::MAX as f32 * 2.0 - 1.0
+        };
+        let mut occluded = 0;
+        for closed in [false, true] {
+            bvh.set_closed(closed);
+            for n in [1usize, 7, 8, 9, 300, 1001] {
+                let origins: Vec<Vec3> = (0..n).map(|_| Vec3::new(f(), f(), f()) * 1.2).collect();
+                let dirs: Vec<Vec3> = (0..n).map(|_| Vec3::new(f(), f(), f()).normalize()).collect();
+                let (mut a, mut b) = (vec![false; n], vec![false; n]);
+                bvh.occluded_rays_on(Path::Scalar, &origins, &dirs, &mut a);
+                bvh.occluded_rays_on(Path::best(), &origins, &dirs, &mut b);
+                assert_eq!(a, b, "closed {closed}, {n} rays");
+                if !closed {
+                    // And the open tree answers what single rays answer (up to edge grazers).
+                    let differ = (0..n)
+                        .filter(|&i| a[i] != bvh.occluded(&Ray::new(origins[i], dirs[i]), 0.0, f32::INFINITY))
+                        .count();
+                    assert!(differ * 500 <= n, "{differ} of {n} rays differ");
+                    occluded += a.iter().filter(|&&o| o).count();
+                }
+            }
+        }
+        assert!(occluded > 100, "only {occluded} rays occluded");
+    }
+}
