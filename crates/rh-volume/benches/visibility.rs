@@ -83,7 +83,10 @@ fn main() {
     }
     all_refit.sort_by(f64::total_cmp);
     all_packet.sort_by(f64::total_cmp);
-    println!("median over poses, ray stream through the refitted tree: {:.2} ms", (all_packet[1] + all_packet[2]) / 2.0);
+    println!(
+        "median over poses, ray stream through the refitted tree: {:.2} ms",
+        (all_packet[1] + all_packet[2]) / 2.0
+    );
     build_ms.sort_by(f64::total_cmp);
     println!("building a tree for the pose (median over poses): {:.2} ms", (build_ms[1] + build_ms[2]) / 2.0);
     println!("median over poses, per ray, refitted tree: {:.2} ms", (all_refit[1] + all_refit[2]) / 2.0);

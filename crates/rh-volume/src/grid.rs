@@ -402,6 +402,52 @@ impl PrimitiveGrid {
         }
     }
 
+    /// Which trilinear cells of primitive `k` may hold a sample of nonzero density: bit
+    /// `(cz·(S−1) + cy)·(S−1) + cx` of `bits` (at least `(S−1)³` bits, cleared by the caller) for
+    /// cell `(cx, cy, cz)`, the cell [`crate::march::trilinear`] puts a sample in. Returns the
+    /// local box (`y` ∈ [lo, hi] ⊂ [−1, 1]³) those cells span, `None` when there are none.
+    ///
+    /// A sample's density comes from its cell's 8 corner voxels with nonnegative weights, so a
+    /// cell whose corners all have α = 0 (interpolated field: all at shifted distance ≥ 0, or all
+    /// ≤ −shell − ramp, where [`occupancy`] is 0 on the whole convex hull) has none. The lower
+    /// bound is loosened by a relative 10⁻⁴, since weights summing to 1 − ε would lift a corner
+    /// value of exactly −shell − ramp just inside.
+    pub fn occupied_cells(&self, k: usize, bits: &mut [u64]) -> Option<(Vec3, Vec3)> {
+        let s = self.s();
+        let base = k * s * s * s;
+        let floor = -(self.shell + self.ramp) * (1.0 - 1e-4);
+        let (mut lo, mut hi) = ([usize::MAX; 3], [0usize; 3]);
+        for cz in 0..s - 1 {
+            for cy in 0..s - 1 {
+                for cx in 0..s - 1 {
+                    let (mut min, mut max, mut any) = (f32::INFINITY, f32::NEG_INFINITY, false);
+                    for c in 0..8 {
+                        let v = base + ((cz + (c >> 2)) * s + cy + ((c >> 1) & 1)) * s + cx + (c & 1);
+                        if self.field.is_empty() {
+                            any |= self.opacity[v] != 0.0;
+                        } else {
+                            min = min.min(self.field[v]);
+                            max = max.max(self.field[v]);
+                        }
+                    }
+                    if any || (min < 0.0 && max > floor) {
+                        let cell = (cz * (s - 1) + cy) * (s - 1) + cx;
+                        bits[cell / 64] |= 1 << (cell % 64);
+                        for (a, c) in [cx, cy, cz].into_iter().enumerate() {
+                            lo[a] = lo[a].min(c);
+                            hi[a] = hi[a].max(c + 1);
+                        }
+                    }
+                }
+            }
+        }
+        if lo[0] == usize::MAX {
+            return None;
+        }
+        let y = |f: usize| f as f32 / (s - 1) as f32 * 2.0 - 1.0;
+        Some((Vec3::new(y(lo[0]), y(lo[1]), y(lo[2])), Vec3::new(y(hi[0]), y(hi[1]), y(hi[2]))))
+    }
+
     /// Density (1/m, before the alpha fade) of primitive `k` at trilinear `corners` / `weights`.
     #[inline]
     pub fn sample_density(&self, k: usize, corners: &[u32; 8], weights: &[f32; 8]) -> f32 {

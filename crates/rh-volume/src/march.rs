@@ -13,6 +13,7 @@
 //!   The caller adds the background: `final = colour + (1 − A)·bg`.
 
 use glam::Vec3;
+use rayon::prelude::*;
 use rh_core::Ray;
 
 use crate::PrimitiveGrid;
@@ -51,20 +52,32 @@ pub fn local_ray(p: &Primitive, ray: &Ray) -> (Vec3, Vec3) {
 
 /// The interval of `t ∈ [t_min, t_max]` where `o + t·d` lies in [−1, 1]³.
 pub fn box_interval(o: Vec3, d: Vec3, t_min: f32, t_max: f32) -> Option<(f32, f32)> {
+    box_interval_in(o, d, Vec3::NEG_ONE, Vec3::ONE, t_min, t_max)
+}
+
+/// The interval of `t ∈ [t_min, t_max]` where `o + t·d` lies in the box `[lo, hi]`.
+pub fn box_interval_in(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3, t_min: f32, t_max: f32) -> Option<(f32, f32)> {
     let inv = d.recip();
-    let a = (Vec3::splat(-1.0) - o) * inv;
-    let b = (Vec3::splat(1.0) - o) * inv;
+    let a = (lo - o) * inv;
+    let b = (hi - o) * inv;
     let t0 = a.min(b).max_element().max(t_min);
     let t1 = a.max(b).min_element().min(t_max);
     (t0 <= t1).then_some((t0, t1))
 }
 
-/// Trilinear corners (local voxel indices) and weights at local coordinates `y` ∈ (−1, 1)³.
-pub fn trilinear(y: Vec3, s: usize) -> ([u32; 8], [f32; 8]) {
+/// The trilinear cell `(ix, iy, iz)` (each < S − 1) of local coordinates `y` and the continuous
+/// index `f` within the primitive's voxels.
+#[inline]
+fn cell(y: Vec3, s: usize) -> ((usize, usize, usize), Vec3) {
     let f = ((y + Vec3::ONE) * 0.5 * (s - 1) as f32).clamp(Vec3::ZERO, Vec3::splat((s - 1) as f32));
     // f ≥ 0, so truncation is the floor (without a libm call per component on CPUs where the
     // build has no SSE4.1 rounding instruction).
-    let (ix, iy, iz) = ((f.x as usize).min(s - 2), (f.y as usize).min(s - 2), (f.z as usize).min(s - 2));
+    (((f.x as usize).min(s - 2), (f.y as usize).min(s - 2), (f.z as usize).min(s - 2)), f)
+}
+
+/// Trilinear corners (local voxel indices) and weights at local coordinates `y` ∈ (−1, 1)³.
+pub fn trilinear(y: Vec3, s: usize) -> ([u32; 8], [f32; 8]) {
+    let ((ix, iy, iz), f) = cell(y, s);
     let fr = f - Vec3::new(ix as f32, iy as f32, iz as f32);
     let mut corners = [0u32; 8];
     let mut weights = [0f32; 8];
@@ -94,10 +107,20 @@ pub fn sample_primitive(grid: &PrimitiveGrid, k: u32, o: Vec3, d: Vec3, t: f32) 
 }
 
 /// Appends box `k`'s segment of the local ray `(o, d)` within `[t_min, t_max]`, if it crosses
-/// the box, padded by a thousandth of a step so that lattice samples on its faces are kept.
+/// the local box `extent` (the whole box or the part where its density may be nonzero), padded
+/// by a thousandth of a step so that lattice samples on its faces are kept.
 #[inline]
-fn push_segment(segments: &mut Vec<Segment>, k: u32, o: Vec3, d: Vec3, t_min: f32, t_max: f32, dt: f32) {
-    if let Some((t0, t1)) = box_interval(o, d, t_min, t_max) {
+fn push_segment(
+    segments: &mut Vec<Segment>,
+    k: u32,
+    (o, d): (Vec3, Vec3),
+    extent: Option<(Vec3, Vec3)>,
+    t_min: f32,
+    t_max: f32,
+    dt: f32,
+) {
+    let Some((lo, hi)) = extent else { return };
+    if let Some((t0, t1)) = box_interval_in(o, d, lo, hi, t_min, t_max) {
         let pad = 1e-3 * dt;
         segments.push(Segment { k, t0: t0 - pad, t1: t1 + pad, o, d });
     }
@@ -111,9 +134,11 @@ pub struct Scratch {
     samples: Vec<PrimSample>,
 }
 
-/// What a march reports at every lattice sample inside at least one box.
+/// What a march reports at every lattice sample inside at least one box (with
+/// [`Marcher::new`]: at least one box whose density may be nonzero there).
 pub struct Step<'a> {
-    /// The primitives containing the sample, by ascending `k`.
+    /// The primitives containing the sample (with [`Marcher::new`]: those whose density may be
+    /// nonzero there; the others add nothing), by ascending `k`.
     pub samples: &'a [PrimSample],
     /// Total density α = Σ α_p.
     pub alpha: f32,
@@ -127,12 +152,48 @@ pub struct Step<'a> {
 pub struct Marcher<'g> {
     pub grid: &'g PrimitiveGrid,
     bvh: BoxBvh,
+    /// Per primitive: the local box a ray is marched over. Most samples inside a box fall
+    /// where its density is exactly 0 (the shell around the skin is thin), so by default this is
+    /// the box of the cells that may have density ([`PrimitiveGrid::occupied_cells`]; `None` for
+    /// a primitive without any: not marched), and a sample in a cell without density is not
+    /// taken. [`Marcher::plain`] marches the whole box `[−1, 1]³` and samples every cell. Both
+    /// give the same march: the samples skipped are ones of zero density, which change no sum.
+    extent: Vec<Option<(Vec3, Vec3)>>,
+    /// Per primitive `words` words of cell bits (empty for [`Marcher::plain`]).
+    cells: Vec<u64>,
+    words: usize,
 }
 
 impl<'g> Marcher<'g> {
     pub fn new(grid: &'g PrimitiveGrid) -> Marcher<'g> {
+        let words = (grid.s() - 1).pow(3).div_ceil(64);
+        let mut cells = vec![0u64; grid.len() * words];
+        let extent =
+            cells.par_chunks_mut(words.max(1)).enumerate().map(|(k, bits)| grid.occupied_cells(k, bits)).collect();
+        Marcher::with(grid, extent, cells, words)
+    }
+
+    /// The reference twin of [`Marcher::new`]: every box marched whole, every cell sampled.
+    pub fn plain(grid: &'g PrimitiveGrid) -> Marcher<'g> {
+        Marcher::with(grid, vec![Some((Vec3::NEG_ONE, Vec3::ONE)); grid.len()], Vec::new(), 0)
+    }
+
+    fn with(grid: &'g PrimitiveGrid, extent: Vec<Option<(Vec3, Vec3)>>, cells: Vec<u64>, words: usize) -> Marcher<'g> {
         let boxes: Vec<_> = grid.primitives.iter().map(|p| p.aabb()).collect();
-        Marcher { grid, bvh: BoxBvh::build(&boxes) }
+        Marcher { grid, bvh: BoxBvh::build(&boxes), extent, cells, words }
+    }
+
+    /// Whether the sample at local `y` of primitive `k` may have density (always, for
+    /// [`Marcher::plain`]).
+    #[inline]
+    fn may_have_density(&self, k: u32, y: Vec3) -> bool {
+        if self.cells.is_empty() {
+            return true;
+        }
+        let s = self.grid.s();
+        let ((ix, iy, iz), _) = cell(y, s);
+        let c = (iz * (s - 1) + iy) * (s - 1) + ix;
+        self.cells[k as usize * self.words + c / 64] >> (c % 64) & 1 == 1
     }
 
     /// Marches `ray` over `[t_min, t_max]`, calling `visit` at every sample inside a box; returns
@@ -156,9 +217,10 @@ impl<'g> Marcher<'g> {
         let dt = grid.step;
         scratch.segments.clear();
         let segments = &mut scratch.segments;
+        let extent = &self.extent;
         self.bvh.for_each_hit(ray.origin, ray.dir, t_min, t_max, |k| {
-            let (o, d) = local_ray(&grid.primitives[k as usize], ray);
-            push_segment(segments, k, o, d, t_min, t_max, dt);
+            let local = local_ray(&grid.primitives[k as usize], ray);
+            push_segment(segments, k, local, extent[k as usize], t_min, t_max, dt);
         });
         self.march_segments(t_min, t_max, terminate, scratch, visit)
     }
@@ -178,7 +240,7 @@ impl<'g> Marcher<'g> {
         let dt = self.grid.step;
         scratch.segments.clear();
         for (k, o, d) in candidates {
-            push_segment(&mut scratch.segments, k, o, d, t_min, t_max, dt);
+            push_segment(&mut scratch.segments, k, (o, d), self.extent[k as usize], t_min, t_max, dt);
         }
         self.march_segments(t_min, t_max, TERMINATE, scratch, visit)
     }
@@ -225,6 +287,9 @@ impl<'g> Marcher<'g> {
             samples.clear();
             for &i in active.iter() {
                 let sg = &segments[i];
+                if !self.may_have_density(sg.k, sg.o + sg.d * t) {
+                    continue;
+                }
                 if let Some(s) = sample_primitive(grid, sg.k, sg.o, sg.d, t) {
                     samples.push(s);
                 }

@@ -189,10 +189,12 @@ fn silhouette_plan_supersamples_exactly_the_silhouette_pixels() {
     assert_eq!(*sil.row_ptr.last().unwrap() as usize, sil.nnz());
 }
 
-/// The build's per-pixel candidate boxes (projected box corners) give the same plan as the
-/// box BVH traversed per ray: on posed hands framed from several sides at the cpu preset's
-/// sizes, one ray and 2 × 2 rays per pixel, and for a camera among the boxes (where some box
-/// reaches behind the camera and the build falls back to the BVH).
+/// The build's per-pixel candidate boxes (projected box corners) and its boxes clipped to where
+/// their density may be nonzero give the same plan as the box BVH traversed per ray through
+/// whole boxes ([`Marcher::plain`]): on posed hands framed from several sides at the cpu preset's
+/// sizes, with the interpolated field and with voxel opacities, one ray and 2 × 2 rays per pixel,
+/// and for a camera among the boxes (where some box reaches behind the camera and the build falls
+/// back to the BVH).
 #[test]
 fn binned_plan_equals_the_bvh_plan() {
     use rh_hand::{HandModel, RootTransform, Side, random_pose};
@@ -200,25 +202,31 @@ fn binned_plan_equals_the_bvh_plan() {
     let model = HandModel::load("procedural", Side::Right).unwrap();
     for seed in 0..3u64 {
         let mesh = model.pose(&random_pose(seed), &RootTransform::default());
-        let grid = PrimitiveGrid::build(&[&mesh], p.w, p.s, &GridConfig::default()).unwrap();
-        let marcher = Marcher::new(&grid);
+        let config = GridConfig { interpolate_sdf: seed != 2, ..GridConfig::default() };
+        let grid = PrimitiveGrid::build(&[&mesh], p.w, p.s, &config).unwrap();
+        let (marcher, plain) = (Marcher::new(&grid), Marcher::plain(&grid));
+        // The clipped boxes are smaller than whole ones for most primitives.
+        let mut bits = [0u64; 1];
+        let clipped = (0..grid.len())
+            .filter(|&k| grid.occupied_cells(k, &mut bits).is_none_or(|(lo, hi)| (hi - lo).min_element() < 2.0))
+            .count();
+        assert!(clipped * 2 > grid.len(), "{clipped} of {} boxes clipped", grid.len());
         let dir = [Vec3::Z, Vec3::new(1.0, 0.3, 0.4), Vec3::new(-0.6, -0.2, 1.0)][seed as usize].normalize();
         let cam = rh_core::Framing::fit(dir, 0.6, Vec3::Y, &mesh.positions, 0.08, 1.0)
             .and_then(|f| f.camera(96, 96))
             .unwrap();
         for rays in [1, 2] {
             let got = RenderPlan::build_rays(&marcher, &cam, DEFAULT_MIN_WEIGHT, rays);
-            let want = RenderPlan::build_rays_reference(&marcher, &cam, DEFAULT_MIN_WEIGHT, rays);
+            let want = RenderPlan::build_rays_reference(&plain, &cam, DEFAULT_MIN_WEIGHT, rays);
             assert!(want.alpha.iter().filter(|a| **a > 0.99).count() > 500, "the hand fills part of the image");
             assert!(got == want, "seed {seed}, {rays}² rays: the binned plan differs from the BVH's");
         }
     }
     // A camera inside the spheres' boxes' bounds, looking out through some of them.
     let grid = spheres_grid(8, 4);
-    let marcher = Marcher::new(&grid);
     let cam =
         rh_core::Camera::look_at(Vec3::new(0.0, 0.0, 0.0), Vec3::new(0.0, 0.0, -1.0), Vec3::Y, 90.0, 32, 32).unwrap();
-    let got = RenderPlan::build(&marcher, &cam, DEFAULT_MIN_WEIGHT);
-    let want = RenderPlan::build_rays_reference(&marcher, &cam, DEFAULT_MIN_WEIGHT, 1);
+    let got = RenderPlan::build(&Marcher::new(&grid), &cam, DEFAULT_MIN_WEIGHT);
+    let want = RenderPlan::build_rays_reference(&Marcher::plain(&grid), &cam, DEFAULT_MIN_WEIGHT, 1);
     assert!(got == want && want.nnz() > 0, "camera among the boxes");
 }
