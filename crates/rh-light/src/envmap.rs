@@ -210,7 +210,9 @@ impl EnvMap {
                 format!("a {rows}×{cols} grid does not fit a {w}×{h} map"),
             ));
         }
-        let sums = Sums::new(&self.image);
+        // Only the power table: the directions' table costs a direction (trigonometry) per texel,
+        // most of the time of a frame's lights otherwise.
+        let sums = Sums::new(&self.image, false);
         let mut out = Vec::with_capacity((rows * cols) as usize);
         for r in 0..rows {
             let (y0, y1) = (r * h / rows, (r + 1) * h / rows);
@@ -231,7 +233,7 @@ impl EnvMap {
     /// cells with no radiance are dropped.
     pub fn ground_truth_lights(&self, count: usize) -> Vec<DirectionalLight> {
         let (w, h) = (self.image.width, self.image.height);
-        let sums = Sums::new(&self.image);
+        let sums = Sums::new(&self.image, true);
         let cell = |x0: u32, x1: u32, y0: u32, y1: u32| -> Cell {
             let power = sums.power(x0, x1, y0, y1);
             let pi = std::f64::consts::PI;
@@ -324,7 +326,8 @@ impl Ord for Cell {
     }
 }
 
-/// Summed-area tables of `L·Δω` (RGB) and `lum(L)·Δω·d` (map-local directions), in f64.
+/// Summed-area tables of `L·Δω` (RGB) and, when asked for, `lum(L)·Δω·d` (map-local
+/// directions), in f64.
 struct Sums {
     w: usize,
     power: Vec<DVec3>,
@@ -332,20 +335,22 @@ struct Sums {
 }
 
 impl Sums {
-    fn new(img: &RgbImage) -> Sums {
+    fn new(img: &RgbImage, with_directions: bool) -> Sums {
         let (w, h) = (img.width as usize, img.height as usize);
         let mut power = vec![DVec3::ZERO; (w + 1) * (h + 1)];
-        let mut dir = vec![DVec3::ZERO; (w + 1) * (h + 1)];
+        let mut dir = vec![DVec3::ZERO; if with_directions { (w + 1) * (h + 1) } else { 0 }];
         for y in 0..h {
             let dw = lat_long_solid_angle(y as u32, h as u32, w as u32) as f64;
             let (mut rp, mut rd) = (DVec3::ZERO, DVec3::ZERO);
             for x in 0..w {
                 let l = img.data[y * w + x].as_dvec3() * dw;
-                let d = uv_to_direction(Vec2::new((x as f32 + 0.5) / w as f32, (y as f32 + 0.5) / h as f32));
                 rp += l;
-                rd += d.as_dvec3() * luminance(l);
                 power[(y + 1) * (w + 1) + x + 1] = power[y * (w + 1) + x + 1] + rp;
-                dir[(y + 1) * (w + 1) + x + 1] = dir[y * (w + 1) + x + 1] + rd;
+                if with_directions {
+                    let d = uv_to_direction(Vec2::new((x as f32 + 0.5) / w as f32, (y as f32 + 0.5) / h as f32));
+                    rd += d.as_dvec3() * luminance(l);
+                    dir[(y + 1) * (w + 1) + x + 1] = dir[y * (w + 1) + x + 1] + rd;
+                }
             }
         }
         Sums { w, power, dir }

@@ -1,6 +1,7 @@
 //! Render-plan build time at the `cpu` preset's sizes (w 32, S 4, 128² image, one ray per pixel
 //! as the student's frame builds it), on posed procedural hands framed as the capture frames them,
-//! with 2 rayon threads; median of repeated builds per pose, and the plan's size.
+//! with 2 rayon threads; median of repeated builds per pose, and the plan's size; also the
+//! marcher's set-up (box BVH and the cells that may hold density), which a frame pays too.
 //! `cargo bench -p rh-volume --bench plan`.
 
 use std::time::Instant;
@@ -17,8 +18,8 @@ fn main() {
     let p = rh_core::preset::Preset::cpu();
     let model = HandModel::load("procedural", Side::Right).expect("the built-in procedural hand");
     println!("preset cpu: w {}, S {}, image {}², 2 threads; median of 9 builds per pose", p.w, p.s, p.image);
-    println!("| pose | camera | ms | entries | pixels with entries |");
-    println!("| --- | --- | ---: | ---: | ---: |");
+    println!("| pose | camera | build ms | marcher set-up ms | entries | pixels with entries |");
+    println!("| --- | --- | ---: | ---: | ---: | ---: |");
     let mut all = Vec::new();
     for seed in 0..4u64 {
         let mesh = model.pose(&random_pose(seed), &RootTransform::default());
@@ -40,9 +41,25 @@ fn main() {
             .skip(1)
             .collect();
         t.sort_by(f64::total_cmp);
+        let mut setup: Vec<f64> = (0..9)
+            .map(|_| {
+                let s = Instant::now();
+                std::hint::black_box(pool.install(|| Marcher::new(&grid)));
+                s.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        setup.sort_by(f64::total_cmp);
         let plan = RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT);
         let rows = plan.row_ptr.windows(2).filter(|w| w[1] > w[0]).count();
-        println!("| {seed} | {:.2} {:.2} {:.2} | {:.2} | {} | {rows} |", dir.x, dir.y, dir.z, t[4], plan.nnz());
+        println!(
+            "| {seed} | {:.2} {:.2} {:.2} | {:.2} | {:.2} | {} | {rows} |",
+            dir.x,
+            dir.y,
+            dir.z,
+            t[4],
+            setup[4],
+            plan.nnz()
+        );
         all.push(t[4]);
     }
     all.sort_by(f64::total_cmp);
