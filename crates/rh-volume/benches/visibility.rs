@@ -35,6 +35,7 @@ fn main() {
     );
     println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
     let (mut all, mut all_refit, mut all_packet, mut build_ms) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut refit_ms = Vec::new();
     for seed in 0..4u64 {
         let mesh = model.pose(&random_pose(seed), &RootTransform::default());
         let built = StudentUv::new(&[&mesh], res, DEFAULT_OFFSET).expect("texel points");
@@ -42,6 +43,15 @@ fn main() {
         tree.set_closed(true);
         let corners: Vec<[Vec3; 3]> = (0..mesh.triangles.len()).map(|i| mesh.corners(i)).collect();
         tree.refit(&corners).expect("the same triangles");
+        let mut refits: Vec<f64> = (0..9)
+            .map(|_| {
+                let s = Instant::now();
+                tree.refit(&corners).expect("the same triangles");
+                s.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        refits.sort_by(f64::total_cmp);
+        refit_ms.push(refits[4]);
         let refitted = StudentUv::with_bvh(&[&mesh], res, DEFAULT_OFFSET, tree).expect("texel points");
         let rays: usize =
             built.points.iter().flatten().map(|(_, n)| dirs.iter().filter(|d| n.dot(**d) > 0.0).count()).sum();
@@ -89,6 +99,11 @@ fn main() {
     );
     build_ms.sort_by(f64::total_cmp);
     println!("building a tree for the pose (median over poses): {:.2} ms", (build_ms[1] + build_ms[2]) / 2.0);
+    refit_ms.sort_by(f64::total_cmp);
+    println!(
+        "refitting the bind pose's tree to the pose, normal cones included (median over poses, one thread): {:.2} ms",
+        (refit_ms[1] + refit_ms[2]) / 2.0
+    );
     println!("median over poses, per ray, refitted tree: {:.2} ms", (all_refit[1] + all_refit[2]) / 2.0);
     all.sort_by(f64::total_cmp);
     println!("median over poses, per ray, built tree: {:.2} ms", (all[1] + all[2]) / 2.0);

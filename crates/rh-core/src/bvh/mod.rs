@@ -71,30 +71,31 @@ pub struct TriangleBvh {
 #[derive(Clone, Copy, Debug)]
 struct Cone {
     axis: Vec3,
+    cos: f32,
     sin: f32,
 }
 
 const NO_CONE: f32 = 2.0;
 
 impl Cone {
-    const NONE: Cone = Cone { axis: Vec3::ZERO, sin: NO_CONE };
+    const NONE: Cone = Cone { axis: Vec3::ZERO, cos: 0.0, sin: NO_CONE };
 
-    /// The cone of half-angle `theta` (radians) about `axis` (unit), or none past 90°. A small
-    /// angle is added against rounding, so the bound errs on the side of not culling.
-    fn new(axis: Vec3, theta: f32) -> Cone {
-        let theta = theta + 1e-3;
-        // (NaN angles fail the first test too.)
-        if theta.is_nan() || theta >= std::f32::consts::FRAC_PI_2 || !axis.is_finite() {
+    /// The cone about `axis` (unit) of the half-angle with cosine `cos` and sine `sin`, widened by
+    /// a thousandth of a radian against rounding (the bound errs on the side of not culling), or
+    /// none from 90° on. No trigonometry: the widening is a rotation by the angle's sum formulas.
+    fn new(axis: Vec3, cos: f32, sin: f32) -> Cone {
+        const C: f32 = 0.999_999_5; // cos 10⁻³
+        const S: f32 = 1e-3; // sin 10⁻³ (to f32 precision)
+        let (c, s) = (cos * C - sin * S, sin * C + cos * S);
+        // (NaN fails the comparison too.)
+        if c.is_nan() || c <= 0.0 || !axis.is_finite() {
             return Cone::NONE;
         }
-        Cone { axis, sin: theta.sin() }
+        Cone { axis, cos: c, sin: s }
     }
 
-    fn theta(&self) -> f32 {
-        self.sin.clamp(-1.0, 1.0).asin()
-    }
-
-    /// A cone holding both (none if either is none).
+    /// A cone holding both (none if either is none): about the normalised sum of the axes, with
+    /// the half-angle reaching the farther child cone's edge (`φ + θ`, `φ` the angle to its axis).
     fn union(a: Cone, b: Cone) -> Cone {
         if a.sin == NO_CONE || b.sin == NO_CONE {
             return Cone::NONE;
@@ -103,8 +104,15 @@ impl Cone {
         if axis == Vec3::ZERO {
             return Cone::NONE;
         }
-        let reach = |c: Cone| axis.dot(c.axis).clamp(-1.0, 1.0).acos() + c.theta();
-        Cone::new(axis, reach(a).max(reach(b)))
+        let reach = |k: Cone| {
+            let c = axis.dot(k.axis).clamp(-1.0, 1.0);
+            let s = (1.0 - c * c).max(0.0).sqrt();
+            (c * k.cos - s * k.sin, s * k.cos + c * k.sin)
+        };
+        let ((ca, sa), (cb, sb)) = (reach(a), reach(b));
+        // φ + θ < 270°, so past 90° the cosine is ≤ 0 and `new` gives none.
+        let (cos, sin) = if ca <= cb { (ca, sa) } else { (cb, sb) };
+        Cone::new(axis, cos, sin)
     }
 
     /// The cone of a leaf's triangles (degenerate ones, which no ray hits, ignored).
@@ -114,8 +122,8 @@ impl Cone {
         if axis == Vec3::ZERO {
             return Cone::NONE;
         }
-        let cos = normals().map(|n| axis.dot(n)).fold(1.0f32, f32::min);
-        Cone::new(axis, cos.clamp(-1.0, 1.0).acos())
+        let cos = normals().map(|n| axis.dot(n)).fold(1.0f32, f32::min).clamp(-1.0, 1.0);
+        Cone::new(axis, cos, (1.0 - cos * cos).max(0.0).sqrt())
     }
 }
 
@@ -738,6 +746,48 @@ mod tests {
         let mut none = vec![false; 4];
         TriangleBvh::from_triangles(&[]).occluded_rays(&[Vec3::ZERO; 4], &[Vec3::X; 4], &mut none);
         assert_eq!(none, [false; 4]);
+    }
+
+    /// Every node's normal cone holds the normals of all the triangles below it, after a build
+    /// and after a refit that bends the mesh; and the cones are tight enough to cull something.
+    #[test]
+    fn normal_cones_hold_their_triangles() {
+        let mesh = TriMesh::uv_sphere(Vec3::ZERO, 0.5, 24, 48);
+        let mut bvh = TriangleBvh::new(&mesh);
+        fn below(bvh: &TriangleBvh, k: usize, out: &mut Vec<usize>) {
+            let n = bvh.nodes[k];
+            if n.count > 0 {
+                out.extend(n.offset as usize..(n.offset + n.count) as usize);
+            } else {
+                below(bvh, k + 1, out);
+                below(bvh, n.offset as usize, out);
+            }
+        }
+        for pass in 0..2 {
+            if pass == 1 {
+                let corners: Vec<_> = (0..mesh.triangles.len())
+                    .map(|i| mesh.corners(i).map(|p| Vec3::new(p.x + 0.4 * p.y * p.y, p.y, p.z * (1.0 + p.y))))
+                    .collect();
+                bvh.refit(&corners).unwrap();
+            }
+            let mut with_cone = 0;
+            for k in 0..bvh.nodes.len() {
+                let cone = bvh.cones[k];
+                if cone.sin == NO_CONE {
+                    continue;
+                }
+                with_cone += 1;
+                let mut tris = Vec::new();
+                below(&bvh, k, &mut tris);
+                for i in tris {
+                    let t = &bvh.tris[i];
+                    let n = t.e1.cross(t.e2).normalize_or_zero();
+                    assert!(n == Vec3::ZERO || cone.axis.dot(n) >= cone.cos - 1e-6, "node {k}, triangle {i}");
+                }
+                assert!((cone.cos * cone.cos + cone.sin * cone.sin - 1.0).abs() < 1e-4);
+            }
+            assert!(with_cone * 2 > bvh.nodes.len(), "{with_cone} of {} nodes have a cone", bvh.nodes.len());
+        }
     }
 
     #[test]
