@@ -455,9 +455,18 @@ impl PrimitiveGrid {
         if self.field.is_empty() {
             return corners.iter().zip(weights).map(|(&c, w)| self.opacity[base + c as usize] * w).sum();
         }
-        let (mut d, mut n) = (0.0, 0.0);
+        let mut d = 0.0;
         for (&c, w) in corners.iter().zip(weights) {
             d += w * self.field[base + c as usize];
+        }
+        // Outside (−shell − ramp, 0) the occupancy is 0 (most samples a march takes): skip the
+        // normalisation's loads and the smoothsteps.
+        // (The same expressions as `occupancy`'s clamps, so the early 0 is exactly its 0.)
+        if d >= 0.0 || d + self.shell + self.ramp <= 0.0 {
+            return 0.0;
+        }
+        let mut n = 0.0;
+        for (&c, w) in corners.iter().zip(weights) {
             n += w * self.norm[base + c as usize];
         }
         self.density * n * occupancy(d, self.shell, self.ramp)

@@ -183,6 +183,11 @@ impl<'g> Marcher<'g> {
         Marcher { grid, bvh: BoxBvh::build(&boxes), extent, cells, words }
     }
 
+    /// The local box of primitive `k` that a ray is marched over (`None`: not marched).
+    pub fn extent(&self, k: usize) -> Option<(Vec3, Vec3)> {
+        self.extent[k]
+    }
+
     /// Whether the sample at local `y` of primitive `k` may have density (always, for
     /// [`Marcher::plain`]).
     #[inline]

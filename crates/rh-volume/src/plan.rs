@@ -18,13 +18,14 @@ use rayon::prelude::*;
 use rh_core::{Camera, GrayImage, RgbImage};
 
 use crate::march::{Marcher, Scratch, Step};
-use crate::{PrimitiveGrid, Result, SlabLayout, VolumeError};
+use crate::{Result, SlabLayout, VolumeError};
 
 /// The boxes each pixel's rays can cross, for one camera (all of a plan's rays start at its
-/// centre): every box's 8 corners are projected and the box is listed at every pixel whose square
-/// `[x, x + 1] × [y, y + 1]` meets the corners' bounding rectangle widened by one pixel. A box
-/// wholly in front of a pinhole camera projects inside the convex hull of its corners, so a
-/// pixel's list holds every box its rays cross; the march's exact box test drops the others.
+/// centre): the 8 corners of the part of every box that the march samples ([`Marcher::extent`])
+/// are projected and the box is listed at every pixel whose square `[x, x + 1] × [y, y + 1]`
+/// meets the corners' bounding rectangle widened by one pixel. A box wholly in front of a pinhole
+/// camera projects inside the convex hull of its corners, so a pixel's list holds every box its
+/// rays cross; the march's exact box test drops the others.
 /// This replaces the box BVH's traversal per ray (about a quarter of the build), and each box's
 /// local camera origin is computed once instead of once per ray.
 struct PixelBins {
@@ -33,7 +34,7 @@ struct PixelBins {
     start: Vec<u32>,
     prims: Vec<u32>,
     /// Per primitive: the camera origin in local coordinates, `Rᵀ` and the half-size, as
-    /// [`crate::march::local_ray`] uses them.
+    /// [`crate::march::local_ray`] uses them (the same operations, so the same local rays).
     local: Vec<(Vec3, Mat3, Vec3)>,
 }
 
@@ -44,13 +45,24 @@ impl PixelBins {
     /// `None` when a box reaches the camera plane or behind it, a corner is not finite, or the
     /// lists would average more than [`MAX_CANDIDATES`] boxes per pixel (the build then
     /// traverses the BVH per ray).
-    fn new(grid: &PrimitiveGrid, camera: &Camera) -> Option<PixelBins> {
+    fn new(marcher: &Marcher, camera: &Camera) -> Option<PixelBins> {
+        let grid = marcher.grid;
         let (w, h) = (camera.width as usize, camera.height as usize);
         let origin = camera.origin();
         let mut rects = Vec::with_capacity(grid.primitives.len());
-        for p in &grid.primitives {
+        for (k, p) in grid.primitives.iter().enumerate() {
+            // Only the part of the box the march samples ([`Marcher::extent`]), which is a box too.
+            let Some((elo, ehi)) = marcher.extent(k) else {
+                rects.push(None);
+                continue;
+            };
             let (mut lo, mut hi) = (Vec2::splat(f32::INFINITY), Vec2::splat(f32::NEG_INFINITY));
-            for corner in p.corners() {
+            for c in 0..8 {
+                let corner = p.world(Vec3::new(
+                    if c & 1 == 1 { ehi.x } else { elo.x },
+                    if c & 2 == 2 { ehi.y } else { elo.y },
+                    if c & 4 == 4 { ehi.z } else { elo.z },
+                ));
                 let q = camera.to_camera(corner);
                 if !(q.is_finite() && q.z > 1e-6) {
                     return None;
@@ -201,7 +213,7 @@ impl RenderPlan {
         binned: bool,
     ) -> RenderPlan {
         let grid = marcher.grid;
-        let bins = if binned { PixelBins::new(grid, camera) } else { None };
+        let bins = if binned { PixelBins::new(marcher, camera) } else { None };
         let layout = grid.layout;
         let s = layout.s;
         let (w, h) = (camera.width as usize, camera.height as usize);
