@@ -77,7 +77,13 @@ fn cell(y: Vec3, s: usize) -> ((usize, usize, usize), Vec3) {
 
 /// Trilinear corners (local voxel indices) and weights at local coordinates `y` ∈ (−1, 1)³.
 pub fn trilinear(y: Vec3, s: usize) -> ([u32; 8], [f32; 8]) {
-    let ((ix, iy, iz), f) = cell(y, s);
+    let (c, f) = cell(y, s);
+    trilinear_in(c, f, s)
+}
+
+/// [`trilinear`] from the sample's cell and continuous index ([`cell`]).
+#[inline]
+fn trilinear_in((ix, iy, iz): (usize, usize, usize), f: Vec3, s: usize) -> ([u32; 8], [f32; 8]) {
     let fr = f - Vec3::new(ix as f32, iy as f32, iz as f32);
     let mut corners = [0u32; 8];
     let mut weights = [0f32; 8];
@@ -98,12 +104,19 @@ pub fn sample_primitive(grid: &PrimitiveGrid, k: u32, o: Vec3, d: Vec3, t: f32) 
     if y.abs().max_element() >= 1.0 {
         return None;
     }
+    let (c, f) = cell(y, grid.s());
+    Some(sample_in(grid, k, y, c, f))
+}
+
+/// Primitive `k`'s sample at local `y` (inside its box), in cell `c` at continuous index `f`.
+#[inline]
+fn sample_in(grid: &PrimitiveGrid, k: u32, y: Vec3, c: (usize, usize, usize), f: Vec3) -> PrimSample {
     let s = grid.s();
-    let (corners, weights) = trilinear(y, s);
+    let (corners, weights) = trilinear_in(c, f, s);
     let occ = grid.sample_density(k as usize, &corners, &weights);
     // Outside the skin's shell the density is 0, and so is α whatever the fade (one `exp` saved).
     let alpha = if occ == 0.0 { 0.0 } else { occ * fade(y) };
-    Some(PrimSample { k, corners, weights, alpha })
+    PrimSample { k, corners, weights, alpha }
 }
 
 /// Appends box `k`'s segment of the local ray `(o, d)` within `[t_min, t_max]`, if it crosses
@@ -188,15 +201,14 @@ impl<'g> Marcher<'g> {
         self.extent[k]
     }
 
-    /// Whether the sample at local `y` of primitive `k` may have density (always, for
+    /// Whether a sample of primitive `k` in cell `(ix, iy, iz)` may have density (always, for
     /// [`Marcher::plain`]).
     #[inline]
-    fn may_have_density(&self, k: u32, y: Vec3) -> bool {
+    fn may_have_density(&self, k: u32, (ix, iy, iz): (usize, usize, usize)) -> bool {
         if self.cells.is_empty() {
             return true;
         }
         let s = self.grid.s();
-        let ((ix, iy, iz), _) = cell(y, s);
         let c = (iz * (s - 1) + iy) * (s - 1) + ix;
         self.cells[k as usize * self.words + c / 64] >> (c % 64) & 1 == 1
     }
@@ -292,11 +304,14 @@ impl<'g> Marcher<'g> {
             samples.clear();
             for &i in active.iter() {
                 let sg = &segments[i];
-                if !self.may_have_density(sg.k, sg.o + sg.d * t) {
+                // As `sample_primitive`, with the cell found once for the test and the sample.
+                let y = sg.o + sg.d * t;
+                if y.abs().max_element() >= 1.0 {
                     continue;
                 }
-                if let Some(s) = sample_primitive(grid, sg.k, sg.o, sg.d, t) {
-                    samples.push(s);
+                let (c, f) = cell(y, grid.s());
+                if self.may_have_density(sg.k, c) {
+                    samples.push(sample_in(grid, sg.k, y, c, f));
                 }
             }
             if !samples.is_empty() {
