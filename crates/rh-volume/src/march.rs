@@ -148,10 +148,10 @@ pub struct Scratch {
 }
 
 /// What a march reports at every lattice sample inside at least one box (with
-/// [`Marcher::new`]: at least one box whose density may be nonzero there).
+/// [`Marcher::new`]: at least one box with nonzero density there).
 pub struct Step<'a> {
-    /// The primitives containing the sample (with [`Marcher::new`]: those whose density may be
-    /// nonzero there; the others add nothing), by ascending `k`.
+    /// The primitives containing the sample (with [`Marcher::new`]: those with nonzero density
+    /// there; the others add nothing), by ascending `k`.
     pub samples: &'a [PrimSample],
     /// Total density α = Σ α_p.
     pub alpha: f32,
@@ -311,7 +311,11 @@ impl<'g> Marcher<'g> {
                 }
                 let (c, f) = cell(y, grid.s());
                 if self.may_have_density(sg.k, c) {
-                    samples.push(sample_in(grid, sg.k, y, c, f));
+                    let s = sample_in(grid, sg.k, y, c, f);
+                    // A sample of zero density adds nothing: [`Marcher::new`] leaves it out.
+                    if s.alpha > 0.0 || self.cells.is_empty() {
+                        samples.push(s);
+                    }
                 }
             }
             if !samples.is_empty() {
