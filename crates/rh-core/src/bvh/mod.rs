@@ -7,7 +7,10 @@
 //! stored in leaf order as (v0, e1 = v1 − v0, e2 = v2 − v0) for the Möller–Trumbore test.
 //!
 //! Traversal is ordered: at an interior node both child boxes are tested and the nearer one is
-//! visited first; the closest-hit query shrinks `t_max` as hits are found.
+//! visited first; the closest-hit query shrinks `t_max` as hits are found. Many any-hit rays at
+//! once go through [`TriangleBvh::occluded_rays`] (the `stream` module: a ray stream with an AVX2
+//! filter), which on a tree declared closed ([`TriangleBvh::set_closed`]) also culls what faces
+//! away from a ray, using a cone bounding each node's triangle normals.
 //!
 //! Hits report barycentrics of corners 1 and 2: the hit point is
 //! `(1 − b1 − b2)·p0 + b1·p1 + b2·p2` for the triangle's corners in mesh order. A hit is accepted
