@@ -278,7 +278,13 @@ impl<'g> Marcher<'g> {
             return 0.0;
         }
         // By entry, ties by primitive: the march does not depend on the order segments were found in.
-        segments.sort_unstable_by(|a, b| a.t0.total_cmp(&b.t0).then(a.k.cmp(&b.k)));
+        // As `a.t0.total_cmp(&b.t0).then(a.k.cmp(&b.k))`, on one integer: IEEE order as
+        // `total_cmp` maps it (negative values' bits flipped, positive ones' sign bit set).
+        segments.sort_unstable_by_key(|s| {
+            let b = s.t0.to_bits();
+            let ordered = if b >> 31 == 1 { !b } else { b | 0x8000_0000 };
+            (ordered as u64) << 32 | s.k as u64
+        });
         active.clear();
         let lattice = |t: f32| (t.max(t_min) / dt).ceil() as i64;
         let mut next = 0usize;
