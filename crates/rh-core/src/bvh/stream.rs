@@ -8,8 +8,9 @@
 //! of visiting a node (loads, loop control, mispredicted branches) is paid once per node and list
 //! instead of once per node and ray, and the filter is a straight loop over contiguous columns:
 //! eight rays per step with AVX2 where the CPU has it (a left-packing permutation writes the kept
-//! rays), the same arithmetic one ray at a time elsewhere. Both give the same bits (same
-//! operations in the same order, no fused multiply-adds; a test compares them).
+//! rays), the same arithmetic one ray at a time elsewhere; the leaves' triangle tests likewise.
+//! Both give the same bits (same operations in the same order, no fused multiply-adds; a test
+//! compares them).
 //!
 //! On a tree declared closed ([`TriangleBvh::set_closed`]) a child whose normal cone faces away
 //! from a ray leaves it out of its list, and a triangle seen from behind is not tested.
@@ -173,6 +174,13 @@ impl TriangleBvh {
             let first = n.offset as usize;
             for tri in &self.tris[first..first + n.count as usize] {
                 let (v0, e1, e2) = (tri.v0, tri.e1, tri.e2);
+                #[cfg(target_arch = "x86_64")]
+                if path == Path::Avx2 {
+                    // SAFETY: the CPU has AVX2 (`occluded_rays_on`), and every list has a vector's
+                    // slack after it inside the columns (`filter` and `ensure`).
+                    unsafe { avx2::leaf((v0, e1, e2), self.closed, list.clone(), s, occ) };
+                    continue;
+                }
                 for i in list.clone() {
                     let f = |c: usize| s.f[c][i];
                     let d = Vec3::new(f(6), f(7), f(8));
@@ -270,6 +278,8 @@ mod avx2 {
     use std::arch::x86_64::*;
     use std::ops::Range;
 
+    use glam::Vec3;
+
     use super::{COLUMNS, Filter, LANES, Lists};
 
     /// For each 8-bit mask, the lane permutation that moves the set lanes to the front in order.
@@ -312,6 +322,78 @@ mod avx2 {
             _mm256_mul_ps(s(f.axis.z), r[8]),
         );
         _mm256_and_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(t0, t1), _mm256_cmp_ps::<_CMP_LE_OQ>(dot, s(f.cull)))
+    }
+
+    /// The leaf test of `TriangleBvh::walk` for one triangle `(v0, e1, e2)` against every ray of `list`, eight
+    /// per step: the same Möller–Trumbore operations in the same order (glam's `cross` and `dot`
+    /// written out), so the same bits.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, and the columns and ids of `s` must be readable for a whole vector
+    /// past `list.end`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn leaf(
+        (v0, e1, e2): (Vec3, Vec3, Vec3),
+        closed: bool,
+        list: Range<usize>,
+        s: &mut Lists,
+        occ: &mut [u32],
+    ) {
+        let sp = _mm256_set1_ps;
+        let (mul, sub, add) = (_mm256_mul_ps, _mm256_sub_ps, _mm256_add_ps);
+        let (e1x, e1y, e1z, e2x, e2y, e2z) = (sp(e1.x), sp(e1.y), sp(e1.z), sp(e2.x), sp(e2.y), sp(e2.z));
+        let zero = _mm256_setzero_ps();
+        let lane_index = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mut i = list.start;
+        while i < list.end {
+            let rest = (list.end - i).min(LANES) as i32;
+            let tail = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(rest), lane_index));
+            // SAFETY: lanes i..i + 8 are inside the columns (the caller's contract); lanes past
+            // the list are masked out before any use of their ids.
+            let (ox, oy, oz, dx, dy, dz) = unsafe {
+                let c = |k: usize| _mm256_loadu_ps(s.f[k].as_ptr().add(i));
+                (c(0), c(1), c(2), c(6), c(7), c(8))
+            };
+            // p = d × e2
+            let (px, py, pz) =
+                (sub(mul(dy, e2z), mul(e2y, dz)), sub(mul(dz, e2x), mul(e2z, dx)), sub(mul(dx, e2y), mul(e2x, dy)));
+            let det = add(add(mul(e1x, px), mul(e1y, py)), mul(e1z, pz));
+            let inv = _mm256_div_ps(sp(1.0), det);
+            let (sx, sy, sz) = (sub(ox, sp(v0.x)), sub(oy, sp(v0.y)), sub(oz, sp(v0.z)));
+            let b1 = mul(add(add(mul(sx, px), mul(sy, py)), mul(sz, pz)), inv);
+            // q = s × e1
+            let (qx, qy, qz) =
+                (sub(mul(sy, e1z), mul(e1y, sz)), sub(mul(sz, e1x), mul(e1z, sx)), sub(mul(sx, e1y), mul(e1x, sy)));
+            let b2 = mul(add(add(mul(dx, qx), mul(dy, qy)), mul(dz, qz)), inv);
+            let t = mul(add(add(mul(e2x, qx), mul(e2y, qy)), mul(e2z, qz)), inv);
+            let inf = sp(f32::INFINITY);
+            let abs_det = _mm256_andnot_ps(sp(-0.0), det);
+            let front =
+                if closed { _mm256_cmp_ps::<_CMP_GT_OQ>(det, zero) } else { _mm256_cmp_ps::<_CMP_NEQ_OQ>(det, zero) };
+            let tests = [
+                front,
+                _mm256_cmp_ps::<_CMP_LT_OQ>(abs_det, inf),
+                _mm256_cmp_ps::<_CMP_GE_OQ>(b1, zero),
+                _mm256_cmp_ps::<_CMP_LE_OQ>(b1, sp(1.0)),
+                _mm256_cmp_ps::<_CMP_GE_OQ>(b2, zero),
+                _mm256_cmp_ps::<_CMP_LE_OQ>(add(b1, b2), sp(1.0)),
+                _mm256_cmp_ps::<_CMP_GT_OQ>(t, zero),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(t, inf),
+            ];
+            let mut hit = tail;
+            for test in tests {
+                hit = _mm256_and_ps(hit, test);
+            }
+            let mut m = _mm256_movemask_ps(hit) as u32;
+            while m != 0 {
+                let lane = m.trailing_zeros() as usize;
+                let id = s.id[i + lane] as usize;
+                s.hits += (occ[id] == 0) as usize;
+                occ[id] = 1;
+                m &= m - 1;
+            }
+            i += LANES;
+        }
     }
 
     /// `super::filter_scalar`, eight rays per step.
