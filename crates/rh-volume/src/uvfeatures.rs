@@ -148,16 +148,20 @@ impl StudentUv {
             .par_chunks(chunk)
             .enumerate()
             .map(|(c, lights)| {
-                let (mut keys, mut origins, mut dirs) = (Vec::new(), Vec::new(), Vec::new());
+                // About half the lights are above a texel's horizon.
+                let room = self.order.len() * lights.len() / 2 + 64;
+                let (mut keys, mut origins, mut dirs) =
+                    (Vec::with_capacity(room), Vec::with_capacity(room), Vec::with_capacity(room));
                 for &t in &self.order {
                     let Some((p, n)) = self.points[t as usize] else { continue };
                     if buried[t as usize] {
                         continue;
                     }
+                    let origin = p + n * self.offset;
                     for (j, d) in lights.iter().enumerate() {
                         if n.dot(*d) > 0.0 {
                             keys.push((t, (c * chunk + j) as u32));
-                            origins.push(p + n * self.offset);
+                            origins.push(origin);
                             dirs.push(*d);
                         }
                     }
