@@ -71,7 +71,9 @@ impl DemoPlan {
                 // Measured on subject 0 on a 2-core AVX2 CPU: 3600 fast-decoder steps took 854 s,
                 // 1500 paper-decoder steps 785 s; under held-out maps the fast student scored
                 // 1.73 / 1.91 / 1.77 ×10⁻³ at 3600 steps, 2.46 / 2.36 / 2.25 at 1500, and the
-                // paper decoder's 3.20 / 3.18 / 3.00 at 1500.
+                // paper decoder's 3.20 / 3.18 / 3.00 at 1500. With the visibility ray stream the
+                // same training runs at 5.99 steps/s instead of 4.22 (6000 steps: 1002 s, scoring
+                // 1.67 / 1.67 / 1.58).
                 fast_student_steps: 3600,
                 dram_steps: 1500,
                 env_draws: 64,
