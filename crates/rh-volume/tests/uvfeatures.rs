@@ -109,3 +109,40 @@ fn stream_visibility_matches_the_per_ray_reference_on_posed_hands() {
     assert!(shadowed * 20 > rays, "{shadowed} of {rays} rays shadowed");
     assert!(differ * 2000 <= rays, "{differ} of {rays} rays differ");
 }
+
+/// A mesh that is not closed (a sphere with a cap of triangles removed) gets no culling: rays
+/// from texels by the rim that enter the hole meet the inside of the far wall from behind, and
+/// must still count it. Its visibility equals the per-ray reference.
+#[test]
+fn open_meshes_are_traced_without_culling() {
+    let mut open = TriMesh::uv_sphere(Vec3::ZERO, 0.05, 24, 48);
+    let keep: Vec<[u32; 3]> = (0..open.triangles.len())
+        .filter(|&i| open.corners(i).iter().all(|p| p.y < 0.035))
+        .map(|i| open.triangles[i])
+        .collect();
+    let keep_uv: Vec<[u32; 3]> = (0..open.triangles.len())
+        .filter(|&i| open.corners(i).iter().all(|p| p.y < 0.035))
+        .map(|i| open.uv_triangles[i])
+        .collect();
+    (open.triangles, open.uv_triangles) = (keep, keep_uv);
+    assert!(!open.non_manifold_edges().is_empty(), "the cap is gone");
+    let other = TriMesh::uv_sphere(Vec3::new(0.08, 0.03, 0.0), 0.03, 16, 32);
+    let uv = StudentUv::new(&[&open, &other], 16, DEFAULT_OFFSET).unwrap();
+    let mut rng = Lcg(11);
+    let dirs: Vec<Vec3> =
+        (0..96).map(|_| Vec3::new(rng.next() - 0.5, rng.next() - 0.5, rng.next() - 0.5).normalize()).collect();
+    let (fast, reference) = (uv.visibility(&dirs), uv.visibility_reference(&dirs));
+    let (mut rays, mut differ, mut shadowed) = (0usize, 0usize, 0usize);
+    for (t, pt) in uv.points.iter().enumerate() {
+        let Some((_, n)) = pt else { continue };
+        for (l, d) in dirs.iter().enumerate() {
+            if n.dot(*d) > 0.0 {
+                rays += 1;
+                shadowed += !reference.get(t, l) as usize;
+                differ += (fast.get(t, l) != reference.get(t, l)) as usize;
+            }
+        }
+    }
+    assert!(shadowed * 20 > rays && rays > 10_000, "{shadowed} of {rays} rays shadowed");
+    assert!(differ * 2000 <= rays, "{differ} of {rays} rays differ");
+}
