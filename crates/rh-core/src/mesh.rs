@@ -129,6 +129,13 @@ impl TriMesh {
         bad
     }
 
+    /// Whether the mesh bounds solids: closed, consistently oriented ([`TriMesh::non_manifold_edges`]
+    /// empty) with outward-facing triangles (positive [`TriMesh::signed_volume`]), what
+    /// [`crate::bvh::TriangleBvh::set_closed`] asks of a tree's triangles.
+    pub fn bounds_solids(&self) -> bool {
+        self.non_manifold_edges().is_empty() && self.signed_volume() > 0.0
+    }
+
     /// Appends another mesh (used for two-hand scenes).
     pub fn append(&mut self, other: &TriMesh) {
         let nv = self.positions.len() as u32;

@@ -4,8 +4,9 @@
 //! marcher's set-up (box BVH and the cells that may hold density), which a frame pays too.
 //! `cargo bench -p rh-volume --bench plan`.
 
-use std::time::Instant;
+mod common;
 
+use common::median_ms;
 use glam::Vec3;
 use rh_core::Framing;
 use rh_hand::{HandModel, RootTransform, Side, random_pose};
@@ -31,24 +32,8 @@ fn main() {
         let camera = Framing::fit(dir, 0.6, Vec3::Y, &mesh.positions, 0.08, 1.0)
             .and_then(|f| f.camera(p.image as u32, p.image as u32))
             .expect("a framed camera");
-        let mut t: Vec<f64> = (0..10)
-            .map(|_| {
-                let s = Instant::now();
-                let plan = pool.install(|| RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT));
-                std::hint::black_box(&plan);
-                s.elapsed().as_secs_f64() * 1e3
-            })
-            .skip(1)
-            .collect();
-        t.sort_by(f64::total_cmp);
-        let mut setup: Vec<f64> = (0..9)
-            .map(|_| {
-                let s = Instant::now();
-                std::hint::black_box(pool.install(|| Marcher::new(&grid)));
-                s.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        setup.sort_by(f64::total_cmp);
+        let build_ms = median_ms(1, 9, || pool.install(|| RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT)));
+        let setup_ms = median_ms(0, 9, || pool.install(|| Marcher::new(&grid)));
         let plan = RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT);
         let rows = plan.row_ptr.windows(2).filter(|w| w[1] > w[0]).count();
         println!(
@@ -56,11 +41,11 @@ fn main() {
             dir.x,
             dir.y,
             dir.z,
-            t[4],
-            setup[4],
+            build_ms,
+            setup_ms,
             plan.nnz()
         );
-        all.push(t[4]);
+        all.push(build_ms);
     }
     all.sort_by(f64::total_cmp);
     println!("median over poses: {:.2} ms", (all[1] + all[2]) / 2.0);

@@ -4,11 +4,13 @@
 //! median of repeated passes per pose, rays traced and rays per second: the per-ray reference
 //! through a tree built for the pose and through the bind pose's tree refitted to it, and the
 //! ray stream (what a frame uses: `StudentUv::visibility`, all texels' rays toward a chunk of
-//! the lights traced together, culling what faces away) through the refitted tree.
+//! the lights traced together, culling what faces away) through the refitted tree. The buried
+//! texels are found when the texel points are located, outside the timed pass.
 //! `cargo bench -p rh-volume --bench visibility`.
 
-use std::time::Instant;
+mod common;
 
+use common::median_ms;
 use glam::Vec3;
 use rh_core::bvh::TriangleBvh;
 use rh_hand::{HandModel, RootTransform, Side, random_pose};
@@ -34,7 +36,7 @@ fn main() {
         "| pose | triangles | rays | per ray, built ms | M rays/s | per ray, refitted ms | M rays/s | stream, refitted ms | M rays/s |"
     );
     println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
-    let (mut all, mut all_refit, mut all_packet, mut build_ms) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut all, mut all_refit, mut all_stream, mut build_ms) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut refit_ms = Vec::new();
     for seed in 0..4u64 {
         let mesh = model.pose(&random_pose(seed), &RootTransform::default());
@@ -43,42 +45,17 @@ fn main() {
         tree.set_closed(true);
         let corners: Vec<[Vec3; 3]> = (0..mesh.triangles.len()).map(|i| mesh.corners(i)).collect();
         tree.refit(&corners).expect("the same triangles");
-        let mut refits: Vec<f64> = (0..9)
-            .map(|_| {
-                let s = Instant::now();
-                tree.refit(&corners).expect("the same triangles");
-                s.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        refits.sort_by(f64::total_cmp);
-        refit_ms.push(refits[4]);
+        refit_ms.push(median_ms(0, 9, || tree.refit(&corners).expect("the same triangles")));
         let refitted = StudentUv::with_bvh(&[&mesh], res, DEFAULT_OFFSET, tree).expect("texel points");
         let rays: usize =
             built.points.iter().flatten().map(|(_, n)| dirs.iter().filter(|d| n.dot(**d) > 0.0).count()).sum();
-        let time = |uv: &StudentUv, packets: bool| {
-            let mut t: Vec<f64> = (0..10)
-                .map(|_| {
-                    let s = Instant::now();
-                    let vis =
-                        pool.install(|| if packets { uv.visibility(&dirs) } else { uv.visibility_reference(&dirs) });
-                    std::hint::black_box(&vis);
-                    s.elapsed().as_secs_f64() * 1e3
-                })
-                .skip(1)
-                .collect();
-            t.sort_by(f64::total_cmp);
-            t[4]
+        let time = |uv: &StudentUv, stream: bool| {
+            median_ms(1, 9, || {
+                pool.install(|| if stream { uv.visibility(&dirs) } else { uv.visibility_reference(&dirs) })
+            })
         };
         let (a, b, c) = (time(&built, false), time(&refitted, false), time(&refitted, true));
-        let mut builds: Vec<f64> = (0..5)
-            .map(|_| {
-                let s = Instant::now();
-                std::hint::black_box(pool.install(|| TriangleBvh::new(&mesh)));
-                s.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        builds.sort_by(f64::total_cmp);
-        build_ms.push(builds[2]);
+        build_ms.push(median_ms(0, 5, || pool.install(|| TriangleBvh::new(&mesh))));
         let rate = |ms: f64| rays as f64 / ms / 1e3;
         println!(
             "| {seed} | {} | {rays} | {a:.2} | {:.2} | {b:.2} | {:.2} | {c:.2} | {:.2} |",
@@ -89,13 +66,13 @@ fn main() {
         );
         all.push(a);
         all_refit.push(b);
-        all_packet.push(c);
+        all_stream.push(c);
     }
     all_refit.sort_by(f64::total_cmp);
-    all_packet.sort_by(f64::total_cmp);
+    all_stream.sort_by(f64::total_cmp);
     println!(
         "median over poses, ray stream through the refitted tree: {:.2} ms",
-        (all_packet[1] + all_packet[2]) / 2.0
+        (all_stream[1] + all_stream[2]) / 2.0
     );
     build_ms.sort_by(f64::total_cmp);
     println!("building a tree for the pose (median over poses): {:.2} ms", (build_ms[1] + build_ms[2]) / 2.0);

@@ -57,12 +57,7 @@ impl PixelBins {
                 continue;
             };
             let (mut lo, mut hi) = (Vec2::splat(f32::INFINITY), Vec2::splat(f32::NEG_INFINITY));
-            for c in 0..8 {
-                let corner = p.world(Vec3::new(
-                    if c & 1 == 1 { ehi.x } else { elo.x },
-                    if c & 2 == 2 { ehi.y } else { elo.y },
-                    if c & 4 == 4 { ehi.z } else { elo.z },
-                ));
+            for corner in p.corners_in(elo, ehi) {
                 let q = camera.to_camera(corner);
                 if !(q.is_finite() && q.z > 1e-6) {
                     return None;

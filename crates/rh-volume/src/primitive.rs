@@ -36,9 +36,14 @@ impl Primitive {
     /// The box's 8 corners in world space; corner `c` is local `(±1, ±1, ±1)` with bit 0, 1, 2 of
     /// `c` set for +1 in x, y, z.
     pub fn corners(&self) -> [Vec3; 8] {
+        self.corners_in(Vec3::NEG_ONE, Vec3::ONE)
+    }
+    /// The 8 corners in world space of the local box `[lo, hi]`, ordered as [`Primitive::corners`]
+    /// (bit set: `hi`).
+    pub fn corners_in(&self, lo: Vec3, hi: Vec3) -> [Vec3; 8] {
         std::array::from_fn(|c| {
-            let sign = |bit: usize| if c & bit == bit { 1.0 } else { -1.0 };
-            self.world(Vec3::new(sign(1), sign(2), sign(4)))
+            let pick = |bit: usize, l: f32, h: f32| if c & bit == bit { h } else { l };
+            self.world(Vec3::new(pick(1, lo.x, hi.x), pick(2, lo.y, hi.y), pick(4, lo.z, hi.z)))
         })
     }
     /// Axis-aligned world bounds of the box.

@@ -86,7 +86,7 @@ impl HandTemplate {
             config: config.clone(),
             bvh: {
                 let mut bvh = TriangleBvh::new(bind);
-                bvh.set_closed(bind.non_manifold_edges().is_empty() && bind.signed_volume() > 0.0);
+                bvh.set_closed(bind.bounds_solids());
                 bvh
             },
             vertices: bind.positions.len(),

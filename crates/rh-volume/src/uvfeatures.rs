@@ -40,35 +40,8 @@ pub struct StudentUv {
     pub points: Vec<Option<(Vec3, Vec3)>>,
     offset: f32,
     bvh: TriangleBvh,
-    /// Covered texels in Morton order of their surface points, so that the rays of nearby texels
-    /// sit together in a visibility stream's lists.
-    order: Vec<u32>,
-}
-
-/// Covered texels (`Some` entries of `points`) sorted by the Morton code of their surface point
-/// on a 1024³ grid over the points' bounds.
-fn morton_order(points: &[Option<(Vec3, Vec3)>]) -> Vec<u32> {
-    let (lo, hi) =
-        points.iter().flatten().fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), (p, _)| (lo.min(*p), hi.max(*p)));
-    let scale = 1023.0 / (hi - lo).max_element().max(f32::MIN_POSITIVE);
-    // Spreads the low 10 bits of `v` to every third bit.
-    let spread = |v: u32| {
-        let mut x = v & 0x3ff;
-        x = (x | (x << 16)) & 0x0300_00ff;
-        x = (x | (x << 8)) & 0x0300_f00f;
-        x = (x | (x << 4)) & 0x030c_30c3;
-        (x | (x << 2)) & 0x0924_9249
-    };
-    let mut keyed: Vec<(u32, u32)> = points
-        .iter()
-        .enumerate()
-        .filter_map(|(t, pt)| {
-            let q = ((pt.as_ref()?.0 - lo) * scale).as_uvec3();
-            Some((spread(q.x) | spread(q.y) << 1 | spread(q.z) << 2, t as u32))
-        })
-        .collect();
-    keyed.sort_unstable();
-    keyed.into_iter().map(|(_, t)| t).collect()
+    /// Per texel: buried inside another part of closed meshes (see [`StudentUv::visibility`]).
+    buried: Vec<bool>,
 }
 
 /// Per (texel, light) visibility bits, texel-major.
@@ -90,7 +63,7 @@ impl StudentUv {
         let mut all = TriMesh::default();
         meshes.iter().for_each(|m| all.append(m));
         let mut bvh = TriangleBvh::new(&all);
-        bvh.set_closed(meshes.iter().all(|m| m.non_manifold_edges().is_empty() && m.signed_volume() > 0.0));
+        bvh.set_closed(meshes.iter().all(|m| m.bounds_solids()));
         StudentUv::with_bvh(meshes, res, offset, bvh)
     }
 
@@ -115,31 +88,31 @@ impl StudentUv {
                 loc.locate(m, uv, 0.5 / res as f32).map(|sp| (sp.position, sp.normal))
             }));
         }
-        let order = morton_order(&points);
-        Ok(StudentUv { res, hands: meshes.len(), points, offset, bvh, order })
+        // Rays from inside a solid (a texel buried in an interpenetrating finger) all leave it
+        // through a triangle seen from behind, which the culling of a closed tree skips: such
+        // texels see no light, as every ray of the reference hits something. Its first hit
+        // along its own normal tells one (a buried texel's normal points through the other solid).
+        // A property of the pose, so found once for every light set.
+        let buried = if bvh.is_closed() {
+            points
+                .par_iter()
+                .with_min_len(16)
+                .map(|pt| pt.is_some_and(|(p, n)| bvh.first_hit_from_behind(&Ray::new(p + n * offset, n))))
+                .collect()
+        } else {
+            vec![false; points.len()]
+        };
+        Ok(StudentUv { res, hands: meshes.len(), points, offset, bvh, buried })
     }
 
     /// Visibility of every light direction (unit, toward the light) from every texel.
     ///
     /// The rays of all texels toward a chunk of the lights go through the tree together as one
     /// ray stream ([`TriangleBvh::occluded_rays`]), which the posed hands' closed surfaces let
-    /// skip what faces away from a ray. Equal to [`StudentUv::visibility_reference`] up to rays
-    /// that graze a triangle's edge.
+    /// skip what faces away from a ray; texels buried inside another part see no light. Equal to
+    /// [`StudentUv::visibility_reference`] up to rays that graze a triangle's edge.
     pub fn visibility(&self, directions: &[Vec3]) -> Visibility {
         let words = directions.len().div_ceil(64).max(1);
-        // Rays from inside a solid (a texel buried in an interpenetrating finger) all leave it
-        // through a triangle seen from behind, which the culling of a closed tree skips: such
-        // texels see no light, as every ray of the reference hits something. Its first hit
-        // along its own normal tells one (a buried texel's normal points through the other solid).
-        let buried: Vec<bool> = if self.bvh.is_closed() {
-            self.points
-                .par_iter()
-                .with_min_len(16)
-                .map(|pt| pt.is_some_and(|(p, n)| self.bvh.first_hit_from_behind(&Ray::new(p + n * self.offset, n))))
-                .collect()
-        } else {
-            vec![false; self.points.len()]
-        };
         // A few chunks of lights per thread, each chunk's rays from every texel one stream.
         let chunk = directions.len().div_ceil(4 * rayon::current_num_threads()).max(1);
         // Per chunk: (texel, light) of each ray, and whether it is occluded.
@@ -149,18 +122,18 @@ impl StudentUv {
             .enumerate()
             .map(|(c, lights)| {
                 // About half the lights are above a texel's horizon.
-                let room = self.order.len() * lights.len() / 2 + 64;
+                let room = self.points.len() * lights.len() / 2 + 64;
                 let (mut keys, mut origins, mut dirs) =
                     (Vec::with_capacity(room), Vec::with_capacity(room), Vec::with_capacity(room));
-                for &t in &self.order {
-                    let Some((p, n)) = self.points[t as usize] else { continue };
-                    if buried[t as usize] {
+                for (t, pt) in self.points.iter().enumerate() {
+                    let Some((p, n)) = *pt else { continue };
+                    if self.buried[t] {
                         continue;
                     }
                     let origin = p + n * self.offset;
                     for (j, d) in lights.iter().enumerate() {
                         if n.dot(*d) > 0.0 {
-                            keys.push((t, (c * chunk + j) as u32));
+                            keys.push((t as u32, (c * chunk + j) as u32));
                             origins.push(origin);
                             dirs.push(*d);
                         }

@@ -219,7 +219,7 @@ impl TriangleBvh {
 
     /// Declares that the triangles form closed, consistently outward-oriented surfaces (each edge
     /// shared by two triangles in opposite directions, positive enclosed volume: what
-    /// [`TriMesh::non_manifold_edges`] and [`TriMesh::signed_volume`] check). Then a ray from a
+    /// [`TriMesh::bounds_solids`] checks). Then a ray from a
     /// point outside every solid that hits anything first enters a solid through a triangle
     /// facing it, so [`TriangleBvh::occluded_rays`] may skip triangles and whole subtrees that
     /// face away from the rays. [`TriangleBvh::refit`] keeps the claim only while the enclosed
@@ -318,9 +318,12 @@ impl TriangleBvh {
             tris.extend(right.tris);
             let mut ids = left.ids;
             ids.extend(right.ids);
-            let mut bvh = TriangleBvh { nodes, tris, ids, cones: Vec::new(), closed: left.closed && right.closed };
-            bvh.compute_cones();
-            bvh
+            // Cones belong to nodes, not to offsets: the parts' cones carry over under the new root's.
+            let mut cones = Vec::with_capacity(nodes.len());
+            cones.push(Cone::union(left.cones[0], right.cones[0]));
+            cones.extend(left.cones);
+            cones.extend(right.cones);
+            TriangleBvh { nodes, tris, ids, cones, closed: left.closed && right.closed }
         }
         merge(parts)
     }
