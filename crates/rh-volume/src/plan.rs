@@ -23,9 +23,9 @@ use crate::{Result, SlabLayout, VolumeError};
 /// The boxes each pixel's rays can cross, for one camera (all of a plan's rays start at its
 /// centre): the 8 corners of the part of every box that the march samples ([`Marcher::extent`])
 /// are projected and the box is listed at every pixel whose square `[x, x + 1] × [y, y + 1]`
-/// meets the corners' bounding rectangle widened by one pixel. A box wholly in front of a pinhole
-/// camera projects inside the convex hull of its corners, so a pixel's list holds every box its
-/// rays cross; the march's exact box test drops the others.
+/// meets the corners' bounding rectangle, widened by [`BIN_MARGIN`] against rounding. A box
+/// wholly in front of a pinhole camera projects inside the convex hull of its corners, so a
+/// pixel's list holds every box its rays cross; the march's exact box test drops the others.
 /// This replaces the box BVH's traversal per ray (about a quarter of the build), and each box's
 /// local camera origin is computed once instead of once per ray.
 struct PixelBins {
@@ -40,6 +40,11 @@ struct PixelBins {
 
 /// [`PixelBins`] gives up past this many candidate boxes per pixel on average.
 const MAX_CANDIDATES: usize = 64;
+
+/// Pixels by which a box's projected rectangle is widened before binning: far above the rounding
+/// of a projection or of a ray's direction (about 10⁻⁴ pixel at the presets' sizes), far below
+/// the ring of pixels that a whole-pixel margin adds around every box.
+const BIN_MARGIN: f32 = 0.01;
 
 impl PixelBins {
     /// `None` when a box reaches the camera plane or behind it, a corner is not finite, or the
@@ -66,7 +71,7 @@ impl PixelBins {
                 lo = lo.min(uv);
                 hi = hi.max(uv);
             }
-            let (lo, hi) = (lo - Vec2::ONE, hi + Vec2::ONE);
+            let (lo, hi) = (lo - Vec2::splat(BIN_MARGIN), hi + Vec2::splat(BIN_MARGIN));
             let inside = hi.x >= 0.0 && hi.y >= 0.0 && lo.x <= w as f32 && lo.y <= h as f32;
             rects.push(inside.then(|| {
                 let clamp = |v: f32, n: usize| (v.max(0.0).floor() as usize).min(n - 1);
@@ -400,5 +405,49 @@ impl RenderPlan {
     /// The alpha image.
     pub fn alpha_image(&self) -> GrayImage {
         GrayImage { width: self.width, height: self.height, data: self.alpha.clone() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::march::{box_interval_in, local_ray};
+    use crate::{GridConfig, PrimitiveGrid};
+    use rh_hand::{HandModel, RootTransform, Side, random_pose};
+
+    /// Every box whose marched part a ray of a pixel crosses (the march's own exact test) is in
+    /// that pixel's candidate list, for rays anywhere in the pixel's square.
+    #[test]
+    fn pixel_bins_hold_every_box_a_ray_crosses() {
+        let model = HandModel::load("procedural", Side::Right).unwrap();
+        for seed in 0..2u64 {
+            let mesh = model.pose(&random_pose(seed), &RootTransform::default());
+            let grid = PrimitiveGrid::build(&[&mesh], 32, 4, &GridConfig::default()).unwrap();
+            let marcher = Marcher::new(&grid);
+            let dir = [Vec3::Z, Vec3::new(1.0, 0.3, 0.4)][seed as usize].normalize();
+            let cam = rh_core::Framing::fit(dir, 0.6, Vec3::Y, &mesh.positions, 0.08, 1.0)
+                .and_then(|f| f.camera(64, 64))
+                .unwrap();
+            let bins = PixelBins::new(&marcher, &cam).expect("a framed camera bins its boxes");
+            let mut crossings = 0;
+            for y in 0..64 {
+                for x in 0..64 {
+                    let listed: Vec<u32> = bins.candidates(x, y, Vec3::Z).map(|c| c.0).collect();
+                    // Sub-pixel positions up to the square's edges.
+                    for (ox, oy) in [(0.5, 0.5), (0.001, 0.001), (0.999, 0.3), (0.2, 0.999), (0.999, 0.999)] {
+                        let ray = cam.ray(x as f32 + ox, y as f32 + oy);
+                        for (k, p) in grid.primitives.iter().enumerate() {
+                            let Some((lo, hi)) = marcher.extent(k) else { continue };
+                            let (o, d) = local_ray(p, &ray);
+                            if box_interval_in(o, d, lo, hi, 0.0, f32::INFINITY).is_some() {
+                                crossings += 1;
+                                assert!(listed.contains(&(k as u32)), "seed {seed}: pixel ({x}, {y}) misses box {k}");
+                            }
+                        }
+                    }
+                }
+            }
+            assert!(crossings > 10_000, "seed {seed}: only {crossings} ray–box crossings");
+        }
     }
 }
