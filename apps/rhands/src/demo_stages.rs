@@ -26,7 +26,7 @@ pub struct DemoPlan {
     /// Student steps with the paper's decoder.
     pub student_steps: u64,
     /// Student steps with the fast decoder: about the wall time of the paper decoder's
-    /// `student_steps` on a CPU without bf16 units, where the fast one is the default.
+    /// `student_steps` on a CPU without AMX units, where the fast one is the default.
     pub fast_student_steps: u64,
     pub dram_steps: u64,
     /// Training-map draws the student and DRAM see (targets are sums of per-light teacher images).

@@ -82,7 +82,7 @@ fn bench_relight_json_has_every_stage() {
         let rate = ms(&v, section, "visibility_rays_per_s");
         let want = rays / (ms(&v, section, "visibility_ms") / 1e3);
         assert!(rays > 0.0 && (rate - want).abs() < 1e-6 * want, "{section}: {rate} rays/s vs {rays} rays");
-        // The default student has this machine's decoder (fast without bf16 units); the other
+        // The default student has this machine's decoder (fast without AMX units); the other
         // decoder is timed on the same frames, under its own key.
         let decoder = v[section]["decoder"].as_str().unwrap();
         assert_eq!(decoder == "fast", v["precision"] == "fp32" && v["device"] == "cpu", "{decoder}");

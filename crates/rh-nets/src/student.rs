@@ -40,7 +40,7 @@ pub const WIDTHS: [i64; 7] = [256, 256, 128, 128, 64, 64, 32];
 pub const FAST_WIDTHS: [i64; 7] = [128, 128, 64, 64, 32, 32, 16];
 
 /// Which texture decoder a student (or DRAM) has: the paper's, or the fast one for CPUs without
-/// bf16 units, where the paper's 9.6 GFLOP per frame cannot fit a real-time frame
+/// AMX units, where the paper's 9.6 GFLOP per frame cannot fit a real-time frame
 /// (`docs/ARCHITECTURE.md`, "Fast decoder"). Same layers, upsamplings and heads; only the
 /// widths differ.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -60,11 +60,14 @@ impl Decoder {
         }
     }
 
-    /// The decoder a new run gets on this machine: the paper's where networks run in bf16 (a
-    /// CUDA device, or a CPU with AMX-BF16 or AVX-512-BF16 units), the fast one on CPUs with
-    /// neither, where they run in fp32 at a quarter to a third of the speed.
+    /// The decoder a new run gets on this machine: the paper's on a CUDA device or a CPU with
+    /// AMX-BF16 matrix units, the fast one on every other CPU. Without AMX the paper's decoder
+    /// does not fit a real-time frame: in fp32 (AVX2 only) it alone costs more than the budget,
+    /// and with AVX-512-BF16 dot products but no AMX its two-hand frame missed the budget too,
+    /// while the fast student, trained in a similar time, scored better under held-out maps
+    /// (`docs/ARCHITECTURE.md`, "Fast decoder").
     pub fn machine_default() -> Decoder {
-        if tch::Cuda::is_available() || crate::device::cpu_has_native_bf16() { Decoder::Paper } else { Decoder::Fast }
+        if tch::Cuda::is_available() || crate::device::cpu_has_amx_bf16() { Decoder::Paper } else { Decoder::Fast }
     }
 
     /// The other decoder: the fast one for the paper's and the other way round.
