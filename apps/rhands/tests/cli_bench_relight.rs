@@ -85,7 +85,8 @@ fn bench_relight_json_has_every_stage() {
         // The default student has this machine's decoder (fast without AMX units); the other
         // decoder is timed on the same frames, under its own key.
         let decoder = v[section]["decoder"].as_str().unwrap();
-        assert_eq!(decoder == "fast", v["precision"] == "fp32" && v["device"] == "cpu", "{decoder}");
+        let amx = v["machine"]["vector_units"].as_array().unwrap().iter().any(|u| u == "AMX-BF16");
+        assert_eq!(decoder == "fast", v["device"] == "cpu" && !amx, "{decoder}");
         let other = if decoder == "fast" { "paper" } else { "fast" };
         let key = format!("{section}_{other}_decoder");
         assert_eq!(v[&key]["decoder"], other, "{key}");
