@@ -28,7 +28,7 @@ use std::time::Instant;
 
 use rh_core::{GrayImage, RgbImage, io, metrics, tonemap};
 use rh_light::Light;
-use rh_stage::{Capture, LitScene, StageGeometry};
+use rh_stage::{Capture, LitScene};
 
 use rh_infer::env::{exposure, map_lights};
 use rh_infer::renderer::tensor_image;
@@ -190,60 +190,68 @@ pub fn evaluate_env(
         // coverage PNG cannot tell 0.5 from just above it, so a cached coverage mask would admit
         // the half-covered silhouette pixels a fresh one excludes.
         let mut gts = Vec::new();
-        let mut lit: Option<(StageGeometry, Vec<Light>)> = None;
-        for &cam in &cam_list {
-            let (gp, mp) = (
-                gt_dir.join(&seq_name).join(format!("{}.exr", cached_stem(cam))),
-                gt_dir.join(&seq_name).join(format!("{}_inside.png", cached_stem(cam))),
-            );
-            let cached = match (io::read_rgb(&gp), io::read_gray(&mp)) {
+        let paths: Vec<(PathBuf, PathBuf)> = cam_list
+            .iter()
+            .map(|&cam| {
+                let dir = gt_dir.join(&seq_name);
+                (dir.join(format!("{}.exr", cached_stem(cam))), dir.join(format!("{}_inside.png", cached_stem(cam))))
+            })
+            .collect();
+        let cached: Vec<Option<(RgbImage, GrayImage)>> = paths
+            .iter()
+            .map(|(gp, mp)| match (io::read_rgb(gp), io::read_gray(mp)) {
                 (Ok(i), Ok(m)) if i.width == capture.info.width && i.height == capture.info.height => Some((i, m)),
                 _ => None,
-            };
+            })
+            .collect();
+        // The noise floor: the first (frame, draw) of each sequence, its first camera, against a
+        // render with 4× the samples at other positions (cached beside the ground truth).
+        let floor_path = (!floor_sums.contains_key(&seq_name))
+            .then(|| gt_dir.join(&seq_name).join(format!("{}_noise.json", cached_stem(cam_list[0]))));
+        let floor_cached: Option<(f64, f64)> = floor_path
+            .as_ref()
+            .and_then(|np| std::fs::read_to_string(np).ok())
+            .and_then(|t| serde_json::from_str(&t).ok());
+        // The light stage's scene for this (frame, draw), prepared once (shadow rays and
+        // scattering at the points) for every camera that needs it.
+        let geom = if cached.iter().any(Option::is_none) || (floor_path.is_some() && floor_cached.is_none()) {
+            Some(capture.frame_geometry(seq, frame)?)
+        } else {
+            None
+        };
+        let gt_lights: Vec<Light> = match geom {
+            Some(_) => map.ground_truth_lights(opts.gt_lights).into_iter().map(Light::Directional).collect(),
+            None => Vec::new(),
+        };
+        let scene = geom.as_ref().map(|g| LitScene::prepare(g, &gt_lights));
+        let scene_or_err = || scene.as_ref().ok_or_else(|| TrainError::invalid("ground truth", "no scene"));
+        for ((&cam, (gp, mp)), cached) in cam_list.iter().zip(&paths).zip(cached) {
+            // Ground truth (cached as EXR) and its mask, binarised before it is cached: an 8-bit
+            // coverage PNG cannot tell 0.5 from just above it, so a cached coverage mask would
+            // admit the half-covered silhouette pixels a fresh one excludes.
             let (img, mask) = match cached {
                 Some(x) => x,
                 None => {
-                    if lit.is_none() {
-                        let geom = capture.frame_geometry(seq, frame)?;
-                        let l = map.ground_truth_lights(opts.gt_lights).into_iter().map(Light::Directional).collect();
-                        lit = Some((geom, l));
-                    }
-                    let (geom, l) = lit.as_ref().ok_or_else(|| TrainError::invalid("ground truth", "no scene"))?;
-                    let r = LitScene::prepare(geom, l).render(capture.camera(seq, frame, cam), spp, opts.seed);
+                    let r = scene_or_err()?.render(capture.camera(seq, frame, cam), spp, opts.seed);
                     let inside = inside_mask(&r.mask)?;
                     mkdir(&gt_dir.join(&seq_name))?;
-                    io::write_rgb(&gp, &r.image)?;
-                    io::write_gray_png(&mp, &inside)?;
+                    io::write_rgb(gp, &r.image)?;
+                    io::write_gray_png(mp, &inside)?;
                     (r.image, inside)
                 }
             };
             let mask = inside_mask(&mask)?;
-            // The noise floor: the first (frame, draw) of each sequence, its first camera, against
-            // a render with 4× the samples at other positions (cached beside the ground truth).
-            if cam == cam_list[0] && !floor_sums.contains_key(&seq_name) {
-                let np = gt_dir.join(&seq_name).join(format!("{}_noise.json", cached_stem(cam)));
-                let cached: Option<(f64, f64)> =
-                    std::fs::read_to_string(&np).ok().and_then(|t| serde_json::from_str(&t).ok());
-                let (mse, ssim) = match cached {
+            if let (true, Some(np)) = (cam == cam_list[0], &floor_path) {
+                let (mse, ssim) = match floor_cached {
                     Some(x) => x,
                     None => {
-                        if lit.is_none() {
-                            let geom = capture.frame_geometry(seq, frame)?;
-                            let l =
-                                map.ground_truth_lights(opts.gt_lights).into_iter().map(Light::Directional).collect();
-                            lit = Some((geom, l));
-                        }
-                        let (geom, l) = lit.as_ref().ok_or_else(|| TrainError::invalid("ground truth", "no scene"))?;
-                        let r = LitScene::prepare(geom, l).render(
-                            capture.camera(seq, frame, cam),
-                            4 * spp,
-                            opts.seed ^ NOISE_SEED,
-                        );
+                        let r =
+                            scene_or_err()?.render(capture.camera(seq, frame, cam), 4 * spp, opts.seed ^ NOISE_SEED);
                         let (a, b) = (tonemap::tonemap(&img, exposure), tonemap::tonemap(&r.image, exposure));
                         let x = (metrics::mse(&a, &b, Some(&mask))?, metrics::ssim(&a, &b, Some(&mask))?);
                         let text =
                             serde_json::to_string(&x).map_err(|e| TrainError::invalid("noise", e.to_string()))?;
-                        io::write_atomic(&np, text.as_bytes())?;
+                        io::write_atomic(np, text.as_bytes())?;
                         x
                     }
                 };

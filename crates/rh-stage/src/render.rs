@@ -53,6 +53,11 @@ pub struct SurfaceSample {
     /// Barycentrics of corners 1 and 2.
     pub b1: f32,
     pub b2: f32,
+    /// The skin's textures at `uv`, looked up once per sample for every light that shades it:
+    /// albedo, nail weight and GGX roughness (zero on other materials).
+    pub albedo: Vec3,
+    pub nail: f32,
+    pub alpha: f32,
 }
 
 /// The primary hits of one camera: `spp` samples per pixel, row-major pixels.
@@ -143,27 +148,102 @@ fn hit_sample(geom: &StageGeometry, ray: &Ray) -> Option<SurfaceSample> {
         normal = -normal;
     }
     let [u0, u1, u2] = m.uv_corners(t);
+    let uv = u0 * b0 + u1 * hit.b1 + u2 * hit.b2;
+    let object = geom.triangle_object[t];
+    let (albedo, nail, alpha) = match &geom.objects[object as usize].material {
+        Material::Skin(sk) => (sk.albedo_at(uv), sk.nail_at(uv), sk.alpha_at(uv)),
+        _ => (Vec3::ZERO, 0.0, 0.0),
+    };
     Some(SurfaceSample {
         position: ray.at(hit.t),
         normal,
         face_normal: face,
         view,
-        uv: u0 * b0 + u1 * hit.b1 + u2 * hit.b2,
+        uv,
         triangle: hit.triangle,
-        object: geom.triangle_object[t],
+        object,
         b1: hit.b1,
         b2: hit.b2,
+        albedo,
+        nail,
+        alpha,
     })
 }
 
-/// Whether the segment from `p` (offset off the surface with face normal `ng`) toward the light
-/// is blocked.
+/// The shadow segment from `p` (offset off the surface with face normal `ng`) toward the light:
+/// its origin and end, or `None` where it is too short to be blocked.
 #[inline]
-fn shadowed(geom: &StageGeometry, p: Vec3, ng: Vec3, dir: Vec3, distance: f32) -> bool {
+fn shadow_segment(geom: &StageGeometry, p: Vec3, ng: Vec3, dir: Vec3, distance: f32) -> Option<(Vec3, f32)> {
     let side = if ng.dot(dir) >= 0.0 { ng } else { -ng };
     let origin = p + side * geom.ray_eps;
     let t_max = if distance.is_finite() { distance - 2.0 * geom.ray_eps } else { f32::INFINITY };
-    t_max > 0.0 && geom.bvh.occluded(&Ray::new(origin, dir), 0.0, t_max)
+    (t_max > 0.0).then_some((origin, t_max))
+}
+
+/// Whether the segment from `p` toward the light is blocked: one ray through the tree, the plain
+/// reference of [`sum_unshadowed`].
+#[inline]
+fn shadowed(geom: &StageGeometry, p: Vec3, ng: Vec3, dir: Vec3, distance: f32) -> bool {
+    shadow_segment(geom, p, ng, dir, distance).is_some_and(|(o, t)| geom.bvh.occluded(&Ray::new(o, dir), 0.0, t))
+}
+
+/// Shadow rays per ray stream: enough for the stream to share its nodes among many rays, few
+/// enough that a chunk's terms stay in cache.
+const STREAM_RAYS: usize = 8192;
+
+/// One light at one point before its shadow test: the direction toward it, its irradiance
+/// facing it and `cos` to the shading normal, and what the shadow ray needs (the surface's offset
+/// normal, the light's distance).
+struct Term {
+    dir: Vec3,
+    irradiance: Vec3,
+    cos: f32,
+    normal: Vec3,
+    distance: f32,
+}
+
+/// For each of `count` items (points or samples), `add` applied to each of its unshadowed terms in
+/// the order `terms_of` lists them, from `T::default()`: the shadow rays of all items go through
+/// the tree in one ray stream (`TriangleBvh::occluded_segments`), and what a term adds is only
+/// computed once it is known to be lit. Equal to testing each term with [`shadowed`] up to the
+/// stream's rounding (rays grazing an edge).
+fn sum_unshadowed<T: Copy + Default>(
+    geom: &StageGeometry,
+    positions: impl Fn(usize) -> Vec3,
+    count: usize,
+    mut terms_of: impl FnMut(usize, &mut Vec<Term>),
+    add: impl Fn(&mut T, usize, &Term),
+) -> Vec<T> {
+    let mut terms: Vec<Term> = Vec::new();
+    // Per term: its item and its ray (`u32::MAX`: too short to be blocked).
+    let mut owner: Vec<(u32, u32)> = Vec::new();
+    let (mut origins, mut dirs, mut ends) = (Vec::new(), Vec::new(), Vec::new());
+    for item in 0..count {
+        let start = terms.len();
+        terms_of(item, &mut terms);
+        let p = positions(item);
+        for t in &terms[start..] {
+            let ray = match shadow_segment(geom, p, t.normal, t.dir, t.distance) {
+                Some((o, end)) => {
+                    origins.push(o);
+                    dirs.push(t.dir);
+                    ends.push(end);
+                    (origins.len() - 1) as u32
+                }
+                None => u32::MAX,
+            };
+            owner.push((item as u32, ray));
+        }
+    }
+    let mut occluded = vec![false; origins.len()];
+    geom.bvh.occluded_segments(&origins, &dirs, &ends, &mut occluded);
+    let mut sums = vec![T::default(); count];
+    for (t, &(item, ray)) in terms.iter().zip(&owner) {
+        if ray == u32::MAX || !occluded[ray as usize] {
+            add(&mut sums[item as usize], item as usize, t);
+        }
+    }
+    sums
 }
 
 /// Camera-independent shading data for a set of lights: irradiance and SSS exitance at the
@@ -178,9 +258,31 @@ pub struct ShadedPoints {
     pub scattered: Vec<Vec3>,
 }
 
+/// Each light's irradiance term at point `p` with normal `n` before its shadow test (lights below
+/// the horizon left out).
+fn point_terms(p: Vec3, n: Vec3, lights: &[Light], out: &mut Vec<Term>) {
+    for l in lights {
+        let inc = l.incident(p);
+        let cos = n.dot(inc.dir);
+        if cos > 0.0 && inc.irradiance != Vec3::ZERO {
+            out.push(Term { dir: inc.dir, irradiance: inc.irradiance, cos, normal: n, distance: inc.distance });
+        }
+    }
+}
+
 impl ShadedPoints {
-    /// Shadow rays at every SSS point, irradiance, then diffusion (see [`crate::sss`]).
+    /// Shadow rays at every SSS point, irradiance, then diffusion (see [`crate::sss`]); the rays
+    /// of a chunk of points go through the tree as one ray stream.
     pub fn prepare(geom: &StageGeometry, lights: &[Light]) -> ShadedPoints {
+        ShadedPoints::prepare_with(geom, lights, true)
+    }
+
+    /// The plain twin of [`ShadedPoints::prepare`]: one shadow ray at a time.
+    pub fn prepare_reference(geom: &StageGeometry, lights: &[Light]) -> ShadedPoints {
+        ShadedPoints::prepare_with(geom, lights, false)
+    }
+
+    fn prepare_with(geom: &StageGeometry, lights: &[Light], stream: bool) -> ShadedPoints {
         let n = geom.mesh.positions.len();
         let mut irradiance = vec![Vec3::ZERO; n];
         let mut exitance = vec![Vec3::ZERO; n];
@@ -188,20 +290,26 @@ impl ShadedPoints {
             let Some(sss) = sss else { continue };
             let range = geom.vertex_ranges[k].clone();
             let (pos, nrm) = (&geom.mesh.positions[range.clone()], &geom.mesh.normals[range.clone()]);
+            // Points per ray stream: every light's ray from each point of a chunk.
+            let chunk = if stream { (STREAM_RAYS / lights.len().max(1)).max(1) } else { 256 };
             let e: Vec<Vec3> = pos
-                .par_iter()
-                .zip(nrm.par_iter())
-                .with_min_len(256)
-                .map(|(&p, &nv)| {
-                    let mut e = Vec3::ZERO;
-                    for l in lights {
-                        let inc = l.incident(p);
-                        let cos = nv.dot(inc.dir);
-                        if cos > 0.0 && inc.irradiance != Vec3::ZERO && !shadowed(geom, p, nv, inc.dir, inc.distance) {
-                            e += inc.irradiance * cos;
-                        }
+                .par_chunks(chunk)
+                .zip(nrm.par_chunks(chunk))
+                .flat_map_iter(|(pos, nrm)| {
+                    let terms_of = |i: usize, out: &mut Vec<Term>| point_terms(pos[i], nrm[i], lights, out);
+                    if stream {
+                        let add = |e: &mut Vec3, _: usize, t: &Term| *e += t.irradiance * t.cos;
+                        return sum_unshadowed(geom, |i| pos[i], pos.len(), terms_of, add);
                     }
-                    e
+                    let mut terms = Vec::new();
+                    (0..pos.len())
+                        .map(|i| {
+                            terms.clear();
+                            terms_of(i, &mut terms);
+                            let lit = terms.iter().filter(|t| !shadowed(geom, pos[i], t.normal, t.dir, t.distance));
+                            lit.fold(Vec3::ZERO, |e, t| e + t.irradiance * t.cos)
+                        })
+                        .collect()
                 })
                 .collect();
             let m = sss.convolve(&e);
@@ -237,61 +345,127 @@ impl<'a> LitScene<'a> {
         Rendered { image: self.shade(&g), mask: g.mask() }
     }
 
-    /// Shades precomputed primary hits.
+    /// Shades precomputed primary hits: the shadow rays of a chunk of pixels (all their samples
+    /// and lights) go through the tree as one ray stream. Equal to [`LitScene::shade_reference`] up
+    /// to the stream's rounding.
     pub fn shade(&self, gbuffer: &GBuffer) -> RgbImage {
+        let spp = gbuffer.spp as usize;
+        let pixels = (gbuffer.width * gbuffer.height) as usize;
+        // Pixels per stream; at least a few chunks per thread so that the hand's rows spread.
+        let per = (STREAM_RAYS / (spp * self.lights.len().max(1)))
+            .clamp(1, pixels.div_ceil(4 * rayon::current_num_threads()).max(1));
+        let inv = 1.0 / spp as f32;
+        let data = gbuffer
+            .samples
+            .par_chunks(per * spp)
+            .flat_map_iter(|chunk| {
+                let hits: Vec<&SurfaceSample> = chunk.iter().flatten().collect();
+                let shading: Vec<SampleShading> =
+                    hits.iter().map(|s| sample_shading(self.geometry, &self.points, s)).collect();
+                let terms_of =
+                    |i: usize, out: &mut Vec<Term>| light_terms(self.geometry, &shading[i], hits[i], &self.lights, out);
+                let add = |a: &mut (Vec3, Vec3), i: usize, t: &Term| {
+                    a.0 += brdf(self.geometry, &shading[i], hits[i], t.dir) * t.irradiance * t.cos;
+                    a.1 += t.irradiance * t.cos;
+                };
+                let sums = sum_unshadowed(self.geometry, |i| hits[i].position, hits.len(), terms_of, add);
+                let mut radiance = sums.iter().zip(&shading).map(|(&(c, e), sh)| sh.finish(c, e));
+                // Box filter per pixel, in sample order (background samples count as zero).
+                chunk
+                    .chunks(spp)
+                    .map(|px| px.iter().flatten().map(|_| radiance.next().unwrap_or_default()).sum::<Vec3>() * inv)
+                    .collect::<Vec<Vec3>>()
+            })
+            .collect();
+        RgbImage { width: gbuffer.width, height: gbuffer.height, data }
+    }
+
+    /// The plain twin of [`LitScene::shade`]: every sample shaded on its own, one shadow ray at a
+    /// time ([`shade_sample`]).
+    pub fn shade_reference(&self, gbuffer: &GBuffer) -> RgbImage {
         gbuffer.resolve(|s| shade_sample(self.geometry, &self.points, &self.lights, s))
     }
 }
 
-/// Radiance toward the camera at one sample (see the module doc).
-pub fn shade_sample(geom: &StageGeometry, points: &ShadedPoints, lights: &[Light], s: &SurfaceSample) -> Vec3 {
-    let material = &geom.objects[s.object as usize].material;
-    let (n, v) = (s.normal, s.view);
-    let mut c = Vec3::ZERO;
-    // Skin: albedo, nail weight, and the interpolated SSS terms (scattered part, self fraction).
-    let mut sss: Option<(Vec3, Vec3)> = None;
-    let (lambert_weight, albedo, skin_alpha) = match material {
-        Material::Skin(sk) => {
-            let albedo = sk.albedo_at(s.uv);
-            let nail = sk.nail_at(s.uv);
-            if sk.sss {
-                let [i0, i1, i2] = geom.mesh.triangles[s.triangle as usize].map(|i| i as usize);
-                let b0 = 1.0 - s.b1 - s.b2;
-                let lerp = |v: &[Vec3]| v[i0] * b0 + v[i1] * s.b1 + v[i2] * s.b2;
-                sss = Some((lerp(&points.scattered), lerp(&geom.sss_self)));
-                (nail, albedo, sk.alpha_at(s.uv))
-            } else {
-                (1.0, albedo, sk.alpha_at(s.uv))
-            }
+/// The light-independent part of a sample's shading: the skin's albedo, nail weight (Lambert
+/// part) and roughness, and the interpolated SSS terms (scattered part, self fraction).
+struct SampleShading {
+    lambert_weight: f32,
+    albedo: Vec3,
+    skin_alpha: f32,
+    sss: Option<(Vec3, Vec3)>,
+}
+
+impl SampleShading {
+    /// The sample's radiance from its unshadowed direct terms `c` and their irradiance `e_here`.
+    fn finish(&self, mut c: Vec3, e_here: Vec3) -> Vec3 {
+        if let Some((scattered, self_fraction)) = self.sss {
+            c += (1.0 - self.lambert_weight) * self.albedo * (scattered + self_fraction * e_here) / PI;
         }
-        _ => (0.0, Vec3::ZERO, 0.0),
-    };
-    let mut e_here = Vec3::ZERO;
+        c
+    }
+}
+
+fn sample_shading(geom: &StageGeometry, points: &ShadedPoints, s: &SurfaceSample) -> SampleShading {
+    let (mut sss, mut lambert_weight, mut albedo, mut skin_alpha) = (None, 0.0, Vec3::ZERO, 0.0);
+    if let Material::Skin(sk) = &geom.objects[s.object as usize].material {
+        (albedo, skin_alpha) = (s.albedo, s.alpha);
+        lambert_weight = 1.0;
+        if sk.sss {
+            let [i0, i1, i2] = geom.mesh.triangles[s.triangle as usize].map(|i| i as usize);
+            let b0 = 1.0 - s.b1 - s.b2;
+            let lerp = |v: &[Vec3]| v[i0] * b0 + v[i1] * s.b1 + v[i2] * s.b2;
+            sss = Some((lerp(&points.scattered), lerp(&geom.sss_self)));
+            lambert_weight = s.nail;
+        }
+    }
+    SampleShading { lambert_weight, albedo, skin_alpha, sss }
+}
+
+/// The BRDF at sample `s` toward direction `l`.
+#[inline]
+fn brdf(geom: &StageGeometry, sh: &SampleShading, s: &SurfaceSample, l: Vec3) -> Vec3 {
+    let (n, v) = (s.normal, s.view);
+    match &geom.objects[s.object as usize].material {
+        Material::Lambert { albedo } => *albedo / PI,
+        Material::Ggx { alpha, f0, specular, albedo } => ggx_brdf(*alpha, *f0, *specular, *albedo, n, l, v),
+        Material::Skin(sk) => {
+            // Lambert part: on the nails (weight = nail) or everywhere when SSS is off.
+            Vec3::splat(ggx_specular(sh.skin_alpha, sk.f0, n, l, v)) + sh.lambert_weight * sh.albedo / PI
+        }
+    }
+}
+
+/// Each light at sample `s` before its shadow test, in light order; lights below the horizon,
+/// and lights that would add nothing (a zero BRDF and no subsurface scattering), are left out.
+fn light_terms(geom: &StageGeometry, sh: &SampleShading, s: &SurfaceSample, lights: &[Light], out: &mut Vec<Term>) {
     for light in lights {
         let inc = light.incident(s.position);
-        let l = inc.dir;
-        let cos = n.dot(l);
+        let cos = s.normal.dot(inc.dir);
         if cos <= 0.0 || inc.irradiance == Vec3::ZERO {
             continue;
         }
-        let f = match material {
-            Material::Lambert { albedo } => *albedo / PI,
-            Material::Ggx { alpha, f0, specular, albedo } => ggx_brdf(*alpha, *f0, *specular, *albedo, n, l, v),
-            Material::Skin(sk) => {
-                // Lambert part: on the nails (weight = nail) or everywhere when SSS is off.
-                Vec3::splat(ggx_specular(skin_alpha, sk.f0, n, l, v)) + lambert_weight * albedo / PI
-            }
-        };
-        if (f == Vec3::ZERO && sss.is_none()) || shadowed(geom, s.position, s.face_normal, l, inc.distance) {
+        // With subsurface scattering every lit light adds its irradiance, whatever the BRDF.
+        if sh.sss.is_none() && brdf(geom, sh, s, inc.dir) == Vec3::ZERO {
             continue;
         }
-        c += f * inc.irradiance * cos;
-        e_here += inc.irradiance * cos;
+        out.push(Term { dir: inc.dir, irradiance: inc.irradiance, cos, normal: s.face_normal, distance: inc.distance });
     }
-    if let Some((scattered, self_fraction)) = sss {
-        c += (1.0 - lambert_weight) * albedo * (scattered + self_fraction * e_here) / PI;
+}
+
+/// Radiance toward the camera at one sample (see the module doc), one shadow ray at a time.
+pub fn shade_sample(geom: &StageGeometry, points: &ShadedPoints, lights: &[Light], s: &SurfaceSample) -> Vec3 {
+    let sh = sample_shading(geom, points, s);
+    let mut terms = Vec::new();
+    light_terms(geom, &sh, s, lights, &mut terms);
+    let (mut c, mut e_here) = (Vec3::ZERO, Vec3::ZERO);
+    for t in terms {
+        if !shadowed(geom, s.position, t.normal, t.dir, t.distance) {
+            c += brdf(geom, &sh, s, t.dir) * t.irradiance * t.cos;
+            e_here += t.irradiance * t.cos;
+        }
     }
-    c
+    sh.finish(c, e_here)
 }
 
 /// Renders `lights` from `camera`: [`LitScene::prepare`] then [`LitScene::render`].

@@ -125,6 +125,47 @@ pub struct SssSurface {
     far: Vec<Vec<u32>>,
     /// 1 / (sum of the weights) per point and channel (the row normalisation).
     inv_norm: Vec<Vec3>,
+    /// Per point (input order): the weights of its near points (indices into `positions`) and
+    /// of its far clusters (indices into `cells`), in the order the sums add them. Geometry only,
+    /// so they are computed once and every light's convolution is a sparse product.
+    near_pairs: Pairs,
+    far_pairs: Pairs,
+}
+
+/// A sparse row per point: `index[start[i]..start[i + 1]]` with the same range of `weight`.
+#[derive(Clone, Debug, Default)]
+struct Pairs {
+    start: Vec<usize>,
+    index: Vec<u32>,
+    weight: Vec<Vec3>,
+}
+
+impl Pairs {
+    /// From the rows of every point, in point order.
+    fn from_rows(rows: Vec<Vec<(u32, Vec3)>>) -> Pairs {
+        let mut p = Pairs { start: Vec::with_capacity(rows.len() + 1), ..Pairs::default() };
+        let total = rows.iter().map(Vec::len).sum();
+        (p.index, p.weight) = (Vec::with_capacity(total), Vec::with_capacity(total));
+        p.start.push(0);
+        for row in rows {
+            for (j, w) in row {
+                p.index.push(j);
+                p.weight.push(w);
+            }
+            p.start.push(p.index.len());
+        }
+        p
+    }
+
+    /// `m + Σ w·values[index]` over row `i`, in row order.
+    #[inline]
+    fn add_row(&self, i: usize, mut m: Vec3, values: &[Vec3]) -> Vec3 {
+        let r = self.start[i]..self.start[i + 1];
+        for (&j, &w) in self.index[r.clone()].iter().zip(&self.weight[r]) {
+            m += w * values[j as usize];
+        }
+        m
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -217,7 +258,20 @@ impl SssSurface {
         let (near, far) = lists.into_iter().unzip();
         let rho = areas.iter().map(|a| (a.max(0.0) / PI).sqrt()).collect();
         let n = positions.len();
-        let mut s = SssSurface { profile, positions, areas, rho, sorted, cells, near, far, inv_norm: Vec::new() };
+        let mut s = SssSurface {
+            profile,
+            positions,
+            areas,
+            rho,
+            sorted,
+            cells,
+            near,
+            far,
+            inv_norm: Vec::new(),
+            near_pairs: Pairs::default(),
+            far_pairs: Pairs::default(),
+        };
+        (s.near_pairs, s.far_pairs) = s.pairs();
         s.inv_norm =
             s.weighted_sums(&vec![Vec3::ONE; n]).into_iter().map(|w| w.max(Vec3::splat(1e-12)).recip()).collect();
         s
@@ -260,9 +314,53 @@ impl SssSurface {
         m
     }
 
+    /// The weights of every point's near points and far clusters within the support (see
+    /// [`SssSurface::new`]), in the order [`SssSurface::weighted_sums`] adds them.
+    fn pairs(&self) -> (Pairs, Pairs) {
+        let r2max = self.profile.support() * self.profile.support();
+        let per_cell: Vec<Vec<(Vec<(u32, Vec3)>, Vec<(u32, Vec3)>)>> = (0..self.cells.len())
+            .into_par_iter()
+            .map(|ci| {
+                let c = &self.cells[ci];
+                self.sorted[c.start as usize..c.end as usize]
+                    .iter()
+                    .map(|&iu| {
+                        let i = iu as usize;
+                        let p = self.positions[i];
+                        let mut near = Vec::new();
+                        for &n in &self.near[ci] {
+                            let nc = &self.cells[n as usize];
+                            for &ju in &self.sorted[nc.start as usize..nc.end as usize] {
+                                let r2 = (self.positions[ju as usize] - p).length_squared();
+                                if ju as usize != i && r2 < r2max {
+                                    near.push((ju, self.pair_weight(ju as usize, r2)));
+                                }
+                            }
+                        }
+                        let far = self.far[ci]
+                            .iter()
+                            .filter_map(|&f| {
+                                let r2 = (self.cells[f as usize].centroid - p).length_squared();
+                                (r2 < r2max).then(|| (f, self.profile.radial(r2.sqrt())))
+                            })
+                            .collect();
+                        (near, far)
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut rows: Vec<(Vec<(u32, Vec3)>, Vec<(u32, Vec3)>)> = vec![Default::default(); self.positions.len()];
+        for (c, vals) in self.cells.iter().zip(per_cell) {
+            for (&i, v) in self.sorted[c.start as usize..c.end as usize].iter().zip(vals) {
+                rows[i as usize] = v;
+            }
+        }
+        let (near, far): (Vec<_>, Vec<_>) = rows.into_iter().unzip();
+        (Pairs::from_rows(near), Pairs::from_rows(far))
+    }
+
     /// `Σ_j w_ij E_j` for every point (near points exactly, far cells as clusters).
     fn weighted_sums(&self, irradiance: &[Vec3]) -> Vec<Vec3> {
-        let r2max = self.profile.support() * self.profile.support();
         // Cluster power Σ a_j E_j per cell.
         let power: Vec<Vec3> = self
             .cells
@@ -274,53 +372,15 @@ impl SssSurface {
                     .sum()
             })
             .collect();
-        let per_cell: Vec<Vec<Vec3>> = (0..self.cells.len())
+        (0..self.positions.len())
             .into_par_iter()
-            .map(|ci| {
-                let c = &self.cells[ci];
-                let far: Vec<(Vec3, Vec3)> = self.far[ci]
-                    .iter()
-                    .filter(|&&f| power[f as usize] != Vec3::ZERO)
-                    .map(|&f| (self.cells[f as usize].centroid, power[f as usize]))
-                    .collect();
-                self.sorted[c.start as usize..c.end as usize]
-                    .iter()
-                    .map(|&iu| {
-                        let i = iu as usize;
-                        let p = self.positions[i];
-                        let mut m = self.self_weight(i) * irradiance[i];
-                        for &n in &self.near[ci] {
-                            let nc = &self.cells[n as usize];
-                            for &ju in &self.sorted[nc.start as usize..nc.end as usize] {
-                                let j = ju as usize;
-                                let e_j = irradiance[j];
-                                if j == i || e_j == Vec3::ZERO {
-                                    continue;
-                                }
-                                let r2 = (self.positions[j] - p).length_squared();
-                                if r2 < r2max {
-                                    m += self.pair_weight(j, r2) * e_j;
-                                }
-                            }
-                        }
-                        for &(x, pw) in &far {
-                            let r2 = (x - p).length_squared();
-                            if r2 < r2max {
-                                m += self.profile.radial(r2.sqrt()) * pw;
-                            }
-                        }
-                        m
-                    })
-                    .collect()
+            .with_min_len(256)
+            .map(|i| {
+                let m = self.self_weight(i) * irradiance[i];
+                let m = self.near_pairs.add_row(i, m, irradiance);
+                self.far_pairs.add_row(i, m, &power)
             })
-            .collect();
-        let mut out = vec![Vec3::ZERO; self.positions.len()];
-        for (c, vals) in self.cells.iter().zip(per_cell) {
-            for (&i, v) in self.sorted[c.start as usize..c.end as usize].iter().zip(vals) {
-                out[i as usize] = v;
-            }
-        }
-        out
+            .collect()
     }
 
     /// The exact O(N²) reference of [`SssSurface::convolve`] (same weights, every pair, no

@@ -200,3 +200,56 @@ fn unlit_albedo_shows_the_material_albedo() {
     }
     assert!(out.mask.data.iter().any(|m| *m > 0.0 && *m < 1.0), "anti-aliased silhouette");
 }
+
+/// The ray-stream shading (points and samples) against its plain twin, one shadow ray at a time,
+/// under many point and directional lights whose shadows the spheres cast on each other.
+#[test]
+fn stream_shading_matches_the_per_ray_reference() {
+    let (geom, cam) = small_scene();
+    let n = 48;
+    let mut lights: Vec<Light> = (0..n)
+        .map(|i| {
+            // Fibonacci directions over the sphere.
+            let z = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
+            let phi = i as f32 * PI * (3.0 - 5f32.sqrt());
+            let r = (1.0 - z * z).sqrt();
+            let d = Vec3::new(r * phi.cos(), r * phi.sin(), z);
+            DirectionalLight::new(d, Vec3::new(0.5, 0.4, 0.3)).unwrap().into()
+        })
+        .collect();
+    for p in [Vec3::new(0.3, 0.4, 0.5), Vec3::new(-0.4, -0.1, 0.2), Vec3::new(0.2, -0.3, -0.4)] {
+        lights.push(PointLight::new(p, Vec3::new(0.1, 0.08, 0.06)).unwrap().into());
+    }
+    // The scene shadows itself: some of the skin's points see some lights blocked.
+    let (pos, nrm) = (&geom.mesh.positions, &geom.mesh.normals);
+    let blocked = (0..pos.len())
+        .step_by(7)
+        .flat_map(|v| lights.iter().map(move |l| (v, l.incident(pos[v]))))
+        .filter(|(v, inc)| nrm[*v].dot(inc.dir) > 0.0)
+        .filter(|(v, inc)| {
+            let o = pos[*v] + nrm[*v] * geom.ray_eps;
+            geom.bvh.occluded(&Ray::new(o, inc.dir), 0.0, inc.distance - 2.0 * geom.ray_eps)
+        })
+        .count();
+    assert!(blocked > 200, "only {blocked} shadowed point rays");
+
+    let fast = rh_stage::render::ShadedPoints::prepare(&geom, &lights);
+    let reference = rh_stage::render::ShadedPoints::prepare_reference(&geom, &lights);
+    let peak = reference.irradiance.iter().map(|e| e.max_element()).fold(0.0, f32::max);
+    let differ = fast
+        .irradiance
+        .iter()
+        .zip(&reference.irradiance)
+        .filter(|(a, b)| (**a - **b).abs().max_element() > 1e-6 * peak)
+        .count();
+    assert!(peak > 0.0 && differ * 1000 <= fast.irradiance.len(), "{differ} points differ");
+
+    let lit = LitScene::prepare(&geom, &lights);
+    for spp in [1, 4] {
+        let g = GBuffer::trace(&geom, &cam, spp, 5);
+        let (a, b) = (lit.shade(&g), lit.shade_reference(&g));
+        let peak = b.data.iter().map(|p| p.max_element()).fold(0.0, f32::max);
+        let differ = a.data.iter().zip(&b.data).filter(|(x, y)| (**x - **y).abs().max_element() > 1e-6 * peak).count();
+        assert!(peak > 0.0 && differ * 200 <= a.data.len(), "spp {spp}: {differ} of {} pixels differ", a.data.len());
+    }
+}

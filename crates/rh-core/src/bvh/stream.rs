@@ -97,10 +97,27 @@ impl TriangleBvh {
     /// the ray, which changes nothing for rays from outside the closed surfaces. See the
     /// module's doc for how.
     pub fn occluded_rays(&self, origins: &[Vec3], dirs: &[Vec3], occluded: &mut [bool]) {
-        self.occluded_rays_on(Path::best(), origins, dirs, occluded);
+        self.occluded_rays_on(Path::best(), origins, dirs, None, occluded);
     }
 
-    pub(super) fn occluded_rays_on(&self, path: Path, origins: &[Vec3], dirs: &[Vec3], occluded: &mut [bool]) {
+    /// [`TriangleBvh::occluded_rays`] for segments: ray `i` counts a hit only at
+    /// `0 < t < t_max[i]` (shadow rays toward a point light). Equal to
+    /// [`TriangleBvh::occluded`] with `t_min = 0` and the same `t_max` per ray up to rounding on
+    /// an open tree. The boxes are tested as for whole rays (a segment's list may hold a few
+    /// rays that end before the box); the bound is applied to the leaves' hits, which are few.
+    pub fn occluded_segments(&self, origins: &[Vec3], dirs: &[Vec3], t_max: &[f32], occluded: &mut [bool]) {
+        assert!(t_max.len() == origins.len(), "one bound per origin");
+        self.occluded_rays_on(Path::best(), origins, dirs, Some(t_max), occluded);
+    }
+
+    pub(super) fn occluded_rays_on(
+        &self,
+        path: Path,
+        origins: &[Vec3],
+        dirs: &[Vec3],
+        t_max: Option<&[f32]>,
+        occluded: &mut [bool],
+    ) {
         assert!(origins.len() == dirs.len() && dirs.len() == occluded.len(), "one direction and flag per origin");
         if self.nodes.is_empty() || origins.is_empty() {
             return;
@@ -112,10 +129,18 @@ impl TriangleBvh {
             static LISTS: std::cell::RefCell<Lists> =
                 std::cell::RefCell::new(Lists { f: Default::default(), id: Vec::new(), top: 0, hits: 0 });
         }
-        LISTS.with_borrow_mut(|s| self.trace_stream(path, origins, dirs, occluded, s));
+        LISTS.with_borrow_mut(|s| self.trace_stream(path, origins, dirs, t_max, occluded, s));
     }
 
-    fn trace_stream(&self, path: Path, origins: &[Vec3], dirs: &[Vec3], occluded: &mut [bool], s: &mut Lists) {
+    fn trace_stream(
+        &self,
+        path: Path,
+        origins: &[Vec3],
+        dirs: &[Vec3],
+        t_max: Option<&[f32]>,
+        occluded: &mut [bool],
+        s: &mut Lists,
+    ) {
         let n = origins.len();
         (s.top, s.hits) = (0, 0);
         s.ensure(2 * n);
@@ -134,7 +159,7 @@ impl TriangleBvh {
         // The root's box: filtered as the first of a pair whose second is the root again.
         let [root, _] = self.filter(path, [0, 0], alive, s);
         if !root.is_empty() {
-            self.walk(path, 0, root, s, &mut occ);
+            self.walk(path, 0, root, t_max, s, &mut occ);
         }
         for (o, &w) in occluded.iter_mut().zip(&occ) {
             *o = w != 0;
@@ -167,8 +192,9 @@ impl TriangleBvh {
         [top..top + na, top + stride..top + stride + nb]
     }
 
-    /// Traces the rays of list `list` through the subtree of node `k`, whose box they cross.
-    fn walk(&self, path: Path, k: usize, list: Range<usize>, s: &mut Lists, occ: &mut [u32]) {
+    /// Traces the rays of list `list` through the subtree of node `k`, whose box they cross
+    /// (hits only below `t_max[id]` where bounds are given).
+    fn walk(&self, path: Path, k: usize, list: Range<usize>, t_max: Option<&[f32]>, s: &mut Lists, occ: &mut [u32]) {
         let n = self.nodes[k];
         if n.count > 0 {
             let first = n.offset as usize;
@@ -178,7 +204,7 @@ impl TriangleBvh {
                 if path == Path::Avx2 {
                     // SAFETY: the CPU has AVX2 (`occluded_rays_on`), and every list has a vector's
                     // slack after it inside the columns (`filter` and `ensure`).
-                    unsafe { avx2::leaf((v0, e1, e2), self.closed, list.clone(), s, occ) };
+                    unsafe { avx2::leaf((v0, e1, e2), self.closed, list.clone(), t_max, s, occ) };
                     continue;
                 }
                 for i in list.clone() {
@@ -195,14 +221,15 @@ impl TriangleBvh {
                     let b2 = d.dot(q) * inv;
                     let t = e2.dot(q) * inv;
                     let front = if self.closed { det > 0.0 } else { det != 0.0 };
+                    let id = s.id[i] as usize;
+                    let end = t_max.map_or(f32::INFINITY, |b| b[id]);
                     let hit = front
                         & det.is_finite()
                         & (0.0..=1.0).contains(&b1)
                         & (b2 >= 0.0)
                         & (b1 + b2 <= 1.0)
                         & (t > 0.0)
-                        & (t < f32::INFINITY);
-                    let id = s.id[i] as usize;
+                        & (t < end);
                     s.hits += (hit & (occ[id] == 0)) as usize;
                     occ[id] |= hit as u32;
                 }
@@ -214,13 +241,13 @@ impl TriangleBvh {
         // Every ray of `list` is unoccluded here: the list was just filtered, or compacted below.
         let [sa, sb] = self.filter(path, children, list, s);
         if !sa.is_empty() {
-            self.walk(path, children[0], sa, s, occ);
+            self.walk(path, children[0], sa, t_max, s, occ);
         }
         let hits = s.hits;
         // Rays the first child's subtree retired leave the second's list.
         let sb = if s.hits != hits { compact(sb, s, occ) } else { sb };
         if !sb.is_empty() {
-            self.walk(path, children[1], sb, s, occ);
+            self.walk(path, children[1], sb, t_max, s, occ);
         }
         s.top = top;
     }
@@ -326,7 +353,8 @@ mod avx2 {
 
     /// The leaf test of `TriangleBvh::walk` for one triangle `(v0, e1, e2)` against every ray of `list`, eight
     /// per step: the same Möller–Trumbore operations in the same order (glam's `cross` and `dot`
-    /// written out), so the same bits.
+    /// written out), so the same bits. With bounds, a lane's hit counts only below its ray's
+    /// `t_max` (checked one hit at a time: hits are rare next to tests).
     ///
     /// # Safety
     /// The CPU must have AVX2, and the columns and ids of `s` must be readable for a whole vector
@@ -336,6 +364,7 @@ mod avx2 {
         (v0, e1, e2): (Vec3, Vec3, Vec3),
         closed: bool,
         list: Range<usize>,
+        t_max: Option<&[f32]>,
         s: &mut Lists,
         occ: &mut [u32],
     ) {
@@ -385,12 +414,20 @@ mod avx2 {
                 hit = _mm256_and_ps(hit, test);
             }
             let mut m = _mm256_movemask_ps(hit) as u32;
+            let mut ts = [0.0f32; LANES];
+            if m != 0 && t_max.is_some() {
+                // SAFETY: `ts` holds a whole vector.
+                unsafe { _mm256_storeu_ps(ts.as_mut_ptr(), t) };
+            }
             while m != 0 {
                 let lane = m.trailing_zeros() as usize;
                 let id = s.id[i + lane] as usize;
+                m &= m - 1;
+                if t_max.is_some_and(|b| ts[lane] >= b[id]) {
+                    continue;
+                }
                 s.hits += (occ[id] == 0) as usize;
                 occ[id] = 1;
-                m &= m - 1;
             }
             i += LANES;
         }
@@ -469,8 +506,8 @@ mod tests {
                 let origins: Vec<Vec3> = (0..n).map(|_| Vec3::new(f(), f(), f()) * 1.2).collect();
                 let dirs: Vec<Vec3> = (0..n).map(|_| Vec3::new(f(), f(), f()).normalize()).collect();
                 let (mut a, mut b) = (vec![false; n], vec![false; n]);
-                bvh.occluded_rays_on(Path::Scalar, &origins, &dirs, &mut a);
-                bvh.occluded_rays_on(Path::best(), &origins, &dirs, &mut b);
+                bvh.occluded_rays_on(Path::Scalar, &origins, &dirs, None, &mut a);
+                bvh.occluded_rays_on(Path::best(), &origins, &dirs, None, &mut b);
                 assert_eq!(a, b, "closed {closed}, {n} rays");
                 if !closed {
                     // And the open tree answers what single rays answer (up to edge grazers).
@@ -483,5 +520,35 @@ mod tests {
             }
         }
         assert!(occluded > 100, "only {occluded} rays occluded");
+    }
+
+    /// Segments: a hit counts only below each ray's bound, as in the per-ray test with the same
+    /// `t_max`; both filter paths agree bit for bit.
+    #[test]
+    fn segments_answer_what_single_rays_answer() {
+        let mut mesh = TriMesh::uv_sphere(Vec3::ZERO, 0.5, 16, 32);
+        mesh.append(&TriMesh::uv_sphere(Vec3::new(0.6, 0.2, 0.0), 0.3, 12, 24));
+        let bvh = TriangleBvh::new(&mesh);
+        let mut x = 0x2545_f491u32;
+        let mut f = move || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x as f32 / u32::MAX as f32
+        };
+        let n = 4000;
+        let origins: Vec<Vec3> = (0..n).map(|_| (Vec3::new(f(), f(), f()) * 2.0 - 1.0) * 1.2).collect();
+        let dirs: Vec<Vec3> = (0..n).map(|_| (Vec3::new(f(), f(), f()) * 2.0 - 1.0).normalize()).collect();
+        let t_max: Vec<f32> = (0..n).map(|_| f() * 2.0).collect();
+        let (mut a, mut b, mut whole) = (vec![false; n], vec![false; n], vec![false; n]);
+        bvh.occluded_rays_on(Path::Scalar, &origins, &dirs, Some(&t_max), &mut a);
+        bvh.occluded_segments(&origins, &dirs, &t_max, &mut b);
+        bvh.occluded_rays(&origins, &dirs, &mut whole);
+        assert_eq!(a, b);
+        let differ = (0..n).filter(|&i| a[i] != bvh.occluded(&Ray::new(origins[i], dirs[i]), 0.0, t_max[i])).count();
+        assert!(differ * 500 <= n, "{differ} of {n} segments differ");
+        // The bounds matter: some rays hit only beyond their segment's end.
+        let cut = (0..n).filter(|&i| whole[i] && !a[i]).count();
+        assert!(cut > 100 && (0..n).all(|i| whole[i] || !a[i]), "{cut} rays cut by their bound");
     }
 }
