@@ -132,6 +132,9 @@ pub struct SssSurface {
     far_pairs: Pairs,
 }
 
+/// One point's sparse row before packing: (index, weight) pairs.
+type Row = Vec<(u32, Vec3)>;
+
 /// A sparse row per point: `index[start[i]..start[i + 1]]` with the same range of `weight`.
 #[derive(Clone, Debug, Default)]
 struct Pairs {
@@ -142,7 +145,7 @@ struct Pairs {
 
 impl Pairs {
     /// From the rows of every point, in point order.
-    fn from_rows(rows: Vec<Vec<(u32, Vec3)>>) -> Pairs {
+    fn from_rows(rows: Vec<Row>) -> Pairs {
         let mut p = Pairs { start: Vec::with_capacity(rows.len() + 1), ..Pairs::default() };
         let total = rows.iter().map(Vec::len).sum();
         (p.index, p.weight) = (Vec::with_capacity(total), Vec::with_capacity(total));
@@ -318,7 +321,7 @@ impl SssSurface {
     /// [`SssSurface::new`]), in the order [`SssSurface::weighted_sums`] adds them.
     fn pairs(&self) -> (Pairs, Pairs) {
         let r2max = self.profile.support() * self.profile.support();
-        let per_cell: Vec<Vec<(Vec<(u32, Vec3)>, Vec<(u32, Vec3)>)>> = (0..self.cells.len())
+        let per_cell: Vec<Vec<(Row, Row)>> = (0..self.cells.len())
             .into_par_iter()
             .map(|ci| {
                 let c = &self.cells[ci];
@@ -349,7 +352,7 @@ impl SssSurface {
                     .collect()
             })
             .collect();
-        let mut rows: Vec<(Vec<(u32, Vec3)>, Vec<(u32, Vec3)>)> = vec![Default::default(); self.positions.len()];
+        let mut rows: Vec<(Row, Row)> = vec![Default::default(); self.positions.len()];
         for (c, vals) in self.cells.iter().zip(per_cell) {
             for (&i, v) in self.sorted[c.start as usize..c.end as usize].iter().zip(vals) {
                 rows[i as usize] = v;
