@@ -280,13 +280,14 @@ pub fn evaluate_env(
         for ((run, source), name) in loaded.iter().zip(sources.iter_mut()).zip(&labels) {
             let frame_hands: HandsFrame = source.hands_frame(seq, frame, &run.cfg)?;
             let renderer = Renderer { model: &run.model, rt: &run.rt, cfg: &run.cfg };
-            for (ci, &cam) in cam_list.iter().enumerate() {
-                let t0 = Instant::now();
-                let mut times = InferTimes::default();
-                let (img, _) =
-                    renderer.render(&frame_hands, capture.camera(seq, frame, cam), &Lighting::Env(&map), &mut times)?;
-                let seconds = t0.elapsed().as_secs_f64();
-                let pred = tonemap::tonemap(&tensor_image(&img)?, exposure);
+            let cameras: Vec<_> = cam_list.iter().map(|&cam| capture.camera(seq, frame, cam).clone()).collect();
+            let t0 = Instant::now();
+            let mut times = InferTimes::default();
+            let rendered = renderer.render_cameras(&frame_hands, &cameras, &Lighting::Env(&map), &mut times)?;
+            // The teacher shares its deep shadows among the cameras: each image gets an equal share.
+            let seconds = t0.elapsed().as_secs_f64() / cameras.len() as f64;
+            for (ci, (&cam, (img, _))) in cam_list.iter().zip(&rendered).enumerate() {
+                let pred = tonemap::tonemap(&tensor_image(img)?, exposure);
                 io::write_png_display(&dir.join(format!("{}_pred_{name}.png", stem_of(cam))), &pred, 8)?;
                 let (gt, mask) = &gts[ci];
                 let mse = metrics::mse(&pred, gt, Some(mask))?;

@@ -73,16 +73,32 @@ impl Renderer<'_> {
         lighting: &Lighting,
         times: &mut InferTimes,
     ) -> Result<(Tensor, Tensor)> {
+        let mut images = self.render_cameras(frame, std::slice::from_ref(camera), lighting, times)?;
+        images.pop().ok_or_else(|| InferError::invalid("render", "no image"))
+    }
+
+    /// [`Renderer::render`] from each of `cameras`. The teacher and GGX compute each light's
+    /// deep shadow once for all of them (shadows depend on the pose and the light, not the
+    /// camera), then run their network per camera.
+    pub fn render_cameras(
+        &self,
+        frame: &HandsFrame,
+        cameras: &[Camera],
+        lighting: &Lighting,
+        times: &mut InferTimes,
+    ) -> Result<Vec<(Tensor, Tensor)>> {
         let device = self.rt.device;
         let t0 = Instant::now();
-        let plan = tensor_plan(&frame.grid, camera, self.cfg.min_weight, self.cfg.plan_rays, device);
+        let plans: Vec<TensorPlan> = cameras
+            .iter()
+            .map(|camera| tensor_plan(&frame.grid, camera, self.cfg.min_weight, self.cfg.plan_rays, device))
+            .collect();
         times.plan += t0.elapsed();
         let env = self.env_config()?;
-        let env_lights = |map: &EnvMap| map_lights(map, env.rows, env.cols);
-        let slab = if self.model.is_olat() {
+        let slabs: Vec<Tensor> = if self.model.is_olat() {
             let lights: Vec<Light> = match lighting {
                 Lighting::Lights(l) => l.to_vec(),
-                Lighting::Env(map) => env_lights(map)?
+                Lighting::Env(map) => map_lights(map, env.rows, env.cols)?
                     .into_iter()
                     .filter(|l| l.irradiance.max_element() > 0.0)
                     .map(Light::Directional)
@@ -93,13 +109,16 @@ impl Renderer<'_> {
                 .first()
                 .copied()
                 .unwrap_or(Light::Directional(DirectionalLight { direction: Vec3::Y, irradiance: Vec3::ZERO }));
-            let v = view_dirs(&frame.grid, camera.origin(), &any, device)?;
+            let views = cameras
+                .iter()
+                .map(|camera| view_dirs(&frame.grid, camera.origin(), &any, device))
+                .collect::<Result<Vec<_>>>()?;
             times.features += t0.elapsed();
             let (res, chunk) = match lighting {
                 Lighting::Env(_) => (env.shadow_resolution, env.light_chunk),
                 Lighting::Lights(_) => (self.cfg.shadow_resolution, env.light_chunk),
             };
-            olat_sum(self.model, self.rt, frame, &[v], &lights, res, chunk, times)?.remove(0)
+            olat_sum(self.model, self.rt, frame, &views, &lights, res, chunk, times)?
         } else {
             let Lighting::Env(map) = lighting else {
                 return Err(InferError::invalid(
@@ -107,49 +126,69 @@ impl Renderer<'_> {
                     "the student and DRAM relight environment maps only (point and directional lights need the teacher or GGX)",
                 ));
             };
-            let lights = env_lights(map)?;
-            let c = match self.model {
-                Model::Student(_) => {
-                    let t0 = Instant::now();
-                    let inputs = StudentInputs::new(frame, env.uv)?;
-                    times.uv_points += t0.elapsed();
-                    let t0 = Instant::now();
-                    let vis = inputs.visibility(&lights);
-                    times.visibility += t0.elapsed();
-                    let t0 = Instant::now();
-                    let f = inputs.features(camera.origin(), &lights, &vis, device)?;
-                    times.features += t0.elapsed();
-                    let t0 = Instant::now();
-                    let joint = tch::no_grad(|| self.model.student_joint(self.rt, &frame.theta))
-                        .ok_or_else(|| InferError::invalid("model", "a student without a joint encoder"))?;
-                    sync(&joint);
-                    times.joint += t0.elapsed();
-                    let t0 = Instant::now();
-                    let c = tch::no_grad(|| self.model.student_colour(self.rt, &f, &joint))?;
-                    sync(&c);
-                    times.network += t0.elapsed();
-                    c
-                }
-                _ => {
-                    let t0 = Instant::now();
-                    let f = dram_input(map, frame, env.rows, env.cols, device)?;
-                    times.features += t0.elapsed();
-                    let t0 = Instant::now();
-                    let c = tch::no_grad(|| self.model.colour(self.rt, &f, &frame.theta, None));
-                    sync(&c);
-                    times.network += t0.elapsed();
-                    c
-                }
-            };
-            c * env_factor(&lights, self.cfg.s, device)
+            cameras.iter().map(|camera| self.map_slab(frame, camera, map, &env, times)).collect::<Result<_>>()?
         };
         let t0 = Instant::now();
-        let img = tch::no_grad(|| render_slab(&slab, &plan));
-        let alpha = plan.alpha_image();
-        sync(&img);
-        sync(&alpha);
+        let images = slabs
+            .iter()
+            .zip(&plans)
+            .map(|(slab, plan)| {
+                let img = tch::no_grad(|| render_slab(slab, plan));
+                let alpha = plan.alpha_image();
+                sync(&img);
+                sync(&alpha);
+                (img, alpha)
+            })
+            .collect();
         times.march += t0.elapsed();
-        Ok((img, alpha))
+        Ok(images)
+    }
+
+    /// The student's or DRAM's slab colour of `frame` seen from `camera` under `map`.
+    fn map_slab(
+        &self,
+        frame: &HandsFrame,
+        camera: &Camera,
+        map: &EnvMap,
+        env: &EnvConfig,
+        times: &mut InferTimes,
+    ) -> Result<Tensor> {
+        let device = self.rt.device;
+        let lights = map_lights(map, env.rows, env.cols)?;
+        let c = match self.model {
+            Model::Student(_) => {
+                let t0 = Instant::now();
+                let inputs = StudentInputs::new(frame, env.uv)?;
+                times.uv_points += t0.elapsed();
+                let t0 = Instant::now();
+                let vis = inputs.visibility(&lights);
+                times.visibility += t0.elapsed();
+                let t0 = Instant::now();
+                let f = inputs.features(camera.origin(), &lights, &vis, device)?;
+                times.features += t0.elapsed();
+                let t0 = Instant::now();
+                let joint = tch::no_grad(|| self.model.student_joint(self.rt, &frame.theta))
+                    .ok_or_else(|| InferError::invalid("model", "a student without a joint encoder"))?;
+                sync(&joint);
+                times.joint += t0.elapsed();
+                let t0 = Instant::now();
+                let c = tch::no_grad(|| self.model.student_colour(self.rt, &f, &joint))?;
+                sync(&c);
+                times.network += t0.elapsed();
+                c
+            }
+            _ => {
+                let t0 = Instant::now();
+                let f = dram_input(map, frame, env.rows, env.cols, device)?;
+                times.features += t0.elapsed();
+                let t0 = Instant::now();
+                let c = tch::no_grad(|| self.model.colour(self.rt, &f, &frame.theta, None));
+                sync(&c);
+                times.network += t0.elapsed();
+                c
+            }
+        };
+        Ok(c * env_factor(&lights, self.cfg.s, device))
     }
 }
 
