@@ -280,7 +280,7 @@ pub fn evaluate_env(
         for ((run, source), name) in loaded.iter().zip(sources.iter_mut()).zip(&labels) {
             let frame_hands: HandsFrame = source.hands_frame(seq, frame, &run.cfg)?;
             let renderer = Renderer { model: &run.model, rt: &run.rt, cfg: &run.cfg };
-            let cameras: Vec<_> = cam_list.iter().map(|&cam| capture.camera(seq, frame, cam).clone()).collect();
+            let cameras: Vec<_> = cam_list.iter().map(|&cam| *capture.camera(seq, frame, cam)).collect();
             let t0 = Instant::now();
             let mut times = InferTimes::default();
             let rendered = renderer.render_cameras(&frame_hands, &cameras, &Lighting::Env(&map), &mut times)?;
