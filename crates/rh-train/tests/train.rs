@@ -479,6 +479,17 @@ fn distillation_targets_are_sums_of_teacher_olats() {
     }
     let rel = ((&all - &sum).abs().max() / sum.abs().max()).double_value(&[]);
     assert!(rel < 1e-4, "env render vs sum of OLAT renders: relative difference {rel}");
+    // Several cameras at once (one deep shadow per light for all of them) give each camera's own
+    // render.
+    let cameras = [camera, *source.capture.camera(0, 0, 1)];
+    let together = r.render_cameras(&frame, &cameras, &Lighting::Env(&map), &mut times).unwrap();
+    assert_eq!(together.len(), 2);
+    for (cam, (img, a)) in cameras.iter().zip(&together) {
+        let (alone, alpha) = r.render(&frame, cam, &Lighting::Env(&map), &mut times).unwrap();
+        let rel = ((img - &alone).abs().max() / alone.abs().max()).double_value(&[]);
+        assert!(rel < 1e-6 && a.equal(&alpha), "two cameras at once vs one: relative difference {rel}");
+    }
+    assert!(!together[0].0.allclose(&together[1].0, 1e-3, 1e-3, false), "the two cameras see different images");
 }
 
 /// Rotating the environment map, the hands and the camera together about +y leaves the student's
