@@ -75,6 +75,11 @@ impl AdamW {
         let t = self.step as i32;
         let bc1 = 1.0 - c.beta1.powi(t);
         let bc2 = 1.0 - c.beta2.powi(t);
+        // In-place forms of the formula (two temporaries per parameter instead of about ten: the
+        // update is bound by the number of tensor operations, not by arithmetic):
+        // m ← m + (1 − β1)(g − m); v ← v + (1 − β2)(g² − v); p ← p·(1 − lr·wd) + m / d with
+        // d = (√v / √bc2 + ε) · (−bc1 / lr).
+        let (inv_sqrt_bc2, step_scale) = (1.0 / bc2.sqrt(), -bc1 / c.lr);
         tch::no_grad(|| {
             for (i, (_, p)) in self.params.iter_mut().enumerate() {
                 let g = p.grad();
@@ -84,11 +89,16 @@ impl AdamW {
                 let g = g.to_kind(Kind::Float);
                 let m = &mut self.m[i];
                 let v = &mut self.v[i];
-                let _ = m.g_mul_scalar_(c.beta1).g_add_(&(&g * (1.0 - c.beta1)));
-                let _ = v.g_mul_scalar_(c.beta2).g_add_(&(&g * &g * (1.0 - c.beta2)));
-                let denom = (&*v / bc2).sqrt() + c.eps;
-                let update = (&*m / bc1) / denom * c.lr + p.to_kind(Kind::Float) * (c.lr * c.weight_decay);
-                let _ = p.g_sub_(&update.to_kind(p.kind()));
+                let _ = m.lerp_(&g, 1.0 - c.beta1);
+                let _ = v.lerp_(&g.square(), 1.0 - c.beta2);
+                let mut d = v.sqrt();
+                let _ = d.g_mul_scalar_(inv_sqrt_bc2).g_add_scalar_(c.eps).g_mul_scalar_(step_scale);
+                if p.kind() == Kind::Float {
+                    let _ = p.g_mul_scalar_(1.0 - c.lr * c.weight_decay).addcdiv_(m, &d);
+                } else {
+                    let q = p.to_kind(Kind::Float).g_mul_scalar_(1.0 - c.lr * c.weight_decay).addcdiv_(m, &d);
+                    p.copy_(&q);
+                }
             }
         });
     }
