@@ -348,7 +348,14 @@ impl EnvSource {
         let basis = self.basis(capture, key.seq, key.frame, key.cam, device)?;
         let w = self.weights.get(key.light).ok_or_else(|| TrainError::invalid("env draw", "out of range"))?;
         let c = &capture.calibration.cameras[key.cam];
-        let t = tch::no_grad(|| (basis * w.to_device(device)).sum_dim_intlist([0i64].as_slice(), false, Kind::Float));
+        // Per channel, the weights `[1, L]` times the basis `[L, H·W]` (a strided view of
+        // `[L, 3, H·W]`): one matrix-vector product each, no `[L, 3, H·W]` temporary.
+        let w = w.to_device(device);
+        let t = tch::no_grad(|| {
+            let rows: Vec<Tensor> =
+                (0..3).map(|ch| w.select(1, ch).view([1, -1]).matmul(&basis.select(1, ch))).collect();
+            Tensor::cat(&rows, 0)
+        });
         Ok(t.view([1, 3, c.height as i64, c.width as i64]))
     }
 
