@@ -12,6 +12,7 @@ use rh_nets::Runtime;
 use rh_nets::plan::TensorPlan;
 use rh_volume::DeepShadow;
 use rh_volume::march::Marcher;
+use rh_volume::shadow::ShadowPoints;
 use tch::{Kind, Tensor};
 
 use crate::error::{InferError, Result};
@@ -91,13 +92,16 @@ fn for_each_olat_chunk(
         return Err(InferError::invalid("model", "only the teacher and GGX relight one light at a time"));
     }
     let grid = &frame.grid;
+    let t0 = Instant::now();
     let marcher = Marcher::new(grid);
+    let points = ShadowPoints::new(grid);
+    times.shadows += t0.elapsed();
     for part in lights.chunks(chunk.max(1)) {
         let t0 = Instant::now();
         let entries = part
             .iter()
             .map(|light| {
-                let shadow = DeepShadow::compute(&marcher, light, shadow_resolution)?;
+                let shadow = DeepShadow::compute_with(&marcher, &points, light, shadow_resolution)?;
                 light_entry(grid, light, &shadow, rt.device)
             })
             .collect::<Result<Vec<_>>>()?;

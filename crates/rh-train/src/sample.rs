@@ -39,6 +39,7 @@ use rh_nets::plan::TensorPlan;
 use rh_stage::Capture;
 use rh_volume::features::POSE_DIM;
 use rh_volume::march::Marcher;
+use rh_volume::shadow::ShadowPoints;
 use rh_volume::{DeepShadow, HandTemplate, PrimitiveGrid, RenderPlan};
 use tch::{Device, Tensor};
 
@@ -100,6 +101,8 @@ pub struct SourceTimes {
 struct FrameEntry {
     grid: PrimitiveGrid,
     theta: Tensor,
+    /// The deep shadows' lookup geometry of the grid, built with the frame's first shadow.
+    shadow_points: std::cell::OnceCell<ShadowPoints>,
 }
 
 struct ViewEntry {
@@ -310,7 +313,11 @@ impl SampleSource {
         let refs: Vec<&TriMesh> = meshes.iter().collect();
         let sides: Vec<Side> = entry.hands.iter().map(|h| h.side).collect();
         let grid = HandTemplate::place(&self.templates(&sides)?, &refs)?;
-        let f = Rc::new(FrameEntry { grid, theta: to_tensor(&theta, &[hands, POSE_DIM as i64], self.device) });
+        let f = Rc::new(FrameEntry {
+            grid,
+            theta: to_tensor(&theta, &[hands, POSE_DIM as i64], self.device),
+            shadow_points: std::cell::OnceCell::new(),
+        });
         self.frames.insert((seq, frame), f.clone());
         self.times.grid += t0.elapsed();
         Ok(f)
@@ -374,7 +381,9 @@ impl SampleSource {
         let t0 = Instant::now();
         let res = self.shadow_resolution;
         let grid = &f.grid;
-        let shadow = self.shadow_pool.install(|| DeepShadow::compute(&Marcher::new(grid), &light_v, res))?;
+        let pool = &self.shadow_pool;
+        let points = f.shadow_points.get_or_init(|| pool.install(|| ShadowPoints::new(grid)));
+        let shadow = pool.install(|| DeepShadow::compute_with(&Marcher::new(grid), points, &light_v, res))?;
         self.times.shadow += t0.elapsed();
         let t0 = Instant::now();
         let entry = Rc::new(light_entry(&f.grid, &light_v, &shadow, self.device)?);

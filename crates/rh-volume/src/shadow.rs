@@ -90,10 +90,63 @@ struct Lattice {
     wrap: bool,
 }
 
+/// What every voxel's lookup point is made of, apart from the light: its closest surface point
+/// `x − d·n` and the unit normal `n` there, or its own centre where it has no normal (no
+/// distance, or a flat one). The same for every light of a pose, so a caller that computes many
+/// shadows of one grid builds it once ([`DeepShadow::compute_with`]).
+pub struct ShadowPoints {
+    /// Per voxel, in the grid's order `[k][z][y][x]`: the surface point (or the centre) and the
+    /// normal.
+    points: Vec<(Vec3, Option<Vec3>)>,
+}
+
+impl ShadowPoints {
+    pub fn new(grid: &PrimitiveGrid) -> ShadowPoints {
+        let s3 = grid.s().pow(3);
+        let points = (0..grid.len() * s3)
+            .into_par_iter()
+            .map(|i| {
+                let (k, l) = (i / s3, i % s3);
+                let x = grid.voxel_position(k, l);
+                let d = grid.voxel_sdf[k * s3 + l];
+                match sdf_normal(grid, k, l).filter(|_| d.is_finite()) {
+                    Some(n) => (x - d * n, Some(n)),
+                    None => (x, None),
+                }
+            })
+            .collect();
+        ShadowPoints { points }
+    }
+
+    /// The lookup point of voxel `i` (grid order) for `light`: [`lookup_point`]'s expressions,
+    /// in its order, so the same bits.
+    pub fn lookup(&self, grid: &PrimitiveGrid, light: &Light, i: usize) -> Vec3 {
+        let (surface, n) = self.points[i];
+        let Some(n) = n else { return surface };
+        let nl = n.dot(light.incident(surface).dir);
+        let slope = (SLOPE_BIAS_STEPS * nl).clamp(-MAX_SLOPE_BIAS_IN_STEPS, MAX_SLOPE_BIAS_OUT_STEPS);
+        surface + n * ((NORMAL_BIAS_STEPS + slope) * grid.step)
+    }
+}
+
 impl DeepShadow {
     /// Marches `resolution²` rays from `light` and gathers every voxel's transmittance.
     pub fn compute(marcher: &Marcher, light: &Light, resolution: usize) -> Result<DeepShadow> {
+        DeepShadow::compute_with(marcher, &ShadowPoints::new(marcher.grid), light, resolution)
+    }
+
+    /// [`DeepShadow::compute`] with the grid's lookup geometry already built (`points` must be
+    /// [`ShadowPoints::new`] of `marcher`'s grid).
+    pub fn compute_with(
+        marcher: &Marcher,
+        points: &ShadowPoints,
+        light: &Light,
+        resolution: usize,
+    ) -> Result<DeepShadow> {
         let grid = marcher.grid;
+        if points.points.len() != grid.len() * grid.s().pow(3) {
+            return Err(VolumeError::invalid("deep shadow points", "built for another grid"));
+        }
         if resolution == 0 {
             return Err(VolumeError::invalid("deep shadow resolution", "must be ≥ 1"));
         }
@@ -122,7 +175,7 @@ impl DeepShadow {
         let per_voxel: Vec<f32> = (0..grid.len() * s3)
             .into_par_iter()
             .map(|i| {
-                let q = lookup_point(grid, light, i / s3, i % s3);
+                let q = points.lookup(grid, light, i);
                 let Some((fa, fb, t)) = (lattice.project)(q) else { return 1.0 };
                 let (a0, b0) = (fa.floor(), fb.floor());
                 let (wa, wb) = (fa - a0, fb - b0);
@@ -273,8 +326,9 @@ fn opacity_at(profile: &[ProfileSample], t: f32, dt: f32) -> f32 {
     }
 }
 
-/// The point voxel `l` of primitive `k` reads its transmittance at (see the module docs).
-fn lookup_point(grid: &PrimitiveGrid, light: &Light, k: usize, l: usize) -> Vec3 {
+/// The point voxel `l` of primitive `k` reads its transmittance at (see the module docs): the
+/// plain form of [`ShadowPoints::lookup`], which tests hold it to.
+pub fn lookup_point(grid: &PrimitiveGrid, light: &Light, k: usize, l: usize) -> Vec3 {
     let x = grid.voxel_position(k, l);
     let d = grid.voxel_sdf[k * grid.s().pow(3) + l];
     let Some(n) = sdf_normal(grid, k, l).filter(|_| d.is_finite()) else { return x };

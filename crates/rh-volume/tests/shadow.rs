@@ -87,3 +87,38 @@ fn near_field_point_light_inside_the_bounding_sphere() {
     eprintln!("near-field point light: {:.2}% of {total} surface voxels agree", 100.0 * share);
     assert!(share >= 0.95, "only {:.1}% agree", 100.0 * share);
 }
+
+/// The lookup geometry built once per grid gives every voxel the lookup point the plain
+/// per-voxel form computes, to the bit, and so the same shadows; built for another grid, it is
+/// refused.
+#[test]
+fn shadow_points_match_the_plain_lookup() {
+    use rh_volume::shadow::{ShadowPoints, lookup_point};
+    let meshes =
+        [TriMesh::uv_sphere(Vec3::ZERO, 0.04, 32, 64), TriMesh::uv_sphere(Vec3::new(0.01, 0.07, 0.0), 0.022, 32, 64)];
+    let refs: Vec<_> = meshes.iter().collect();
+    let tiny = Preset::tiny();
+    let grid = PrimitiveGrid::build(&refs, tiny.w, tiny.s, &GridConfig::default()).unwrap();
+    let points = ShadowPoints::new(&grid);
+    let marcher = Marcher::new(&grid);
+    let lights = [
+        Light::Point(PointLight::new(Vec3::new(0.02, 0.4, 0.05), Vec3::ONE).unwrap()),
+        Light::Directional(DirectionalLight::new(Vec3::new(0.4, 1.0, -0.3), Vec3::ONE).unwrap()),
+    ];
+    let s3 = grid.s().pow(3);
+    let mut offset = 0usize;
+    for light in &lights {
+        for i in 0..grid.len() * s3 {
+            let q = lookup_point(&grid, light, i / s3, i % s3);
+            let x = grid.voxel_position(i / s3, i % s3);
+            assert_eq!(points.lookup(&grid, light, i).to_array().map(f32::to_bits), q.to_array().map(f32::to_bits));
+            offset += usize::from(q != x);
+        }
+        let with = DeepShadow::compute_with(&marcher, &points, light, 24).unwrap();
+        assert_eq!(with, DeepShadow::compute(&marcher, light, 24).unwrap());
+        assert!(with.transmittance.iter().any(|&t| t < 0.5) && with.transmittance.iter().any(|&t| t > 0.5));
+    }
+    assert!(offset > grid.len(), "most voxels look up a biased surface point, not their centre");
+    let other = PrimitiveGrid::build(&refs[..1], tiny.w / 2, tiny.s, &GridConfig::default()).unwrap();
+    assert!(DeepShadow::compute_with(&Marcher::new(&other), &points, &lights[0], 24).is_err());
+}
