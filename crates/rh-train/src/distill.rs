@@ -35,6 +35,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 use std::rc::Rc;
+use std::time::Instant;
 
 use glam::Vec3;
 use rh_core::io;
@@ -91,6 +92,23 @@ pub struct EnvSource {
     prepared: bool,
     /// Where the teacher renders' time went.
     pub prepare_times: InferTimes,
+    /// Where the samples' time went (all `get` calls together).
+    pub get_times: GetTimes,
+}
+
+/// Time spent building distillation samples, by part.
+#[derive(Clone, Debug, Default)]
+pub struct GetTimes {
+    /// The view's plan and mask, and the pose.
+    pub view: std::time::Duration,
+    /// The frame's hands and the student's texel points (once per frame).
+    pub frame: std::time::Duration,
+    /// Texel visibility toward the draw's lights (once per frame and draw).
+    pub visibility: std::time::Duration,
+    /// The network input (features per sample).
+    pub input: std::time::Duration,
+    /// The target (basis reads once per view, then a weighted sum per sample).
+    pub target: std::time::Duration,
 }
 
 impl EnvSource {
@@ -137,6 +155,7 @@ impl EnvSource {
             inputs: HashMap::new(),
             prepared: false,
             prepare_times: InferTimes::default(),
+            get_times: GetTimes::default(),
         })
     }
 
@@ -314,6 +333,7 @@ impl EnvSource {
         let device = source.device();
         let draw = key.light;
         let lights = self.lights.get(draw).ok_or_else(|| TrainError::invalid("env draw", "out of range"))?.clone();
+        let t0 = Instant::now();
         let t = if self.method == Method::Student {
             let f = self.frame(source, key.seq, key.frame, cfg)?;
             let inputs = match self.student.get(&(key.seq, key.frame)) {
@@ -324,6 +344,8 @@ impl EnvSource {
                     s
                 }
             };
+            let t1 = Instant::now();
+            self.get_times.frame += t1 - t0;
             let vis = match self.vis.get(&(key.seq, key.frame, draw)) {
                 Some(v) => v.clone(),
                 None => {
@@ -332,12 +354,20 @@ impl EnvSource {
                     v
                 }
             };
+            let t2 = Instant::now();
+            self.get_times.visibility += t2 - t1;
             let origin = source.capture.camera(key.seq, key.frame, key.cam).origin();
-            inputs.features(origin, &lights, &vis, device)?
+            let x = inputs.features(origin, &lights, &vis, device)?;
+            self.get_times.input += t2.elapsed();
+            x
         } else {
             let f = self.frame(source, key.seq, key.frame, cfg)?;
+            let t1 = Instant::now();
+            self.get_times.frame += t1 - t0;
             let map = self.envs.map(&self.draws[draw])?;
-            dram_input(&map, &f, self.cfg.rows, self.cfg.cols, device)?
+            let x = dram_input(&map, &f, self.cfg.rows, self.cfg.cols, device)?;
+            self.get_times.input += t1.elapsed();
+            x
         };
         self.inputs.insert(key, t.shallow_clone());
         Ok(t)
@@ -362,10 +392,14 @@ impl EnvSource {
     /// The sample of `key` (the targets must have been prepared).
     pub fn get(&mut self, source: &mut SampleSource, key: SampleKey, cfg: &crate::TrainConfig) -> Result<Sample> {
         let device = source.device();
+        let t0 = Instant::now();
         let (plan, _, mask) = source.view_parts(key.seq, key.frame, key.cam)?;
         let theta = source.theta(key.seq, key.frame)?;
+        self.get_times.view += t0.elapsed();
         let features = self.input(source, key, cfg)?;
+        let t1 = Instant::now();
         let target = self.target(&source.capture, key, device)?;
+        self.get_times.target += t1.elapsed();
         if target.size()[2..] != mask.size()[2..] {
             return Err(TrainError::config(
                 self.basis_path(&source.capture, key.seq, key.frame, key.cam),

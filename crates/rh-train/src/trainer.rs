@@ -563,6 +563,20 @@ impl Trainer {
         )
     }
 
+    /// Student and DRAM: one line on where the samples' time went, per step.
+    pub fn describe_sample_times(&self, ran: u64) -> Option<String> {
+        let g = &self.env.as_ref()?.get_times;
+        let ms = |d: Duration| d.as_secs_f64() * 1e3 / ran.max(1) as f64;
+        Some(format!(
+            "distillation sample per step: view {:.1} ms, frame {:.1} ms, visibility {:.1} ms, input {:.1} ms, target {:.1} ms",
+            ms(g.view),
+            ms(g.frame),
+            ms(g.visibility),
+            ms(g.input),
+            ms(g.target)
+        ))
+    }
+
     /// Mean loss terms `(loss, l2, ssim)` over `keys` without gradients (σ(shadow) unless
     /// `physical_shadow`).
     pub fn mean_loss(&mut self, keys: &[SampleKey], physical_shadow: bool) -> Result<(f64, f64, f64)> {

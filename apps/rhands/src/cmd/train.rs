@@ -153,6 +153,9 @@ pub fn run(a: Args) -> Result<()> {
         .with_context(|| format!("training {}", a.out.display()))?;
     bar.finish_and_clear();
     tracing::info!("{}", trainer.describe_times(summary.ran));
+    if let Some(line) = trainer.describe_sample_times(summary.ran) {
+        tracing::info!("{line}");
+    }
     println!(
         "trained {} for {} steps ({} this run) in {:.1} s ({:.2} steps/s): loss {:.4} (mean of the last 10%: {:.4}); checkpoint {}",
         trainer.cfg.method.name(),
