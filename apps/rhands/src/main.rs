@@ -51,6 +51,8 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Before any thread or tensor exists: keep freed tensor memory for reuse (rh_core::alloc).
+    rh_core::alloc::keep_freed_memory();
     let cli = Cli::parse();
     cmd::init_logging(cli.quiet);
     let result = match cli.command {

@@ -9,6 +9,7 @@
 //!
 //! Nothing here knows about tensors.
 
+pub mod alloc;
 pub mod assets;
 pub mod bvh;
 pub mod camera;

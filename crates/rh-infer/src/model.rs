@@ -192,6 +192,14 @@ pub fn render_slab(lit: &Tensor, plan: &TensorPlan) -> Tensor {
     plan.apply(&slab, [0.0; 3]).unsqueeze(0)
 }
 
+/// [`render_slab`] of each of `B` lit slabs `[B, 3S, H, W']` through one plan: `[B, 3, H, W]`.
+pub fn render_slabs(lit: &Tensor, plan: &TensorPlan) -> Tensor {
+    let sz = lit.size();
+    let (b, s) = (sz[0], sz[1] / 3);
+    let slabs = lit.view([b, s, 3, sz[2] * sz[3]]).permute([0, 2, 1, 3]).reshape([b * 3, s * sz[2] * sz[3]]);
+    plan.apply_batch(&slabs, [0.0; 3])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

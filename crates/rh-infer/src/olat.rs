@@ -18,8 +18,15 @@ use tch::{Kind, Tensor};
 use crate::error::{InferError, Result};
 use crate::frame::HandsFrame;
 use crate::light::light_entry;
-use crate::model::{Model, render_slab};
+use crate::model::{Model, render_slabs};
 use crate::times::InferTimes;
+
+/// Bound on the memory of the lights prepared ahead of their network passes (deep shadow and
+/// per-light features): all 128 lights of a map at cpu, a network batch at paper.
+const LIGHT_GROUP_BYTES: usize = 256 << 20;
+/// Floats per voxel of a prepared light: its transmittance, then light directions (3), `1 − T`,
+/// T and falloff of its features.
+const LIGHT_ENTRY_FLOATS: usize = 7;
 
 /// Σ over `lights` of a teacher's or GGX's OLAT colour × light factor, `[1, 3S, H, W']` per
 /// entry of `views` (view-direction features of each camera), on the 0–255 scale. `chunk`
@@ -64,9 +71,7 @@ pub fn olat_images(
     let mut march = Duration::ZERO;
     for_each_olat_chunk(model, rt, frame, &feats, lights, shadow_resolution, chunk, times, |v, lit| {
         let t0 = Instant::now();
-        for i in 0..lit.size()[0] {
-            parts[v].push(tch::no_grad(|| render_slab(&lit.narrow(0, i, 1), &views[v].1)));
-        }
+        parts[v].push(tch::no_grad(|| render_slabs(&lit, &views[v].1)));
         march += t0.elapsed();
         Ok(())
     })?;
@@ -96,29 +101,43 @@ fn for_each_olat_chunk(
     let marcher = Marcher::new(grid);
     let points = ShadowPoints::new(grid);
     times.shadows += t0.elapsed();
-    for part in lights.chunks(chunk.max(1)) {
+    // The deep shadows and per-light features of a group of lights are computed together before
+    // any of their network passes: the tensor library's worker threads keep spinning for a while
+    // after each of its parallel regions, and work done right after one shares the two cores
+    // with them.
+    let chunk = chunk.max(1);
+    let per_light = LIGHT_ENTRY_FLOATS * 4 * grid.layout.voxels();
+    let group = (LIGHT_GROUP_BYTES / per_light.max(1)).max(1).div_ceil(chunk) * chunk;
+    for group_lights in lights.chunks(group) {
         let t0 = Instant::now();
-        let entries = part
+        let shadows = group_lights
             .iter()
-            .map(|light| {
-                let shadow = DeepShadow::compute_with(&marcher, &points, light, shadow_resolution)?;
-                light_entry(grid, light, &shadow, rt.device)
-            })
-            .collect::<Result<Vec<_>>>()?;
+            .map(|light| DeepShadow::compute_with(&marcher, &points, light, shadow_resolution))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
         times.shadows += t0.elapsed();
         let t0 = Instant::now();
-        let dirs = Tensor::cat(&entries.iter().map(|e| e.light_dirs.shallow_clone()).collect::<Vec<_>>(), 0);
-        let occl = Tensor::cat(&entries.iter().map(|e| e.occlusion.shallow_clone()).collect::<Vec<_>>(), 0);
-        let factor = Tensor::cat(&entries.iter().map(|e| e.light_factor()).collect::<Vec<_>>(), 0);
-        let b = part.len() as i64;
+        let entries = group_lights
+            .iter()
+            .zip(&shadows)
+            .map(|(light, shadow)| light_entry(grid, light, shadow, rt.device))
+            .collect::<Result<Vec<_>>>()?;
+        drop(shadows);
         times.features += t0.elapsed();
-        for (vi, v) in views.iter().enumerate() {
+        for part in entries.chunks(chunk) {
             let t0 = Instant::now();
-            let features =
-                Tensor::cat(&[dirs.shallow_clone(), v.expand([b, -1, -1, -1], false), occl.shallow_clone()], 1);
-            let colour = tch::no_grad(|| model.colour(rt, &features, &frame.theta, None));
-            times.network += t0.elapsed();
-            each(vi, colour * &factor)?;
+            let dirs = Tensor::cat(&part.iter().map(|e| e.light_dirs.shallow_clone()).collect::<Vec<_>>(), 0);
+            let occl = Tensor::cat(&part.iter().map(|e| e.occlusion.shallow_clone()).collect::<Vec<_>>(), 0);
+            let factor = Tensor::cat(&part.iter().map(|e| e.light_factor()).collect::<Vec<_>>(), 0);
+            let b = part.len() as i64;
+            times.features += t0.elapsed();
+            for (vi, v) in views.iter().enumerate() {
+                let t0 = Instant::now();
+                let features =
+                    Tensor::cat(&[dirs.shallow_clone(), v.expand([b, -1, -1, -1], false), occl.shallow_clone()], 1);
+                let colour = tch::no_grad(|| model.colour(rt, &features, &frame.theta, None));
+                times.network += t0.elapsed();
+                each(vi, colour * &factor)?;
+            }
         }
     }
     Ok(())

@@ -60,6 +60,21 @@ impl TensorPlan {
         img.view([3, self.height, self.width])
     }
 
+    /// [`TensorPlan::apply`] to `B` slabs at once: `slabs` `[3B, V]` (slab `b`'s channels in rows
+    /// `3b..3b + 3`), returns `[B, 3, H, W]`, each image what `apply` gives its slab (the same
+    /// gather, products and additions in the same order, one pass over the entries for all).
+    pub fn apply_batch(&self, slabs: &Tensor, background: [f64; 3]) -> Tensor {
+        let rows = slabs.size()[0];
+        let b = rows / 3;
+        let gathered = slabs.index_select(1, &self.voxel) * self.weight.to_kind(slabs.kind()).unsqueeze(0);
+        let pixels = self.width * self.height;
+        let img = Tensor::zeros([rows, pixels], (slabs.kind(), slabs.device())).index_add(1, &self.pixel, &gathered);
+        let bg =
+            Tensor::from_slice(&background).to_kind(slabs.kind()).to_device(slabs.device()).repeat([b]).view([rows, 1]);
+        let img = img + bg * (-self.alpha.to_kind(slabs.kind()) + 1.0).unsqueeze(0);
+        img.view([b, 3, self.height, self.width])
+    }
+
     /// Alpha image `[1, H, W]`.
     pub fn alpha_image(&self) -> Tensor {
         self.alpha.view([1, self.height, self.width])
@@ -94,6 +109,26 @@ mod tests {
             alpha.push(a);
         }
         (row, vox, w, alpha)
+    }
+
+    /// Several slabs at once give each slab's own image, to the bit, in fp32 and bf16.
+    #[test]
+    fn apply_batch_gives_each_slab_its_own_image() {
+        let (w, h, voxels) = (7u32, 6u32, 40usize);
+        let (row, vox, wt, alpha) = random_plan((w * h) as usize, voxels);
+        let plan = TensorPlan::from_csr(&row, &vox, &wt, &alpha, w, h, Device::Cpu);
+        let bg = [0.1, 0.2, 0.3];
+        for kind in [Kind::Float, Kind::BFloat16] {
+            let slabs = (Tensor::arange(4 * 3 * voxels as i64, (Kind::Float, Device::Cpu)) * 0.37).sin().to_kind(kind);
+            let slabs = slabs.view([12, voxels as i64]);
+            let together = plan.apply_batch(&slabs, bg);
+            assert_eq!(together.size(), vec![4, 3, h as i64, w as i64]);
+            for b in 0..4 {
+                let alone = plan.apply(&slabs.narrow(0, 3 * b, 3), bg);
+                assert!(together.get(b).equal(&alone), "{kind:?} slab {b}");
+            }
+            assert!(!together.get(0).equal(&together.get(1)));
+        }
     }
 
     #[test]
