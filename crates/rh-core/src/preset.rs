@@ -125,7 +125,7 @@ pub const PRESETS: [Preset; 3] = [
             rows: 8,
             draws: 64,
             procedural: 64,
-            cameras_per_frame: 6,
+            cameras_per_frame: 3,
             shadow_resolution: 64,
             light_chunk: 8,
         },
