@@ -186,10 +186,7 @@ pub fn join_hands(x: &Tensor, hands: i64) -> Tensor {
 
 /// A lit slab `[1, 3S, H, W']` (0–255 scale) through a plan over black: `[1, 3, H_img, W_img]`.
 pub fn render_slab(lit: &Tensor, plan: &TensorPlan) -> Tensor {
-    let sz = lit.size();
-    let s = sz[1] / 3;
-    let slab = lit.view([s, 3, sz[2] * sz[3]]).permute([1, 0, 2]).reshape([3, s * sz[2] * sz[3]]);
-    plan.apply(&slab, [0.0; 3]).unsqueeze(0)
+    render_slabs(lit, plan)
 }
 
 /// [`render_slab`] of each of `B` lit slabs `[B, 3S, H, W']` through one plan: `[B, 3, H, W]`.

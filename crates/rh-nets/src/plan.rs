@@ -52,17 +52,12 @@ impl TensorPlan {
 
     /// `slab`: `[3, V]` (colour channels × voxels); `background`: RGB. Returns `[3, H, W]`.
     pub fn apply(&self, slab: &Tensor, background: [f64; 3]) -> Tensor {
-        let gathered = slab.index_select(1, &self.voxel) * self.weight.to_kind(slab.kind()).unsqueeze(0);
-        let pixels = self.width * self.height;
-        let img = Tensor::zeros([3, pixels], (slab.kind(), slab.device())).index_add(1, &self.pixel, &gathered);
-        let bg = Tensor::from_slice(&background).to_kind(slab.kind()).to_device(slab.device()).view([3, 1]);
-        let img = img + bg * (-self.alpha.to_kind(slab.kind()) + 1.0).unsqueeze(0);
-        img.view([3, self.height, self.width])
+        self.apply_batch(slab, background).squeeze_dim(0)
     }
 
     /// [`TensorPlan::apply`] to `B` slabs at once: `slabs` `[3B, V]` (slab `b`'s channels in rows
-    /// `3b..3b + 3`), returns `[B, 3, H, W]`, each image what `apply` gives its slab (the same
-    /// gather, products and additions in the same order, one pass over the entries for all).
+    /// `3b..3b + 3`), returns `[B, 3, H, W]`, each image what `apply` gives its slab alone (the
+    /// same gather, products and additions in the same order, one pass over the entries for all).
     pub fn apply_batch(&self, slabs: &Tensor, background: [f64; 3]) -> Tensor {
         let rows = slabs.size()[0];
         let b = rows / 3;

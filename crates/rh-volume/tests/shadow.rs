@@ -51,18 +51,26 @@ fn agreement(grid: &PrimitiveGrid, meshes: &[&TriMesh], light: &Light, resolutio
     (agree as f64 / total as f64, total)
 }
 
+/// A small sphere above a larger one: self-shadowing plus a cast shadow on the big sphere.
+fn stacked_spheres() -> [TriMesh; 2] {
+    [TriMesh::uv_sphere(Vec3::ZERO, 0.04, 32, 64), TriMesh::uv_sphere(Vec3::new(0.01, 0.07, 0.0), 0.022, 32, 64)]
+}
+
+/// A point light above the spheres and a directional light from the side.
+fn key_lights() -> [Light; 2] {
+    [
+        Light::Point(PointLight::new(Vec3::new(0.02, 0.4, 0.05), Vec3::ONE).unwrap()),
+        Light::Directional(DirectionalLight::new(Vec3::new(0.4, 1.0, -0.3), Vec3::ONE).unwrap()),
+    ]
+}
+
 #[test]
 fn deep_shadows_agree_with_ray_traced_shadows() {
-    // A small sphere above a larger one: self-shadowing plus a cast shadow on the big sphere.
-    let meshes =
-        [TriMesh::uv_sphere(Vec3::ZERO, 0.04, 32, 64), TriMesh::uv_sphere(Vec3::new(0.01, 0.07, 0.0), 0.022, 32, 64)];
+    let meshes = stacked_spheres();
     let refs: Vec<_> = meshes.iter().collect();
     let cpu = Preset::cpu();
     let grid = PrimitiveGrid::build(&refs, cpu.w, cpu.s, &GridConfig::default()).unwrap();
-    let lights = [
-        Light::Point(PointLight::new(Vec3::new(0.02, 0.4, 0.05), Vec3::ONE).unwrap()),
-        Light::Directional(DirectionalLight::new(Vec3::new(0.4, 1.0, -0.3), Vec3::ONE).unwrap()),
-    ];
+    let lights = key_lights();
     for light in &lights {
         // At the preset's image resolution, as the pipeline computes it.
         let (share, n) = agreement(&grid, &refs, light, cpu.image);
@@ -77,8 +85,7 @@ fn deep_shadows_agree_with_ray_traced_shadows() {
 /// all-around lattice and still agrees with the ray-traced shadows.
 #[test]
 fn near_field_point_light_inside_the_bounding_sphere() {
-    let meshes =
-        [TriMesh::uv_sphere(Vec3::ZERO, 0.04, 32, 64), TriMesh::uv_sphere(Vec3::new(0.01, 0.07, 0.0), 0.022, 32, 64)];
+    let meshes = stacked_spheres();
     let refs: Vec<_> = meshes.iter().collect();
     let cpu = Preset::cpu();
     let grid = PrimitiveGrid::build(&refs, cpu.w, cpu.s, &GridConfig::default()).unwrap();
@@ -94,17 +101,13 @@ fn near_field_point_light_inside_the_bounding_sphere() {
 #[test]
 fn shadow_points_match_the_plain_lookup() {
     use rh_volume::shadow::{ShadowPoints, lookup_point};
-    let meshes =
-        [TriMesh::uv_sphere(Vec3::ZERO, 0.04, 32, 64), TriMesh::uv_sphere(Vec3::new(0.01, 0.07, 0.0), 0.022, 32, 64)];
+    let meshes = stacked_spheres();
     let refs: Vec<_> = meshes.iter().collect();
     let tiny = Preset::tiny();
     let grid = PrimitiveGrid::build(&refs, tiny.w, tiny.s, &GridConfig::default()).unwrap();
     let points = ShadowPoints::new(&grid);
     let marcher = Marcher::new(&grid);
-    let lights = [
-        Light::Point(PointLight::new(Vec3::new(0.02, 0.4, 0.05), Vec3::ONE).unwrap()),
-        Light::Directional(DirectionalLight::new(Vec3::new(0.4, 1.0, -0.3), Vec3::ONE).unwrap()),
-    ];
+    let lights = key_lights();
     let s3 = grid.s().pow(3);
     let mut offset = 0usize;
     for light in &lights {
