@@ -27,7 +27,8 @@
 //! - **Targets**: `Σ_l E_l ⊙ basis_l` divided by the draw's `Ē / π` (the normalisation of
 //!   [`crate::envset`]): the hand under the map scaled to unit mean irradiance, on the 0–255
 //!   scale.
-//! - **Inputs**: the student's UV features (visibility per (frame, draw), features per camera) or
+//! - **Inputs**: the student's UV features (visibility traced once per frame toward the basis
+//!   lights and reordered per draw, features per camera) or
 //!   DRAM's hand-local map, cached in memory; plans and masks come from the [`SampleSource`].
 //! - The sample's light factor is 1 (the prediction and the target are both normalised), so the
 //!   losses are the teacher's, on the same 0–255 scale.
@@ -83,11 +84,14 @@ pub struct EnvSource {
     basis: Vec<DirectionalLight>,
     /// Per draw: the weight `E_l / (Ē/π)` (per channel) of each basis light, `[L, 3, 1]`.
     weights: Vec<Tensor>,
+    /// Per draw: the basis light at each of the draw's lights' directions ([`basis_match`]).
+    draw_basis: Vec<Vec<usize>>,
     /// Basis images per (seq, frame, camera), `[L, 3, H·W]` (0–255 scale).
     bases: HashMap<(usize, usize, usize), Tensor>,
     frames: HashMap<(usize, usize), Rc<HandsFrame>>,
     student: HashMap<(usize, usize), Rc<StudentInputs>>,
-    vis: HashMap<(usize, usize, usize), Rc<Visibility>>,
+    /// Texel visibility toward the basis lights per (seq, frame); a draw's is a reordering.
+    vis: HashMap<(usize, usize), Rc<Visibility>>,
     inputs: HashMap<SampleKey, Tensor>,
     prepared: bool,
     /// Where the teacher renders' time went.
@@ -103,7 +107,7 @@ pub struct GetTimes {
     pub view: std::time::Duration,
     /// The frame's hands and the student's texel points (once per frame).
     pub frame: std::time::Duration,
-    /// Texel visibility toward the draw's lights (once per frame and draw).
+    /// Texel visibility: traced toward the basis lights once per frame, reordered per sample.
     pub visibility: std::time::Duration,
     /// The network input (features per sample).
     pub input: std::time::Duration,
@@ -139,6 +143,11 @@ impl EnvSource {
             .zip(&lights)
             .map(|(d, l)| basis_weights(&basis, l).map_err(|e| TrainError::invalid(format!("env draw {}", d.name), e)))
             .collect::<Result<Vec<_>>>()?;
+        let draw_basis = draws
+            .iter()
+            .zip(&lights)
+            .map(|(d, l)| basis_match(&basis, l).map_err(|e| TrainError::invalid(format!("env draw {}", d.name), e)))
+            .collect::<Result<Vec<_>>>()?;
         Ok(EnvSource {
             cfg: cfg.clone(),
             method,
@@ -148,6 +157,7 @@ impl EnvSource {
             lights,
             basis,
             weights,
+            draw_basis,
             bases: HashMap::new(),
             frames: HashMap::new(),
             student: HashMap::new(),
@@ -346,14 +356,17 @@ impl EnvSource {
             };
             let t1 = Instant::now();
             self.get_times.frame += t1 - t0;
-            let vis = match self.vis.get(&(key.seq, key.frame, draw)) {
+            // Every draw's lights sit on the basis directions, so the frame's rays are traced
+            // once, toward the basis, and each draw reorders the bits.
+            let basis_vis = match self.vis.get(&(key.seq, key.frame)) {
                 Some(v) => v.clone(),
                 None => {
-                    let v = Rc::new(inputs.visibility(&lights));
-                    self.vis.insert((key.seq, key.frame, draw), v.clone());
+                    let v = Rc::new(inputs.visibility(&self.basis));
+                    self.vis.insert((key.seq, key.frame), v.clone());
                     v
                 }
             };
+            let vis = basis_vis.remapped(&self.draw_basis[draw])?;
             let t2 = Instant::now();
             self.get_times.visibility += t2 - t1;
             let origin = source.capture.camera(key.seq, key.frame, key.cam).origin();
@@ -437,24 +450,35 @@ pub fn basis_weights(basis: &[DirectionalLight], lights: &[DirectionalLight]) ->
     let unit = mean_irradiance(lights) / REFERENCE_IRRADIANCE;
     let inv = Vec3::select(unit.cmpgt(Vec3::ZERO), unit.recip(), Vec3::ZERO);
     let mut w = vec![0.0f32; 3 * basis.len()];
-    for l in lights {
-        let (j, dot) = basis
-            .iter()
-            .enumerate()
-            .map(|(j, b)| (j, b.direction.dot(l.direction)))
-            .max_by(|a, b| a.1.total_cmp(&b.1))
-            .ok_or("no basis lights")?;
-        if dot < 0.9999 {
-            return Err(format!(
-                "a light at {} is {:.2}° off the nearest basis cell",
-                l.direction,
-                dot.clamp(-1.0, 1.0).acos().to_degrees()
-            ));
-        }
+    for (l, j) in lights.iter().zip(basis_match(basis, lights)?) {
         let e = l.irradiance * inv;
         for c in 0..3 {
             w[3 * j + c] += e[c];
         }
     }
     Ok(Tensor::from_slice(&w).view([basis.len() as i64, 3, 1]))
+}
+
+/// Per light, the basis light nearest its direction; fails when one lies off every basis
+/// direction (by more than about 0.8°).
+pub fn basis_match(basis: &[DirectionalLight], lights: &[DirectionalLight]) -> std::result::Result<Vec<usize>, String> {
+    lights
+        .iter()
+        .map(|l| {
+            let (j, dot) = basis
+                .iter()
+                .enumerate()
+                .map(|(j, b)| (j, b.direction.dot(l.direction)))
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .ok_or("no basis lights")?;
+            if dot < 0.9999 {
+                return Err(format!(
+                    "a light at {} is {:.2}° off the nearest basis cell",
+                    l.direction,
+                    dot.clamp(-1.0, 1.0).acos().to_degrees()
+                ));
+            }
+            Ok(j)
+        })
+        .collect()
 }

@@ -395,6 +395,15 @@ fn env_loss_falls(method: Method, decoder: Decoder, steps: u64, factor: f64) {
             let got = t.sample(k).unwrap().target;
             let rel = ((&got - &want).abs().max() / want.abs().max()).double_value(&[]);
             assert!(rel < 4e-3, "key {k:?}: target vs the teacher's env render: relative difference {rel}");
+            // The sample's visibility is traced once per frame toward the basis lights and
+            // reordered for the draw: its features equal those traced toward the draw's lights.
+            let uv = t.env.as_ref().unwrap().cfg.uv;
+            let inputs = rh_infer::env::StudentInputs::new(&frame, uv).unwrap();
+            let want =
+                inputs.features(camera.origin(), &lights, &inputs.visibility(&lights), tch::Device::Cpu).unwrap();
+            let got = t.sample(k).unwrap().features;
+            assert!(want.abs().max().double_value(&[]) > 0.1, "some texels are lit");
+            assert!(got.equal(&want), "key {k:?}: features from the reordered basis visibility differ");
         }
     }
     let before = t.mean_loss(&keys, false).unwrap().0;

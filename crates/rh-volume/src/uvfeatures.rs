@@ -55,6 +55,24 @@ impl Visibility {
     pub fn get(&self, texel: usize, light: usize) -> bool {
         self.bits[texel * self.words + light / 64] >> (light % 64) & 1 == 1
     }
+
+    /// The visibility of lights `from[i]` of this set, as lights `i`: the same texels toward a
+    /// reordering (or a selection) of the directions, without tracing them again. Fails when an
+    /// index is out of range.
+    pub fn remapped(&self, from: &[usize]) -> Result<Visibility> {
+        if let Some(&bad) = from.iter().find(|&&j| j >= self.lights) {
+            return Err(VolumeError::invalid("visibility", format!("light {bad} of {}", self.lights)));
+        }
+        let words = from.len().div_ceil(64).max(1);
+        let texels = self.bits.len() / self.words;
+        let mut bits = vec![0u64; texels * words];
+        for (t, out) in bits.chunks_exact_mut(words).enumerate() {
+            for (i, &j) in from.iter().enumerate() {
+                out[i / 64] |= (self.bits[t * self.words + j / 64] >> (j % 64) & 1) << (i % 64);
+            }
+        }
+        Ok(Visibility { lights: from.len(), words, bits })
+    }
 }
 
 impl StudentUv {

@@ -110,6 +110,42 @@ fn stream_visibility_matches_the_per_ray_reference_on_posed_hands() {
     assert!(differ * 2000 <= rays, "{differ} of {rays} rays differ");
 }
 
+/// Visibility toward a reordering of the directions, taken from the bits already traced, equals
+/// tracing the reordered directions (a rotated map's cells are the same directions in another
+/// order); a selection keeps only its lights and an index out of range is refused.
+#[test]
+fn remapped_visibility_equals_tracing_the_reordered_directions() {
+    let model = rh_hand::HandModel::load("procedural", rh_hand::Side::Right).unwrap();
+    let mesh = model.pose(&rh_hand::random_pose(7), &rh_hand::RootTransform::default());
+    let uv = StudentUv::new(&[&mesh], 16, DEFAULT_OFFSET).unwrap();
+    let dirs: Vec<Vec3> = (0..128)
+        .map(|i| {
+            let theta = std::f32::consts::PI * ((i / 16) as f32 + 0.5) / 8.0;
+            let phi = 2.0 * std::f32::consts::PI * ((i % 16) as f32 + 0.5) / 16.0;
+            Vec3::new(theta.sin() * phi.sin(), theta.cos(), -theta.sin() * phi.cos())
+        })
+        .collect();
+    let base = uv.visibility(&dirs);
+    // A rotation by five columns, then a selection of 70 lights in a scrambled order.
+    let rotated: Vec<usize> = (0..128).map(|i| i / 16 * 16 + (i % 16 + 5) % 16).collect();
+    let selected: Vec<usize> = (0..70).map(|i| (i * 37 + 11) % 128).collect();
+    for from in [rotated, selected] {
+        let got = base.remapped(&from).unwrap();
+        let want = uv.visibility(&from.iter().map(|&j| dirs[j]).collect::<Vec<_>>());
+        assert_eq!(got.lights, from.len());
+        let (mut seen, mut checked) = (0, 0);
+        for t in 0..uv.points.len() {
+            for i in 0..from.len() {
+                assert_eq!(got.get(t, i), want.get(t, i), "texel {t}, light {i}");
+                seen += got.get(t, i) as usize;
+                checked += 1;
+            }
+        }
+        assert!(seen * 10 > checked && seen * 10 < 9 * checked, "{seen} of {checked} visible");
+    }
+    assert!(base.remapped(&[0, 128]).is_err());
+}
+
 /// A mesh that is not closed (a sphere with a cap of triangles removed) gets no culling: rays
 /// from texels by the rim that enter the hole meet the inside of the far wall from behind, and
 /// must still count it. Its visibility equals the per-ray reference.
