@@ -5,8 +5,15 @@
 //! `m ← β1 m + (1 − β1) g`, `v ← β2 v + (1 − β2) g²`,
 //! `p ← p − lr · (m / (1 − β1^t)) / (√(v / (1 − β2^t)) + ε) − lr · wd · p`.
 //! Moments are kept in fp32 whatever the compute precision.
+//!
+//! The update of an fp32 CPU parameter whose gradient and moments are contiguous runs as one fused
+//! loop over the four buffers ([`fused_update`]): about 28 bytes of memory traffic per element
+//! against about 90 for the same formula as eight tensor operations, which stay as the reference
+//! ([`AdamW::step_reference`]) and serve every other parameter (another precision or device, strided
+//! tensors). A test holds the two to fp32 rounding over many steps.
 
-use tch::{Kind, Tensor};
+use rayon::prelude::*;
+use tch::{Device, Kind, Tensor};
 
 pub use rh_infer::AdamWConfig;
 
@@ -70,6 +77,15 @@ impl AdamW {
 
     /// One update from the gradients currently stored on the parameters.
     pub fn step(&mut self) {
+        self.update(true);
+    }
+
+    /// [`AdamW::step`] as tensor operations only (the plain twin of the fused loop).
+    pub fn step_reference(&mut self) {
+        self.update(false);
+    }
+
+    fn update(&mut self, fuse: bool) {
         self.step += 1;
         let c = self.config;
         let t = self.step as i32;
@@ -79,6 +95,14 @@ impl AdamW {
         // update is bound by the number of tensor operations, not by arithmetic):
         // m ← m + (1 − β1)(g − m); v ← v + (1 − β2)(g² − v); p ← p·(1 − lr·wd) + m / d with
         // d = (√v / √bc2 + ε) · (−bc1 / lr).
+        let k = Coefficients {
+            one_minus_beta1: (1.0 - c.beta1) as f32,
+            one_minus_beta2: (1.0 - c.beta2) as f32,
+            inv_sqrt_bc2: (1.0 / bc2.sqrt()) as f32,
+            eps: c.eps as f32,
+            step_scale: (-bc1 / c.lr) as f32,
+            decay: (1.0 - c.lr * c.weight_decay) as f32,
+        };
         let (inv_sqrt_bc2, step_scale) = (1.0 / bc2.sqrt(), -bc1 / c.lr);
         tch::no_grad(|| {
             for (i, (_, p)) in self.params.iter_mut().enumerate() {
@@ -86,9 +110,13 @@ impl AdamW {
                 if !g.defined() {
                     continue;
                 }
-                let g = g.to_kind(Kind::Float);
                 let m = &mut self.m[i];
                 let v = &mut self.v[i];
+                if fuse && fusable(&[&*p, &g, &*m, &*v]) {
+                    fused_update(p, &g, m, v, &k);
+                    continue;
+                }
+                let g = g.to_kind(Kind::Float);
                 let _ = m.lerp_(&g, 1.0 - c.beta1);
                 let _ = v.lerp_(&g.square(), 1.0 - c.beta2);
                 let mut d = v.sqrt();
@@ -102,6 +130,59 @@ impl AdamW {
             }
         });
     }
+}
+
+/// The per-step constants of the update, in fp32.
+struct Coefficients {
+    one_minus_beta1: f32,
+    one_minus_beta2: f32,
+    inv_sqrt_bc2: f32,
+    eps: f32,
+    step_scale: f32,
+    decay: f32,
+}
+
+/// Elements per task of the fused loop (large enough that a task's cost dwarfs its scheduling).
+const FUSED_CHUNK: usize = 1 << 16;
+
+/// Whether the fused loop may run on these tensors: fp32, on the CPU, contiguous, of one size.
+fn fusable(ts: &[&Tensor]) -> bool {
+    let n = ts[0].numel();
+    ts.iter().all(|t| t.kind() == Kind::Float && t.device() == Device::Cpu && t.is_contiguous() && t.numel() == n)
+}
+
+/// The update of one parameter `p` from its gradient `g`, moments `m`, `v`, in one pass over
+/// the four buffers (the same formula as the tensor operations of [`AdamW::step_reference`]).
+/// The caller has checked [`fusable`].
+fn fused_update(p: &mut Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, k: &Coefficients) {
+    let n = p.numel();
+    // SAFETY: the four tensors are contiguous fp32 CPU tensors of `n` elements (`fusable`), so each
+    // data pointer addresses `n` initialised f32 values. They are four distinct allocations: `m`
+    // and `v` were allocated by `AdamW::new` for this optimiser alone, and a gradient never shares
+    // its parameter's storage. Nothing else reads or writes them while these slices live: the
+    // optimiser holds the only handles used during the step, no tensor operation runs
+    // concurrently (the trainer is single-threaded around libtorch), and the slices end with this
+    // function.
+    let (p, g, m, v) = unsafe {
+        (
+            std::slice::from_raw_parts_mut(p.data_ptr() as *mut f32, n),
+            std::slice::from_raw_parts(g.data_ptr() as *const f32, n),
+            std::slice::from_raw_parts_mut(m.data_ptr() as *mut f32, n),
+            std::slice::from_raw_parts_mut(v.data_ptr() as *mut f32, n),
+        )
+    };
+    p.par_chunks_mut(FUSED_CHUNK)
+        .zip(g.par_chunks(FUSED_CHUNK))
+        .zip(m.par_chunks_mut(FUSED_CHUNK))
+        .zip(v.par_chunks_mut(FUSED_CHUNK))
+        .for_each(|(((p, g), m), v)| {
+            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                *m += k.one_minus_beta1 * (g - *m);
+                *v += k.one_minus_beta2 * (g * g - *v);
+                let d = (v.sqrt() * k.inv_sqrt_bc2 + k.eps) * k.step_scale;
+                *p = *p * k.decay + *m / d;
+            }
+        });
 }
 
 #[cfg(test)]
@@ -128,6 +209,61 @@ mod tests {
             assert!((p.double_value(&[0]) - x).abs() < 1e-5, "step {t}");
         }
         assert!(x.abs() < 1.5);
+    }
+
+    /// The fused loop follows the tensor operations over many steps, on parameters of the
+    /// shapes a network has (a conv weight, a bias, one longer than a task) and fp32 gradients of
+    /// every scale; a parameter that cannot take the fused loop (fp64) gets the tensor operations.
+    #[test]
+    fn the_fused_update_follows_the_tensor_operations() {
+        let make = || -> Vec<(String, Tensor)> {
+            tch::manual_seed(3);
+            [vec![64, 32, 3, 3], vec![64], vec![FUSED_CHUNK as i64 + 77]]
+                .into_iter()
+                .enumerate()
+                .map(|(i, s)| (format!("p{i}"), Tensor::randn(s, (Kind::Float, Device::Cpu)).set_requires_grad(true)))
+                .chain(std::iter::once((
+                    "q".to_string(),
+                    Tensor::randn([5], (Kind::Double, Device::Cpu)).set_requires_grad(true),
+                )))
+                .collect()
+        };
+        let cfg = AdamWConfig { lr: 1e-2, weight_decay: 0.01, ..Default::default() };
+        let (a, b) = (make(), make());
+        let handles = |ps: &[(String, Tensor)]| ps.iter().map(|(n, t)| (n.clone(), t.shallow_clone())).collect();
+        let mut fused = AdamW::new(handles(&a), cfg);
+        let mut plain = AdamW::new(handles(&b), cfg);
+        assert!(fused.params.iter().take(3).all(|(_, p)| fusable(&[p, p, p, p])));
+        assert!(!fusable(&[&fused.params[3].1, &fused.params[3].1]));
+        for step in 0..40 {
+            for (opt, params) in [(&mut fused, &a), (&mut plain, &b)] {
+                opt.zero_grad();
+                tch::manual_seed(100 + step);
+                // A loss whose gradient varies in scale by 10⁴ across steps and elements.
+                let loss = params
+                    .iter()
+                    .map(|(_, p)| {
+                        let w = Tensor::randn(p.size(), (p.kind(), Device::Cpu)) * 10f64.powi((step % 5) as i32 - 2);
+                        (p * &w + p * p * 0.5).sum(Kind::Double)
+                    })
+                    .fold(Tensor::zeros([], (Kind::Double, Device::Cpu)), |s, x| s + x);
+                loss.backward();
+            }
+            fused.step();
+            plain.step_reference();
+        }
+        let mut moved = 0.0f64;
+        for ((x, y), (_, start)) in fused.params.iter().zip(&plain.params).zip(make()) {
+            let scale = y.1.abs().max().double_value(&[]);
+            let diff = (&x.1 - &y.1).abs().max().double_value(&[]);
+            assert!(diff <= 1e-5 * scale, "{}: fused and plain differ by {diff} (scale {scale})", x.0);
+            moved = moved.max((&y.1 - start).abs().max().double_value(&[]));
+        }
+        for (mf, mp) in fused.m.iter().zip(&plain.m).chain(fused.v.iter().zip(&plain.v)) {
+            let diff = (mf - mp).abs().max().double_value(&[]);
+            assert!(diff <= 1e-5 * mp.abs().max().double_value(&[]), "moments differ by {diff}");
+        }
+        assert!(moved > 0.1, "the parameters moved ({moved})");
     }
 
     #[test]
