@@ -46,8 +46,28 @@ impl AdamW {
         }
     }
 
-    /// The global L2 norm of the stored gradients (one reduction per parameter, one read-back).
+    /// The global L2 norm of the stored gradients: one read of each fp32 CPU gradient (summed
+    /// in f64), tensor reductions for any other ([`AdamW::grad_norm_reference`] for all).
     pub fn grad_norm(&self) -> f64 {
+        let mut fused = 0.0f64;
+        let mut rest = Vec::new();
+        for (_, p) in &self.params {
+            let g = p.grad();
+            if !g.defined() {
+                continue;
+            }
+            if fusable(&[&g]) {
+                fused += sum_of_squares(&g);
+            } else {
+                rest.push(g.square().sum(Kind::Float));
+            }
+        }
+        let rest = if rest.is_empty() { 0.0 } else { Tensor::stack(&rest, 0).sum(Kind::Double).double_value(&[]) };
+        (fused + rest).sqrt()
+    }
+
+    /// [`AdamW::grad_norm`] as tensor reductions only (one per parameter, one read-back).
+    pub fn grad_norm_reference(&self) -> f64 {
         let squares: Vec<Tensor> = self
             .params
             .iter()
@@ -151,6 +171,17 @@ fn fusable(ts: &[&Tensor]) -> bool {
     ts.iter().all(|t| t.kind() == Kind::Float && t.device() == Device::Cpu && t.is_contiguous() && t.numel() == n)
 }
 
+/// `Σ g²` of a [`fusable`] tensor, in f64 (per task, then over tasks); NaN or infinite where
+/// an element is.
+fn sum_of_squares(g: &Tensor) -> f64 {
+    let n = g.numel();
+    // SAFETY: `g` is a contiguous fp32 CPU tensor of `n` elements (`fusable`), so its data pointer
+    // addresses `n` initialised f32 values; the slice is only read, and no tensor operation runs
+    // while it lives (it ends with this function).
+    let g = unsafe { std::slice::from_raw_parts(g.data_ptr() as *const f32, n) };
+    g.par_chunks(FUSED_CHUNK).map(|c| c.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()).sum()
+}
+
 /// The update of one parameter `p` from its gradient `g`, moments `m`, `v`, in one pass over
 /// the four buffers (the same formula as the tensor operations of [`AdamW::step_reference`]).
 /// The caller has checked [`fusable`].
@@ -249,6 +280,8 @@ mod tests {
                     .fold(Tensor::zeros([], (Kind::Double, Device::Cpu)), |s, x| s + x);
                 loss.backward();
             }
+            let (nf, np) = (fused.grad_norm(), plain.grad_norm_reference());
+            assert!((nf - np).abs() <= 1e-6 * np && np > 0.0, "step {step}: gradient norm {nf} vs {np}");
             fused.step();
             plain.step_reference();
         }
@@ -264,6 +297,9 @@ mod tests {
             assert!(diff <= 1e-5 * mp.abs().max().double_value(&[]), "moments differ by {diff}");
         }
         assert!(moved > 0.1, "the parameters moved ({moved})");
+        // A non-finite gradient element makes the norm non-finite (the trainer's divergence guard).
+        let _ = fused.params[2].1.grad().get(5).fill_(f64::NAN);
+        assert!(fused.grad_norm().is_nan());
     }
 
     #[test]
