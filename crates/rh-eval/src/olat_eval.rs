@@ -118,9 +118,31 @@ pub fn over_seeds(reports: &[EvalReport]) -> Result<EvalReport> {
         methods,
         runs,
         floors: first.floors.clone(),
-        regions: first.regions.clone(),
+        regions: mean_regions(reports),
         chroma: mean_chroma(reports),
     })
+}
+
+/// Per method and region, the mean over the reports of the error share, pixel share and MSE
+/// (where every report has the region).
+fn mean_regions(reports: &[EvalReport]) -> BTreeMap<String, BTreeMap<String, RegionShare>> {
+    let mut out: BTreeMap<String, BTreeMap<String, RegionShare>> = BTreeMap::new();
+    let Some(first) = reports.first() else { return out };
+    for (method, per) in &first.regions {
+        for g in per.keys() {
+            let v: Option<Vec<&RegionShare>> = reports.iter().map(|r| r.regions.get(method)?.get(g)).collect();
+            if let Some(v) = v {
+                let mean = |f: &dyn Fn(&RegionShare) -> f64| v.iter().map(|x| f(x)).sum::<f64>() / v.len() as f64;
+                let share = RegionShare {
+                    pixel_share: mean(&|x| x.pixel_share),
+                    error_share: mean(&|x| x.error_share),
+                    mse_e3: mean(&|x| x.mse_e3),
+                };
+                out.entry(method.clone()).or_default().insert(g.clone(), share);
+            }
+        }
+    }
+    out
 }
 
 /// Per method and sequence, the mean of the reports' colour errors (where every report has one).
@@ -374,11 +396,13 @@ pub fn table(r: &EvalReport) -> String {
         let ssim: Vec<String> = seqs.iter().map(|q| cell(&|m| m.ssim_cell(3), q)).collect();
         s.push_str(&format!("| {method} | {} | {} |\n", mse.join(" | "), ssim.join(" | ")));
     }
+    let seeds = r.methods.values().flat_map(|p| p.values()).find_map(|m| m.spread.map(|x| x.seeds));
+    let over = seeds.map_or(String::new(), |n| format!("Means over the {n} seeds.\n"));
     if !r.regions.is_empty() {
-        s.push_str(&format!("\n{}", region_table(r)));
+        s.push_str(&format!("\n{}{over}", region_table(r)));
     }
     if !r.chroma.is_empty() {
-        s.push_str(&format!("\n{}", chroma_table(r)));
+        s.push_str(&format!("\n{}{over}", chroma_table(r)));
     }
     s.push_str(&format!("\n{}\n", r.protocol));
     s
@@ -462,6 +486,19 @@ mod tests {
         assert!(text.contains("| teacher | 4.00 ± 1.00 | n/a | n/a | 0.920 ± 0.020 |"), "{text}");
         assert!(text.contains("over 3 training seeds"));
         assert_eq!(r.runs.len(), 3, "every seed's run is named");
+        // Region shares and colour errors are the seeds' means.
+        let region = |e: f64| RegionShare { pixel_share: 0.25, error_share: e, mse_e3: 10.0 * e };
+        let with = |e: f64, c: f64| {
+            let mut x = report(4.0, 0.9);
+            x.regions.insert("teacher".into(), [("interior".to_string(), region(e))].into_iter().collect());
+            x.chroma.insert("teacher".into(), [("right".to_string(), c)].into_iter().collect());
+            x
+        };
+        let m = over_seeds(&[with(0.2, 0.01), with(0.4, 0.03), with(0.6, 0.05)]).unwrap();
+        let g = &m.regions["teacher"]["interior"];
+        assert!((g.error_share - 0.4).abs() < 1e-12 && (g.mse_e3 - 4.0).abs() < 1e-12 && g.pixel_share == 0.25);
+        assert!((m.chroma["teacher"]["right"] - 0.03).abs() < 1e-12);
+        assert!(table(&m).contains("Means over the 3 seeds."));
         // Evaluations of different methods do not fold.
         let mut other = report(4.0, 0.9);
         other.methods.remove("ggx");
