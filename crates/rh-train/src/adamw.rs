@@ -247,16 +247,18 @@ mod tests {
     /// every scale; a parameter that cannot take the fused loop (fp64) gets the tensor operations.
     #[test]
     fn the_fused_update_follows_the_tensor_operations() {
+        // Deterministic pseudo-random values (libtorch's global generator is shared with the
+        // tests running beside this one): sin of a large multiple of the element index.
+        let wave = |size: &[i64], kind: Kind, phase: f64| {
+            let n: i64 = size.iter().product();
+            (Tensor::arange(n, (Kind::Double, Device::Cpu)) * 12.9898 + phase).sin().view(size).to_kind(kind)
+        };
         let make = || -> Vec<(String, Tensor)> {
-            tch::manual_seed(3);
             [vec![64, 32, 3, 3], vec![64], vec![FUSED_CHUNK as i64 + 77]]
                 .into_iter()
                 .enumerate()
-                .map(|(i, s)| (format!("p{i}"), Tensor::randn(s, (Kind::Float, Device::Cpu)).set_requires_grad(true)))
-                .chain(std::iter::once((
-                    "q".to_string(),
-                    Tensor::randn([5], (Kind::Double, Device::Cpu)).set_requires_grad(true),
-                )))
+                .map(|(i, s)| (format!("p{i}"), wave(&s, Kind::Float, i as f64).set_requires_grad(true)))
+                .chain(std::iter::once(("q".to_string(), wave(&[5], Kind::Double, 7.0).set_requires_grad(true))))
                 .collect()
         };
         let cfg = AdamWConfig { lr: 1e-2, weight_decay: 0.01, ..Default::default() };
@@ -269,12 +271,11 @@ mod tests {
         for step in 0..40 {
             for (opt, params) in [(&mut fused, &a), (&mut plain, &b)] {
                 opt.zero_grad();
-                tch::manual_seed(100 + step);
                 // A loss whose gradient varies in scale by 10⁴ across steps and elements.
                 let loss = params
                     .iter()
                     .map(|(_, p)| {
-                        let w = Tensor::randn(p.size(), (p.kind(), Device::Cpu)) * 10f64.powi((step % 5) as i32 - 2);
+                        let w = wave(&p.size(), p.kind(), 100.0 + step as f64) * 10f64.powi((step % 5) as i32 - 2);
                         (p * &w + p * p * 0.5).sum(Kind::Double)
                     })
                     .fold(Tensor::zeros([], (Kind::Double, Device::Cpu)), |s, x| s + x);
