@@ -275,7 +275,7 @@ mod tests {
                 let loss = params
                     .iter()
                     .map(|(_, p)| {
-                        let w = wave(&p.size(), p.kind(), 100.0 + step as f64) * 10f64.powi((step % 5) as i32 - 2);
+                        let w = wave(&p.size(), p.kind(), 100.0 + step as f64) * 10f64.powi(step % 5 - 2);
                         (p * &w + p * p * 0.5).sum(Kind::Double)
                     })
                     .fold(Tensor::zeros([], (Kind::Double, Device::Cpu)), |s, x| s + x);
