@@ -171,15 +171,19 @@ fn fusable(ts: &[&Tensor]) -> bool {
     ts.iter().all(|t| t.kind() == Kind::Float && t.device() == Device::Cpu && t.is_contiguous() && t.numel() == n)
 }
 
-/// `Σ g²` of a [`fusable`] tensor, in f64 (per task, then over tasks); NaN or infinite where
-/// an element is.
+/// `Σ g²` of a [`fusable`] tensor, in f64 (per task, then over the tasks in order); NaN or
+/// infinite where an element is.
 fn sum_of_squares(g: &Tensor) -> f64 {
     let n = g.numel();
     // SAFETY: `g` is a contiguous fp32 CPU tensor of `n` elements (`fusable`), so its data pointer
     // addresses `n` initialised f32 values; the slice is only read, and no tensor operation runs
     // while it lives (it ends with this function).
     let g = unsafe { std::slice::from_raw_parts(g.data_ptr() as *const f32, n) };
-    g.par_chunks(FUSED_CHUNK).map(|c| c.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()).sum()
+    // Per task, then over the tasks in order: the same sum on any thread count (a parallel `sum`
+    // would combine the partial sums in an order that depends on work stealing).
+    let partial: Vec<f64> =
+        g.par_chunks(FUSED_CHUNK).map(|c| c.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()).collect();
+    partial.iter().sum()
 }
 
 /// The update of one parameter `p` from its gradient `g`, moments `m`, `v`, in one pass over
