@@ -138,16 +138,12 @@ impl EnvSource {
         let lights =
             draws.iter().map(|d| Ok(map_lights(&envs.map(d)?, cfg.rows, cfg.cols)?)).collect::<Result<Vec<_>>>()?;
         let basis = basis_lights(&envs, cfg)?;
-        let weights = draws
-            .iter()
-            .zip(&lights)
-            .map(|(d, l)| basis_weights(&basis, l).map_err(|e| TrainError::invalid(format!("env draw {}", d.name), e)))
-            .collect::<Result<Vec<_>>>()?;
         let draw_basis = draws
             .iter()
             .zip(&lights)
             .map(|(d, l)| basis_match(&basis, l).map_err(|e| TrainError::invalid(format!("env draw {}", d.name), e)))
             .collect::<Result<Vec<_>>>()?;
+        let weights = lights.iter().zip(&draw_basis).map(|(l, m)| matched_weights(basis.len(), l, m)).collect();
         Ok(EnvSource {
             cfg: cfg.clone(),
             method,
@@ -447,16 +443,22 @@ pub fn basis_lights(envs: &EnvSet, cfg: &EnvConfig) -> Result<Vec<DirectionalLig
 /// fails when a light lies off every basis direction (a rotation off the cell grid, or a map
 /// whose width the grid's columns do not divide).
 pub fn basis_weights(basis: &[DirectionalLight], lights: &[DirectionalLight]) -> std::result::Result<Tensor, String> {
+    Ok(matched_weights(basis.len(), lights, &basis_match(basis, lights)?))
+}
+
+/// [`basis_weights`] of `lights` over `count` basis lights, light `i` at basis light `matched[i]`
+/// ([`basis_match`]).
+fn matched_weights(count: usize, lights: &[DirectionalLight], matched: &[usize]) -> Tensor {
     let unit = mean_irradiance(lights) / REFERENCE_IRRADIANCE;
     let inv = Vec3::select(unit.cmpgt(Vec3::ZERO), unit.recip(), Vec3::ZERO);
-    let mut w = vec![0.0f32; 3 * basis.len()];
-    for (l, j) in lights.iter().zip(basis_match(basis, lights)?) {
+    let mut w = vec![0.0f32; 3 * count];
+    for (l, &j) in lights.iter().zip(matched) {
         let e = l.irradiance * inv;
         for c in 0..3 {
             w[3 * j + c] += e[c];
         }
     }
-    Ok(Tensor::from_slice(&w).view([basis.len() as i64, 3, 1]))
+    Tensor::from_slice(&w).view([count as i64, 3, 1])
 }
 
 /// Per light, the basis light nearest its direction; fails when one lies off every basis

@@ -10,6 +10,17 @@ use rh_core::{Ray, TriMesh};
 use rh_light::DirectionalLight;
 use rh_volume::uvfeatures::{DEFAULT_OFFSET, STUDENT_CHANNELS, StudentUv};
 
+/// The 128 cell centres of an 8 × 16 lat-long map, where an environment map's lights lie.
+fn cell_directions() -> Vec<Vec3> {
+    (0..128)
+        .map(|i| {
+            let theta = std::f32::consts::PI * ((i / 16) as f32 + 0.5) / 8.0;
+            let phi = 2.0 * std::f32::consts::PI * ((i % 16) as f32 + 0.5) / 16.0;
+            Vec3::new(theta.sin() * phi.sin(), theta.cos(), -theta.sin() * phi.cos())
+        })
+        .collect()
+}
+
 #[test]
 fn single_light_on_a_sphere_gives_the_closed_form_lobes() {
     let m = TriMesh::uv_sphere(Vec3::ZERO, 0.05, 48, 96);
@@ -75,14 +86,7 @@ fn visibility_matches_brute_force_ray_casting() {
 #[test]
 fn stream_visibility_matches_the_per_ray_reference_on_posed_hands() {
     let model = rh_hand::HandModel::load("procedural", rh_hand::Side::Right).unwrap();
-    // Lat-long cell centres, as an environment map's lights lie.
-    let dirs: Vec<Vec3> = (0..128)
-        .map(|i| {
-            let theta = std::f32::consts::PI * ((i / 16) as f32 + 0.5) / 8.0;
-            let phi = 2.0 * std::f32::consts::PI * ((i % 16) as f32 + 0.5) / 16.0;
-            Vec3::new(theta.sin() * phi.sin(), theta.cos(), -theta.sin() * phi.cos())
-        })
-        .collect();
+    let dirs = cell_directions();
     let (mut rays, mut differ, mut shadowed) = (0usize, 0usize, 0usize);
     for seed in 0..3 {
         let mesh = model.pose(&rh_hand::random_pose(seed), &rh_hand::RootTransform::default());
@@ -118,13 +122,7 @@ fn remapped_visibility_equals_tracing_the_reordered_directions() {
     let model = rh_hand::HandModel::load("procedural", rh_hand::Side::Right).unwrap();
     let mesh = model.pose(&rh_hand::random_pose(7), &rh_hand::RootTransform::default());
     let uv = StudentUv::new(&[&mesh], 16, DEFAULT_OFFSET).unwrap();
-    let dirs: Vec<Vec3> = (0..128)
-        .map(|i| {
-            let theta = std::f32::consts::PI * ((i / 16) as f32 + 0.5) / 8.0;
-            let phi = 2.0 * std::f32::consts::PI * ((i % 16) as f32 + 0.5) / 16.0;
-            Vec3::new(theta.sin() * phi.sin(), theta.cos(), -theta.sin() * phi.cos())
-        })
-        .collect();
+    let dirs = cell_directions();
     let base = uv.visibility(&dirs);
     // A rotation by five columns, then a selection of 70 lights in a scrambled order.
     let rotated: Vec<usize> = (0..128).map(|i| i / 16 * 16 + (i % 16 + 5) % 16).collect();
