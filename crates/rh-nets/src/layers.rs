@@ -3,7 +3,8 @@
 //! `WnConv2d`: weight normalisation (Salimans & Kingma 2016) `w = g · v / ‖v‖` per output channel,
 //! and an **untied bias** of shape `[C_out, H, W]` (one bias per channel per output pixel), so
 //! the network can learn position-dependent offsets on the UV slab. Activation: LeakyReLU 0.2,
-//! written as `max(x, 0.2 x)` because tch's `leaky_relu` has no slope argument.
+//! ATen's own operator through [`crate::native`] (tch's `leaky_relu` has no slope argument);
+//! [`leaky_relu_reference`] is the same function as `max(x, 0.2 x)`, built from tch's operators.
 //!
 //! **Frozen weights.** Training recomputes `g · v / ‖v‖`, casts it to the input's precision and,
 //! for channels-last inputs, copies it channels-last on every call (autograd needs that). For
@@ -15,9 +16,20 @@
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
-/// LeakyReLU with slope 0.2.
+/// Slope of the activation for negative inputs.
+pub const LEAKY_SLOPE: f64 = 0.2;
+
+/// LeakyReLU with slope 0.2: ATen's operator (one pass forward, one backward). Where it refuses
+/// an input (a kind it does not take), the reference form computes it or reports the error.
 pub fn leaky_relu(x: &Tensor) -> Tensor {
-    x.maximum(&(x * 0.2))
+    crate::native::leaky_relu(x, LEAKY_SLOPE).unwrap_or_else(|_| leaky_relu_reference(x))
+}
+
+/// The plain form of [`leaky_relu`], `max(x, 0.2 x)`: the same values (both round `0.2 x` once
+/// to the input's precision) and, away from `x = 0`, the same gradients, at about ten times the
+/// cost in training (`maximum`'s backward takes six element-wise passes).
+pub fn leaky_relu_reference(x: &Tensor) -> Tensor {
+    x.maximum(&(x * LEAKY_SLOPE))
 }
 
 /// A weight-normalised 2D convolution with an untied bias; `padding = kernel / 2`.
@@ -233,6 +245,53 @@ mod tests {
         }
         // Another precision than the frozen one takes the plain path.
         assert!(!conv.is_frozen_for(&x));
+    }
+
+    #[test]
+    fn native_leaky_relu_equals_the_reference_form() {
+        tch::manual_seed(3);
+        for kind in [Kind::Float, Kind::BFloat16, Kind::Double] {
+            let x0 = Tensor::randn([2, 5, 6, 7], (Kind::Float, Device::Cpu)).to_kind(kind);
+            for x0 in [x0.shallow_clone(), channels_last(&x0)] {
+                // An upstream gradient that is not all ones, so the backward's scaling shows.
+                let w = (Tensor::arange(x0.numel() as i64, (Kind::Float, Device::Cpu)).reshape(x0.size()) + 0.5)
+                    .sin()
+                    .to_kind(kind);
+                let run = |f: fn(&Tensor) -> Tensor| {
+                    let x = x0.detach().copy().set_requires_grad(true);
+                    let y = f(&x);
+                    (y.shallow_clone() * &w).sum(Kind::Float).backward();
+                    (y, x.grad())
+                };
+                let (y, g) = run(leaky_relu);
+                let (y_ref, g_ref) = run(leaky_relu_reference);
+                assert!(y.equal(&y_ref), "{kind:?}: the same values, bit for bit");
+                assert!(g.equal(&g_ref), "{kind:?}: the same gradients");
+                assert_eq!(is_channels_last(&y), is_channels_last(&x0), "the layout is kept");
+                // The law: upstream gradient × 1 above zero, × 0.2 below.
+                let (above, below) = (x0.gt(0.0).to_kind(kind), x0.lt(0.0).to_kind(kind));
+                let law = &w * above + &w * below * LEAKY_SLOPE;
+                let err = (g.to_kind(Kind::Double) - law.to_kind(Kind::Double)).abs().max().double_value(&[]);
+                assert!(err <= if kind == Kind::BFloat16 { 4e-3 } else { 1e-6 }, "{kind:?}: {err}");
+            }
+        }
+        // A kind ATen's operator refuses is an error from the native call, not a crash.
+        let b = Tensor::from_slice(&[true, false]);
+        let err = crate::native::leaky_relu(&b, LEAKY_SLOPE).expect_err("bool input");
+        assert!(err.to_string().contains("leaky_relu"), "{err}");
+    }
+
+    #[test]
+    fn leaky_relu_gradient_matches_finite_differences() {
+        let x = Tensor::from_slice(&[-1.5f64, -0.25, 0.3, 2.0]).set_requires_grad(true);
+        leaky_relu(&x).pow_tensor_scalar(2).sum(Kind::Double).backward();
+        let g = Vec::<f64>::try_from(x.grad()).unwrap();
+        let f = |v: f64| if v > 0.0 { v } else { LEAKY_SLOPE * v };
+        for (i, v) in [-1.5f64, -0.25, 0.3, 2.0].into_iter().enumerate() {
+            let eps = 1e-6;
+            let numeric = (f(v + eps).powi(2) - f(v - eps).powi(2)) / (2.0 * eps);
+            assert!((g[i] - numeric).abs() < 1e-6 * (1.0 + numeric.abs()), "{v}: {} vs {numeric}", g[i]);
+        }
     }
 
     #[test]

@@ -12,6 +12,7 @@ pub mod ggx;
 pub mod ggx_baseline;
 pub mod joint_encoder;
 pub mod layers;
+pub mod native;
 pub mod plan;
 pub mod student;
 pub mod teacher;

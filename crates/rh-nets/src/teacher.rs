@@ -31,6 +31,16 @@ pub fn resize(x: &Tensor, factor: f64) -> Tensor {
     x.upsample_bilinear2d([h, w], false, None, None)
 }
 
+/// `x` itself (the same values and, through autograd, the same gradient), but its gradient
+/// arrives as a dense tensor. Concatenation hands each input a channel slice of the output's
+/// gradient, and the bilinear upsample's backward takes its slow, generic path on such a strided
+/// tensor (about 3× the time of its channels-last kernel at the U-Net's top level); a
+/// multiplication by one (exact in IEEE arithmetic) writes the slice out densely, in the
+/// gradient's own layout, in one pass. Without autograd it is skipped.
+pub fn dense_gradient(x: Tensor) -> Tensor {
+    if x.requires_grad() { x * 1.0 } else { x }
+}
+
 /// The U-Net shared by the teacher and the GGX baseline: features `[B, C_in, wS, wS]` and θ in,
 /// `[B, C_out, wS, wS]` out.
 #[derive(Debug)]
@@ -108,7 +118,7 @@ impl UNet {
         x = Tensor::cat(&[x.shallow_clone(), like(&joint.to_kind(features.kind()), &x)], 1);
         for (i, conv) in self.decoder.iter().enumerate() {
             if i > 0 {
-                x = Tensor::cat(&[resize(&x, 2.0), skips[LEVELS - 1 - i].shallow_clone()], 1);
+                x = Tensor::cat(&[dense_gradient(resize(&x, 2.0)), skips[LEVELS - 1 - i].shallow_clone()], 1);
             }
             x = conv.forward(&x);
             if i + 1 < self.decoder.len() {
@@ -166,6 +176,32 @@ mod tests {
 
     fn conv_params(ci: i64, co: i64, k: i64, hw: i64) -> i64 {
         co * ci * k * k + co + co * hw * hw
+    }
+
+    #[test]
+    fn dense_gradient_changes_neither_values_nor_gradients() {
+        tch::manual_seed(4);
+        for kind in [Kind::Float, Kind::BFloat16] {
+            let x0 =
+                crate::layers::channels_last(&Tensor::randn([1, 6, 4, 4], (Kind::Float, Device::Cpu)).to_kind(kind));
+            let skip =
+                crate::layers::channels_last(&Tensor::randn([1, 3, 8, 8], (Kind::Float, Device::Cpu)).to_kind(kind));
+            let run = |dense: bool| {
+                let x = x0.detach().copy().set_requires_grad(true);
+                let up = resize(&x, 2.0);
+                let up = if dense { dense_gradient(up) } else { up };
+                let y = Tensor::cat(&[up, skip.shallow_clone()], 1);
+                let w = (Tensor::arange(y.numel() as i64, (Kind::Float, Device::Cpu)).reshape(y.size()) * 0.37).cos();
+                (y.to_kind(Kind::Float) * w).sum(Kind::Float).backward();
+                (y, x.grad())
+            };
+            let ((y, g), (y_ref, g_ref)) = (run(true), run(false));
+            assert!(y.equal(&y_ref), "{kind:?}: the same values");
+            assert!(g.equal(&g_ref), "{kind:?}: the same gradient");
+        }
+        // Without autograd the tensor passes through untouched.
+        let x = Tensor::ones([2, 2], (Kind::Float, Device::Cpu));
+        assert_eq!(dense_gradient(x.shallow_clone()).data_ptr(), x.data_ptr());
     }
 
     #[test]

@@ -81,7 +81,7 @@ class Conv:
 
 
 def leaky(x):
-    return torch.maximum(x, x * 0.2)
+    return F.leaky_relu(x, 0.2)
 
 
 def resize(x, factor):
