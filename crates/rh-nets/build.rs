@@ -25,7 +25,6 @@ fn main() {
         .pic(true)
         .warnings(false)
         .include(&include)
-        .include(include.join("torch").join("csrc").join("api").join("include"))
         .flag("-std=c++20")
         .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))
         .flag("-DGLOG_USE_GLOG_EXPORT")
