@@ -36,7 +36,22 @@ fn gaussian_kernel(channels: i64, kind: Kind, device: tch::Device) -> Tensor {
 
 /// Mean SSIM of display images in [0, 1], `[B, C, H, W]`, over valid windows and channels
 /// (optionally only at window centres where `mask` > 0.5). Differentiable.
+///
+/// The five local moments (Gaussian means of a, b, a², b² and ab) come from one grouped
+/// convolution over the five maps stacked along the channels: one pass and one backward pass
+/// instead of five, the same arithmetic per channel. [`ssim_reference`] is the plain
+/// five-convolution form it is tested against.
 pub fn ssim(a: &Tensor, b: &Tensor, mask: Option<&Tensor>) -> Tensor {
+    let c = a.size()[1];
+    let k = gaussian_kernel(5 * c, a.kind(), a.device());
+    let stacked = Tensor::cat(&[a, b, &(a * a), &(b * b), &(a * b)], 1);
+    let m = stacked.conv2d::<Tensor>(&k, None, [1, 1], [0, 0], [1, 1], 5 * c).split(c, 1);
+    let (mx, my) = (&m[0], &m[1]);
+    ssim_of_moments(mx, my, &m[2] - mx * mx, &m[3] - my * my, &m[4] - mx * my, mask)
+}
+
+/// [`ssim`] with one convolution per moment: the reference form.
+pub fn ssim_reference(a: &Tensor, b: &Tensor, mask: Option<&Tensor>) -> Tensor {
     let c = a.size()[1];
     let k = gaussian_kernel(c, a.kind(), a.device());
     let f = |x: &Tensor| x.conv2d::<Tensor>(&k, None, [1, 1], [0, 0], [1, 1], c);
@@ -44,8 +59,13 @@ pub fn ssim(a: &Tensor, b: &Tensor, mask: Option<&Tensor>) -> Tensor {
     let vx = f(&(a * a)) - &mx * &mx;
     let vy = f(&(b * b)) - &my * &my;
     let vxy = f(&(a * b)) - &mx * &my;
+    ssim_of_moments(&mx, &my, vx, vy, vxy, mask)
+}
+
+/// The SSIM map of the local means, variances and covariance, averaged as [`ssim`] says.
+fn ssim_of_moments(mx: &Tensor, my: &Tensor, vx: Tensor, vy: Tensor, vxy: Tensor, mask: Option<&Tensor>) -> Tensor {
     let (c1, c2) = (0.01f64.powi(2), 0.03f64.powi(2));
-    let map = ((&mx * &my * 2.0 + c1) * (vxy * 2.0 + c2)) / ((&mx * &mx + &my * &my + c1) * (vx + vy + c2));
+    let map = ((mx * my * 2.0 + c1) * (vxy * 2.0 + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2));
     match mask {
         None => map.mean(Kind::Float),
         Some(m) => {
@@ -94,6 +114,36 @@ mod tests {
             let reference = rh_core::metrics::ssim(&a, &b, m).unwrap();
             let ours = ssim(&ta, &tb, m.map(|_| &tm)).double_value(&[]);
             assert!((ours - reference).abs() < 1e-5, "{ours} vs {reference}");
+        }
+    }
+
+    #[test]
+    fn stacked_ssim_equals_the_five_convolution_form_in_values_and_gradients() {
+        // Two images of a batch, three channels, a mask that covers part of each.
+        let a0 = Tensor::cat(&[to_tensor(&pattern(40, 33, 0.7)), to_tensor(&pattern(40, 33, 1.3))], 0);
+        let b0 = Tensor::cat(&[to_tensor(&pattern(40, 33, 0.9)), to_tensor(&pattern(40, 33, 0.4))], 0);
+        let mask = Tensor::rand([2, 1, 33, 40], (Kind::Float, tch::Device::Cpu)).gt(0.3).to_kind(Kind::Float);
+        for kind in [Kind::Float, Kind::Double] {
+            for m in [None, Some(&mask)] {
+                let run = |f: fn(&Tensor, &Tensor, Option<&Tensor>) -> Tensor| {
+                    let a = a0.to_kind(kind).detach().copy().set_requires_grad(true);
+                    let b = b0.to_kind(kind).detach().copy().set_requires_grad(true);
+                    let s = f(&a, &b, m.map(|t| t.to_kind(kind)).as_ref());
+                    s.backward();
+                    (s.double_value(&[]), a.grad(), b.grad())
+                };
+                let (s, ga, gb) = run(ssim);
+                let (r, ra, rb) = run(ssim_reference);
+                let tol = if kind == Kind::Double { 1e-12 } else { 1e-6 };
+                assert!((s - r).abs() <= tol, "{kind:?}: {s} vs {r}");
+                assert!(s < 0.9, "{kind:?}: the two patterns differ: {s}");
+                for (g, rg) in [(ga, ra), (gb, rb)] {
+                    let scale = rg.abs().max().double_value(&[]);
+                    assert!(scale > 0.0, "{kind:?}: a zero gradient tests nothing");
+                    let err = (g - &rg).abs().max().double_value(&[]);
+                    assert!(err <= tol * 10.0 * scale.max(1.0), "{kind:?}: gradient differs by {err} (scale {scale})");
+                }
+            }
         }
     }
 
