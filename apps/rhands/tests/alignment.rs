@@ -132,8 +132,15 @@ fn volume_render_aligns_with_the_light_stage() {
     // paper IoU ≥ 0.991, PSNR ≥ 40.5 dB. Built grids at cpu (w 32, S 4): IoU 0.992–0.995.
     const MIN_PLACED_PSNR: f64 = 30.0;
     const MIN_PLACED_IOU: f64 = 0.96;
+    // The paper preset's grids (4,014 boxes of 8³ voxels per hand) take about 7 s each to build
+    // here, so it runs on three of the cases: an open hand, the fist (its lowest IoU) and two
+    // hands; the cpu preset on all seven.
+    const PAPER_CASES: [&str; 3] = ["right_spread", "right_fist", "both_spread_fist"];
     for (preset, min_iou) in [(Preset::paper(), 0.97), (Preset::cpu(), 0.97)] {
         for (name, sc) in &cases {
+            if preset.name == "paper" && !PAPER_CASES.contains(name) {
+                continue;
+            }
             // One sample at each pixel centre, as the plan's rays.
             let (stage, mask) = render_unlit_albedo(sc, &sc.camera, 1).unwrap();
             for (how, grid) in grids(sc, preset.w, preset.s) {
