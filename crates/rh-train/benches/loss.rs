@@ -1,6 +1,6 @@
 //! The training loss's SSIM term at the `cpu` preset's image size, forward and backward, the
 //! stacked form the trainer uses against the five-convolution reference, alternating in one run
-//! (median of 62 each after two warm-up rounds, 2 torch threads unless `RHANDS_THREADS` says otherwise).
+//! (median of 62 each after two warm-up rounds, torch's own thread count, as `cargo bench -p rh-nets`).
 //! `cargo bench -p rh-train --bench loss`.
 
 use std::time::Instant;
@@ -18,8 +18,7 @@ fn step_ms(f: Ssim, a0: &Tensor, b: &Tensor, mask: &Tensor) -> f64 {
 }
 
 fn main() {
-    let threads = std::env::var("RHANDS_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(2);
-    tch::set_num_threads(threads);
+    let threads = tch::get_num_threads();
     let size = rh_core::preset::Preset::cpu().image as i64;
     println!("SSIM loss, forward + backward, {size}² images, {threads} torch threads");
     println!("| batch | stacked ms | reference ms | reference ÷ stacked |");
