@@ -123,6 +123,11 @@ pub struct TrainConfig {
     /// stretched to the new total from the resumed step on.
     #[serde(default = "default_lr_final")]
     pub lr_final: f64,
+    /// Where the half cosine starts, as a fraction of `steps`: the rate stays at `lr` until then
+    /// and falls to `lr · lr_final` over the rest (0 = from the first step; absent in runs
+    /// written before it existed, which decayed from the first step).
+    #[serde(default)]
+    pub lr_decay_start: f64,
     /// AdamW β1.
     pub beta1: f64,
     /// AdamW β2.
@@ -292,9 +297,10 @@ impl TrainConfig {
         let (steps, warmup) = if method.is_env() { (t.env_steps, 0) } else { (t.olat_steps, t.warmup_steps) };
         let every = t.checkpoint_every;
         let adam = AdamWConfig::default();
-        // Constant: annealing to 0.05·lr made both the cpu teacher (2000 steps) and the student
-        // (1500) worse on held-out data (docs/ARCHITECTURE.md, "Training").
-        let lr_final = 1.0;
+        // Constant for 70 % of the steps, then a half cosine to a tenth: the student's and the
+        // teacher's held-out errors fell 2–8 % at the cpu budgets, where a half cosine over the
+        // whole run had made both worse (docs/ARCHITECTURE.md, "Training").
+        let (lr_final, lr_decay_start) = (0.1, 0.7);
         Ok(TrainConfig {
             method,
             preset: p.name.to_string(),
@@ -306,6 +312,7 @@ impl TrainConfig {
             threads: 0,
             lr: adam.lr,
             lr_final,
+            lr_decay_start,
             beta1: adam.beta1,
             beta2: adam.beta2,
             eps: adam.eps,
@@ -342,9 +349,12 @@ impl TrainConfig {
     }
 
     /// The learning rate of the update that ends step `step + 1` (`step` = steps done):
-    /// `lr · (f + (1 − f) · ½(1 + cos(π · step / (steps − 1))))`, `f = lr_final`.
+    /// `lr` up to step `s₀ = lr_decay_start · (steps − 1)`, then
+    /// `lr · (f + (1 − f) · ½(1 + cos(π · (step − s₀) / (steps − 1 − s₀))))`, `f = lr_final`.
     pub fn lr_at(&self, step: u64) -> f64 {
-        let t = if self.steps > 1 { (step as f64 / (self.steps - 1) as f64).min(1.0) } else { 1.0 };
+        let last = self.steps.saturating_sub(1) as f64;
+        let start = self.lr_decay_start * last;
+        let t = if last > start { ((step as f64 - start) / (last - start)).clamp(0.0, 1.0) } else { 1.0 };
         let f = self.lr_final;
         self.lr * (f + (1.0 - f) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
     }
@@ -399,6 +409,9 @@ impl TrainConfig {
         }
         if !(self.lr_final.is_finite() && (0.0..=1.0).contains(&self.lr_final)) {
             return bad("lr_final", "must be in [0, 1] (a fraction of lr)");
+        }
+        if !(self.lr_decay_start.is_finite() && (0.0..1.0).contains(&self.lr_decay_start)) {
+            return bad("lr_decay_start", "must be in [0, 1) (a fraction of steps)");
         }
         for (f, v) in [
             ("lr", self.lr),
@@ -558,17 +571,21 @@ mod tests {
         std::fs::write(&p, format!("{text}\nlearning_rate = 1.0\n")).unwrap();
         let e = TrainConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("config.toml") && e.contains("learning_rate"), "{e}");
-        // Fields added later (explode_patience, lr_final) default when absent.
+        // Fields added later (explode_patience, lr_final, lr_decay_start) default when absent, to
+        // what runs did before them: a constant rate.
         let old: String = text
             .lines()
-            .filter(|l| !l.starts_with("explode_patience") && !l.starts_with("lr_final"))
+            .filter(|l| !["explode_patience", "lr_final", "lr_decay_start"].iter().any(|k| l.starts_with(k)))
             .map(|l| format!("{l}\n"))
             .collect();
         std::fs::write(&p, &old).unwrap();
-        assert_eq!(TrainConfig::load(&p).unwrap(), c);
-        std::fs::write(&p, text.replace("lr_final = 1.0", "lr_final = 1.5")).unwrap();
+        assert_eq!(TrainConfig::load(&p).unwrap(), TrainConfig { lr_final: 1.0, lr_decay_start: 0.0, ..c.clone() });
+        std::fs::write(&p, text.replace("lr_final = 0.1", "lr_final = 1.5")).unwrap();
         let e = TrainConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("lr_final"), "{e}");
+        std::fs::write(&p, text.replace("lr_decay_start = 0.7", "lr_decay_start = 1.0")).unwrap();
+        let e = TrainConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("lr_decay_start"), "{e}");
         // GGX renders 2 × 2 rays at silhouette pixels, a student one ray per pixel; a run written
         // before `plan_rays` existed rendered one ray per pixel, and still does.
         assert_eq!(c.plan_rays, 2);
@@ -636,7 +653,8 @@ mod tests {
     #[test]
     fn learning_rate_follows_a_half_cosine_from_lr_to_lr_final() {
         let mut c = TrainConfig::preset(Method::Student, "tiny").unwrap();
-        (c.steps, c.lr, c.lr_final) = (101, 1e-3, 0.1);
+        assert_eq!((c.lr_final, c.lr_decay_start), (0.1, 0.7), "the presets' schedule");
+        (c.steps, c.lr, c.lr_final, c.lr_decay_start) = (101, 1e-3, 0.1, 0.0);
         assert!((c.lr_at(0) - 1e-3).abs() < 1e-15);
         assert!((c.lr_at(50) - 0.55e-3).abs() < 1e-12, "half way: the mean of both ends");
         assert!((c.lr_at(100) - 1e-4).abs() < 1e-15);
@@ -644,6 +662,12 @@ mod tests {
         assert!((1..=100).all(|s| c.lr_at(s) < c.lr_at(s - 1)), "decreasing");
         // Symmetric about the middle: lr(s) + lr(N−1−s) = lr·(1 + f).
         assert!((0..=100).all(|s| (c.lr_at(s) + c.lr_at(100 - s) - 1.1e-3).abs() < 1e-12));
+        // Constant for the first 60 % of the steps, then the same half cosine over the rest.
+        c.lr_decay_start = 0.6;
+        assert!((0..=60).all(|s| c.lr_at(s) == 1e-3), "constant until the decay starts");
+        assert!((c.lr_at(80) - 0.55e-3).abs() < 1e-12, "half way through the decay");
+        assert!((c.lr_at(100) - 1e-4).abs() < 1e-15);
+        assert!((61..=100).all(|s| c.lr_at(s) < c.lr_at(s - 1)), "decreasing after the start");
         c.lr_final = 1.0;
         assert!((0..=100).all(|s| c.lr_at(s) == 1e-3), "constant");
     }

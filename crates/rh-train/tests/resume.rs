@@ -15,6 +15,9 @@ fn resume_continues_exactly() {
     let mut cfg = config(Method::Teacher, 12);
     cfg.warmup_steps = 6; // the resume point (8) lies after the warm-up switch
     cfg.checkpoint_every = 4;
+    // A constant rate: the schedule follows each run's planned total, so a run planned for 8
+    // steps and extended to 12 decays differently from one planned for 12.
+    cfg.lr_final = 1.0;
     let full_dir = run_dir("resume-full");
     let mut full = Trainer::new(cfg.clone(), capture(), &full_dir).unwrap();
     let mut want = Vec::new();
