@@ -131,6 +131,9 @@ pub fn measure(s: &Student, input: &Tensor, preset: &str, rt: &Runtime, threads:
 /// The cases rhands times itself and asks the twin for (the twin's own names).
 const CASES: [&str; 5] = ["decoder_ms", "decoder_step_ms", "unet_forward_ms", "unet_step_ms", "gemm_ms"];
 
+/// The pause before each timed repetition of either side (see `measure_in`).
+const IDLE_GAP: std::time::Duration = std::time::Duration::from_millis(30);
+
 /// A case rhands times: its name and one repetition.
 type RhandsCase<'a> = (&'static str, Box<dyn Fn() + 'a>);
 
@@ -302,7 +305,9 @@ fn measure_in(
         }
     }
     // Alternating: one repetition of rhands, one of the twin, case by case; a warm-up of each
-    // first. Medians of the repetitions.
+    // first. Medians of the repetitions. Each repetition starts after a pause long enough for
+    // the other process's OpenMP workers, which spin for milliseconds after a parallel region,
+    // to have gone to sleep: otherwise each side runs beside the other's spinning threads.
     let rh_runs: [RhandsCase; 5] = [
         (CASES[0], Box::new(run_decoder)),
         (CASES[1], Box::new(|| drop(dstep()))),
@@ -314,9 +319,11 @@ fn measure_in(
     let mut py_ms: Vec<Vec<f64>> = vec![Vec::new(); CASES.len()];
     for rep in 0..=reps.max(1) {
         for (k, (case, run)) in rh_runs.iter().enumerate() {
+            std::thread::sleep(IDLE_GAP);
             let start = Instant::now();
             run();
             let ms = start.elapsed().as_secs_f64() * 1e3;
+            std::thread::sleep(IDLE_GAP);
             let py = twin.time(case)?;
             if rep > 0 {
                 rh_ms[k].push(ms);
