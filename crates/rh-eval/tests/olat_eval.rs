@@ -70,12 +70,13 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
         assert!(f.mse_e3 < t.mse_e3 && f.ssim > t.ssim, "{q}: {f:?} vs {t:?}");
     }
     assert!(table.contains(&format!("| {floor} |")), "{table}");
+    // serde_json's default parser may read a number back one unit in the last place off.
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs());
     assert_eq!(json.floors.keys().collect::<Vec<_>>(), report.floors.keys().collect::<Vec<_>>());
     for (name, per) in &report.floors {
         for (q, f) in per {
             let j = &json.floors[name][q];
-            assert!(j.images == f.images && (j.mse_e3 - f.mse_e3).abs() <= 1e-12 * f.mse_e3, "{name} {q}");
-            assert!((j.ssim - f.ssim).abs() <= 1e-12, "{name} {q}");
+            assert!(j.images == f.images && close(j.mse_e3, f.mse_e3) && close(j.ssim, f.ssim), "{name} {q}");
         }
     }
     // Where the error lives: every method split over the same pixels, shares summing to one.
@@ -96,8 +97,6 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
     }
     // The colour error: every method and sequence, finite, the same in metrics.json and the
     // table (one decimal of a percentage).
-    // serde_json's default parser may read a number back one unit in the last place off.
-    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs());
     assert_eq!(json.chroma.keys().collect::<Vec<_>>(), report.chroma.keys().collect::<Vec<_>>());
     for (m, per) in &report.chroma {
         assert!(per.iter().all(|(q, &e)| close(json.chroma[m][q], e)), "{m}: {:?} vs {per:?}", json.chroma[m]);

@@ -118,9 +118,9 @@ pub struct TrainConfig {
     /// AdamW learning rate (Goliath: 5e-4).
     pub lr: f64,
     /// Learning rate at the last step as a fraction of `lr`: the rate follows a half cosine from
-    /// `lr` at step 1 to `lr · lr_final` at `steps` (1 = constant; absent in runs written before
-    /// the schedule existed, which were constant). With `--resume --steps N` the schedule is
-    /// stretched to the new total from the resumed step on.
+    /// `lr` at step `lr_decay_start · steps` to `lr · lr_final` at `steps` (1 = constant; absent
+    /// in runs written before the schedule existed, which were constant). With `--resume --steps
+    /// N` the schedule is recomputed for the new total, so the steps after the resume follow it.
     #[serde(default = "default_lr_final")]
     pub lr_final: f64,
     /// Where the half cosine starts, as a fraction of `steps`: the rate stays at `lr` until then
