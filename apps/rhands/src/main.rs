@@ -50,11 +50,38 @@ enum Command {
     View(view::Args),
 }
 
+impl Command {
+    /// Whether the command runs tensor work (libtorch's OpenMP team) alongside rayon's stages,
+    /// or reports the settings such runs get (`info`).
+    fn runs_networks(&self) -> bool {
+        matches!(
+            self,
+            Command::Demo(_)
+                | Command::Train(_)
+                | Command::Eval(_)
+                | Command::Relight(_)
+                | Command::Bench(_)
+                | Command::View(_)
+                | Command::Info(_)
+        )
+    }
+}
+
 fn main() -> ExitCode {
     // Before any thread or tensor exists: keep freed tensor memory for reuse (rh_core::alloc).
     rh_core::alloc::keep_freed_memory();
     let cli = Cli::parse();
+    // Commands that run networks between rayon stages start once more with libgomp's spin
+    // bounded (rh_core::openmp); this call does not return when that restart succeeds.
+    let restart_failed = if cli.command.runs_networks() { rh_core::openmp::bound_spin() } else { None };
     cmd::init_logging(cli.quiet);
+    if let Some(e) = restart_failed {
+        tracing::warn!(
+            "could not restart with {}={} ({e}); libgomp keeps its default spin",
+            rh_core::openmp::SPIN_VAR,
+            rh_core::openmp::SPIN_COUNT
+        );
+    }
     let result = match cli.command {
         Command::Demo(a) => cmd::demo::run(a),
         Command::Pose(a) => cmd::pose::run(a),

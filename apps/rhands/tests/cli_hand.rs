@@ -86,3 +86,37 @@ fn metrics_prints_json_and_rejects_bad_images() {
     assert_clean_failure(&rhands(&["metrics", "--bogus"]), "--bogus");
     std::fs::remove_dir_all(d).ok();
 }
+
+/// libgomp itself (`OMP_DISPLAY_ENV`) reports the spin count that rhands sets before libgomp
+/// reads its environment; a user's `GOMP_SPINCOUNT` or `OMP_WAIT_POLICY` is left alone, and
+/// `rhands info` reports what the process runs with.
+#[test]
+fn openmp_spin_is_bounded_before_libgomp_reads_it() {
+    let run = |env: &[(&str, &str)]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_rhands"))
+            .arg("info")
+            .env_remove("GOMP_SPINCOUNT")
+            .env_remove("OMP_WAIT_POLICY")
+            .env("OMP_DISPLAY_ENV", "verbose")
+            .envs(env.iter().copied())
+            .output()
+            .expect("run rhands");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let info: serde_json::Value = serde_json::from_slice(&out.stdout).expect("info prints JSON");
+        // The last report is the process that ran the command (the first one restarted).
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        let spin =
+            stderr.lines().rfind(|l| l.trim_start().starts_with("GOMP_SPINCOUNT =")).unwrap_or("").trim().to_string();
+        (spin, info["openmp_wait"].as_str().unwrap_or("").to_string())
+    };
+    let (libgomp, info) = run(&[]);
+    assert_eq!(libgomp, format!("GOMP_SPINCOUNT = '{}'", rh_core::openmp::SPIN_COUNT));
+    assert_eq!(info, format!("GOMP_SPINCOUNT {}, OMP_WAIT_POLICY unset", rh_core::openmp::SPIN_COUNT));
+    let (libgomp, info) = run(&[("GOMP_SPINCOUNT", "777")]);
+    assert_eq!(libgomp, "GOMP_SPINCOUNT = '777'");
+    assert_eq!(info, "GOMP_SPINCOUNT 777, OMP_WAIT_POLICY unset");
+    // An explicit policy keeps libgomp's own spin for it (active: 3·10¹⁰ iterations).
+    let (libgomp, info) = run(&[("OMP_WAIT_POLICY", "active")]);
+    assert_eq!(libgomp, "GOMP_SPINCOUNT = '30000000000'");
+    assert_eq!(info, "GOMP_SPINCOUNT unset, OMP_WAIT_POLICY active");
+}

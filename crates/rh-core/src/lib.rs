@@ -19,6 +19,7 @@ pub mod image;
 pub mod io;
 pub mod mesh;
 pub mod metrics;
+pub mod openmp;
 pub mod preset;
 pub mod rng;
 pub mod tonemap;

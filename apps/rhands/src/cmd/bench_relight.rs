@@ -16,8 +16,9 @@
 //! The visibility row gives the rays traced (texel-light pairs above the horizon) and rays per
 //! second. Two what-ifs follow the table (not part of the frames): the primitive grid built
 //! without `cover_surface` / `interpolate_sdf`, and the decoder in NCHW rather than
-//! channels-last and with its weight norm recomputed per call. Then the PyTorch twin ([`crate::cmd::twin`]). The output records `OMP_WAIT_POLICY`: under a loaded machine libgomp's default
-//! spinning makes 2-thread libtorch stages several times slower than `passive`.
+//! channels-last and with its weight norm recomputed per call. Then the PyTorch twin ([`crate::cmd::twin`]). The output records libgomp's wait settings (`GOMP_SPINCOUNT`,
+//! `OMP_WAIT_POLICY`; rhands bounds the spin unless the user set either, `rh_core::openmp`): idle
+//! OpenMP workers that spin while rayon's stages run take one of two cores from them.
 //!
 //! Tensor work is synchronised (one value read back) before a clock stops. Networks are randomly
 //! initialised at the preset unless `--run` names a trained run: the timings do not depend on
@@ -555,7 +556,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         d => format!("{d:?}").to_lowercase(),
     };
     let image = (capture.width, capture.height);
-    let omp = std::env::var("OMP_WAIT_POLICY").unwrap_or_else(|_| "unset".into());
+    let omp = rh_core::openmp::wait_settings();
     let cfg = &student.cfg;
     if a.json {
         let mut o = Map::new();
@@ -564,7 +565,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
         o.insert("device".into(), json!(device));
         o.insert(
             "machine".into(),
-            json!({"cpu": cpu, "vector_units": rh_nets::device::cpu_vector_units(), "cores": cores, "threads": threads, "load_average": load, "omp_wait_policy": omp}),
+            json!({"cpu": cpu, "vector_units": rh_nets::device::cpu_vector_units(), "cores": cores, "threads": threads, "load_average": load, "openmp_wait": omp}),
         );
         o.insert("weights".into(), json!(student.weights));
         o.insert("env".into(), json!(env_name));
@@ -599,7 +600,7 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
     }
 
     println!(
-        "machine: {cpu}, {cores} logical cores; libtorch + rayon threads: {threads}; OMP_WAIT_POLICY {omp}; load average {load} (other jobs make these upper bounds)"
+        "machine: {cpu}, {cores} logical cores; libtorch + rayon threads: {threads}; {omp}; load average {load} (other jobs make these upper bounds)"
     );
     println!(
         "preset: {preset} (w {}, S {}, slab {}², student UV {}², image {}×{}); {device}, {precision}; {} decoder; weights: {} (timings do not depend on them)",

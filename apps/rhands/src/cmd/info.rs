@@ -42,6 +42,7 @@ pub fn run(_args: Args) -> Result<()> {
         "torch": device::TORCH_VERSION,
         "torch_lib": device::torch_lib_dir(),
         "torch_threads": tch::get_num_threads(),
+        "openmp_wait": rh_core::openmp::wait_settings(),
         "cuda_available": tch::Cuda::is_available(),
         "cuda_devices": tch::Cuda::device_count(),
         "auto_device": format!("{:?}", auto.device),
