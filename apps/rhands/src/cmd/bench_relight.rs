@@ -126,26 +126,34 @@ pub fn run(a: &Args) -> Result<()> {
     Ok(())
 }
 
-/// `rhands bench relight --json` at `preset` with `frames` timed frames (one teacher frame),
-/// for `rhands demo`: the JSON object's bytes.
+/// The demo's benchmark: `rhands bench relight --json` at `preset` with `frames` frames per case
+/// (both cases, the teacher and DRAM, the twin), run as a process of its own so that it times a
+/// relighting process as a user starts one. Inside the demo's process, after the training stages,
+/// the same frames measured the decoder at about 1.6× its time in a fresh process in three demos
+/// (`docs/ARCHITECTURE.md`, "Runtime budget"). The child's log goes to this process's stderr;
+/// its JSON comes back pretty-printed.
 pub fn demo_json(preset: &str, frames: usize) -> Result<Vec<u8>> {
-    let a = Args {
-        preset: preset.to_string(),
-        run: None,
-        env: None,
-        hands: "both".into(),
-        frames: frames.max(1),
-        warmup: 2,
-        threads: 2,
-        precision: Precision::Auto,
-        teacher_frames: 1,
-        dram_frames: 3,
-        json: true,
-        no_twin: false,
-    };
-    tch::set_num_threads(a.threads as i32);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build()?;
-    let v = pool.install(|| bench(&a, a.threads))?.context("the JSON of bench relight")?;
+    let exe = std::env::current_exe().context("finding the rhands executable for the benchmark process")?;
+    let frames = frames.max(1).to_string();
+    let mut args = vec!["bench", "relight", "--preset", preset, "--frames", &frames];
+    args.extend(
+        "--hands both --warmup 2 --threads 2 --precision auto --teacher-frames 1 --dram-frames 3 --json".split(' '),
+    );
+    if super::quiet() {
+        args.push("--quiet");
+    }
+    let command = format!("{} {}", exe.display(), args.join(" "));
+    let out = std::process::Command::new(&exe)
+        .args(&args)
+        .stdin(std::process::Stdio::null())
+        .stderr(std::process::Stdio::inherit())
+        .output()
+        .with_context(|| format!("starting the benchmark process ({command})"))?;
+    if !out.status.success() {
+        bail!("the benchmark process ({command}) failed: {}", out.status);
+    }
+    let v: Value = serde_json::from_slice(&out.stdout)
+        .with_context(|| format!("reading the JSON printed by the benchmark process ({command})"))?;
     Ok(serde_json::to_vec_pretty(&v)?)
 }
 
