@@ -73,8 +73,10 @@ impl DemoPlan {
                 // 1.73 / 1.91 / 1.77 ×10⁻³ at 3600 steps, 2.46 / 2.36 / 2.25 at 1500, and the
                 // paper decoder's 3.20 / 3.18 / 3.00 at 1500. With the visibility ray stream the
                 // same training runs at 5.99 steps/s instead of 4.22 (6000 steps: 1002 s, scoring
-                // 1.67 / 1.67 / 1.58).
-                fast_student_steps: 3600,
+                // 1.67 / 1.67 / 1.58). On a CPU with AVX-512-BF16 (bf16, the late learning-rate
+                // decay) 6000 steps scored 1.86 / 1.86 / 1.85 against 3600's 1.98 / 2.04 / 2.03
+                // (the teacher: 1.50 / 1.60 / 1.76).
+                fast_student_steps: 6000,
                 dram_steps: 1500,
                 env_draws: 64,
                 eval_draws: 3,
