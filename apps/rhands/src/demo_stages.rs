@@ -11,7 +11,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use rh_core::io;
 use rh_eval::olat_eval::EvalReport;
-use rh_train::{Checkpoint, Decoder, EnvConfig, Method, RunDir, TrainConfig, Trainer};
+use rh_train::{Checkpoint, Decoder, EnvConfig, Method, RunDir, TrainConfig};
 
 /// Sizes and step counts of one demo preset.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -137,35 +137,47 @@ pub fn capture(dir: &Path, preset: &str, subject: usize) -> Result<bool> {
     Ok(s.images_written > 0)
 }
 
-/// Trains (or resumes, or reuses) a run to `steps`.
+/// Trains the run in `run` on `capture` to `steps` steps (`cfg` for a new run). Returns whether
+/// it trained: a run whose latest checkpoint has reached `steps` is left as it is. The training
+/// runs in a child process, `rhands train METHOD --out RUN --resume --steps N` on the config
+/// written here (`docs/ARCHITECTURE.md`, "Stages in processes of their own"): in the demo's
+/// process, after the earlier stages, the same training ran up to 1.6× slower.
 pub fn train(run: &Path, capture: &Path, mut cfg: TrainConfig, steps: u64) -> Result<bool> {
     let dir = RunDir::new(run);
-    if let Ok(existing) = dir.load_config() {
-        let done = Checkpoint::latest_step(&dir.checkpoints())?.unwrap_or(0);
-        if existing.method == cfg.method && done >= steps && existing.steps >= steps {
-            return Ok(false);
+    let method = match dir.load_config() {
+        Ok(existing) => {
+            let done = Checkpoint::latest_step(&dir.checkpoints())?.unwrap_or(0);
+            if existing.method == cfg.method && done >= steps && existing.steps >= steps {
+                return Ok(false);
+            }
+            existing.method
         }
-    }
-    let mut t = if dir.config().exists() {
-        Trainer::resume(run, capture, Some(steps))?
-    } else {
-        cfg.steps = steps;
-        cfg.capture = Some(std::path::absolute(capture)?);
-        Trainer::new(cfg, capture, run)?
+        Err(_) => {
+            cfg.steps = steps;
+            cfg.capture = Some(std::path::absolute(capture)?);
+            cfg.validate(&dir.config())?;
+            dir.create(&cfg)?;
+            cfg.method
+        }
     };
-    if let Some(n) = t.distill_bases() {
-        let bar = crate::cmd::progress(n, &format!("distil {}", t.cfg.method.name()));
-        t.prepare(&|k| bar.inc(k))?;
-        bar.finish_and_clear();
+    let path = |p: &Path| -> Result<String> {
+        Ok(std::path::absolute(p)?.to_str().with_context(|| format!("{}: not UTF-8", p.display()))?.to_string())
+    };
+    let args = [
+        "train".to_string(),
+        method.name().to_string(),
+        "--out".into(),
+        path(run)?,
+        "--capture".into(),
+        path(capture)?,
+        "--resume".into(),
+        "--steps".into(),
+        steps.to_string(),
+    ];
+    let stdout = crate::cmd::run_self(&args, &format!("training {}", run.display()))?;
+    for line in String::from_utf8_lossy(&stdout).lines().filter(|l| !l.trim().is_empty()) {
+        tracing::info!("{line}");
     }
-    let name = format!("train {}", t.cfg.method.name());
-    let bar = crate::cmd::progress(t.cfg.steps, &name);
-    bar.set_position(t.steps_done());
-    t.train(|s, rate| {
-        bar.set_position(s.step);
-        bar.set_message(format!("loss {:.4} {rate:.1} steps/s", s.loss));
-    })?;
-    bar.finish_and_clear();
     Ok(true)
 }
 

@@ -1,5 +1,6 @@
 //! The main job as a new user runs it, at `--quick` sizes with one subject (the smoke test; the
-//! full demo is the same code at the cpu preset): killed while it trains and run again, it reuses
+//! full demo is the same code at the cpu preset): killed while it trains (the training process it
+//! started dies with it) and run again, it reuses
 //! the finished capture and continues the teacher from its checkpoint; every stage runs, the
 //! report is self-contained and names its images, and a second run reuses everything. It starts in an unrelated working
 //! directory with no `--envmaps`: the built-in maps are found from anywhere.
@@ -36,8 +37,16 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
         std::thread::sleep(Duration::from_millis(20));
     }
     assert!(child.try_wait().unwrap().is_none(), "the demo ended before it could be killed");
+    // The teacher trains in a child process of the demo's, which must die with the demo.
+    let trainers = children_of(child.id());
+    assert!(!trainers.is_empty(), "the teacher trains in a child process of the demo");
     child.kill().unwrap();
     child.wait().unwrap();
+    let t1 = Instant::now();
+    while trainers.iter().any(|&p| running(p)) && t1.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(!trainers.iter().any(|&p| running(p)), "the demo's training process outlived the killed demo");
     // Rerun: the capture is reused, the teacher continues from its checkpoint (each step once).
     let first = rhands_in(&cwd, &args);
     let err = String::from_utf8_lossy(&first.stderr);
@@ -176,6 +185,27 @@ fn quick_demo_writes_a_self_contained_report_and_reuses_finished_work() {
     }
     std::fs::remove_dir_all(&out).ok();
     std::fs::remove_dir_all(&cwd).ok();
+}
+
+/// The processes whose parent is `pid` (from `/proc/*/stat`).
+fn children_of(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(child) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else { continue };
+        // "pid (comm) state ppid ...": the command name may hold spaces, so split after its ')'.
+        let fields: Vec<&str> = stat[stat.rfind(')').unwrap() + 1..].split_whitespace().collect();
+        if fields.get(1).and_then(|p| p.parse::<u32>().ok()) == Some(pid) {
+            out.push(child);
+        }
+    }
+    out
+}
+
+/// Whether process `pid` exists and is not a zombie.
+fn running(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .is_ok_and(|stat| stat[stat.rfind(')').unwrap() + 1..].split_whitespace().next() != Some("Z"))
 }
 
 fn copy_dir(from: &std::path::Path, to: &std::path::Path) {

@@ -21,6 +21,7 @@ pub mod mesh;
 pub mod metrics;
 pub mod openmp;
 pub mod preset;
+pub mod process;
 pub mod rng;
 pub mod tonemap;
 

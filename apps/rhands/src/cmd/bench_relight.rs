@@ -133,27 +133,15 @@ pub fn run(a: &Args) -> Result<()> {
 /// (`docs/ARCHITECTURE.md`, "Runtime budget"). The child's log goes to this process's stderr;
 /// its JSON comes back pretty-printed.
 pub fn demo_json(preset: &str, frames: usize) -> Result<Vec<u8>> {
-    let exe = std::env::current_exe().context("finding the rhands executable for the benchmark process")?;
-    let frames = frames.max(1).to_string();
-    let mut args = vec!["bench", "relight", "--preset", preset, "--frames", &frames];
+    let mut args: Vec<String> =
+        ["bench", "relight", "--preset", preset, "--frames", &frames.max(1).to_string()].map(String::from).into();
     args.extend(
-        "--hands both --warmup 2 --threads 2 --precision auto --teacher-frames 1 --dram-frames 3 --json".split(' '),
+        "--hands both --warmup 2 --threads 2 --precision auto --teacher-frames 1 --dram-frames 3 --json"
+            .split(' ')
+            .map(String::from),
     );
-    if super::quiet() {
-        args.push("--quiet");
-    }
-    let command = format!("{} {}", exe.display(), args.join(" "));
-    let out = std::process::Command::new(&exe)
-        .args(&args)
-        .stdin(std::process::Stdio::null())
-        .stderr(std::process::Stdio::inherit())
-        .output()
-        .with_context(|| format!("starting the benchmark process ({command})"))?;
-    if !out.status.success() {
-        bail!("the benchmark process ({command}) failed: {}", out.status);
-    }
-    let v: Value = serde_json::from_slice(&out.stdout)
-        .with_context(|| format!("reading the JSON printed by the benchmark process ({command})"))?;
+    let stdout = super::run_self(&args, "the benchmark")?;
+    let v: Value = serde_json::from_slice(&stdout).context("reading the JSON printed by the benchmark process")?;
     Ok(serde_json::to_vec_pretty(&v)?)
 }
 

@@ -43,6 +43,30 @@ pub fn lock_out(dir: &std::path::Path) -> anyhow::Result<rh_core::io::DirLock> {
     rh_core::io::lock_dir(dir).map_err(|e| anyhow::anyhow!("--out {e}"))
 }
 
+/// Runs this executable with `args` (and `--quiet` when this process has it) as a child process
+/// of its own (`docs/ARCHITECTURE.md`, "Stages in processes of their own"): stdin closed, its
+/// progress bars and logs on this process's stderr, killed if this process ends first. Returns
+/// its stdout; a child that fails is an error naming `what` and the command (its own error is
+/// already on stderr).
+pub fn run_self(args: &[String], what: &str) -> anyhow::Result<Vec<u8>> {
+    use anyhow::Context;
+    let exe = std::env::current_exe().with_context(|| format!("{what}: finding the rhands executable"))?;
+    let mut all: Vec<String> = Vec::with_capacity(args.len() + 1);
+    if quiet() {
+        all.push("--quiet".into());
+    }
+    all.extend(args.iter().cloned());
+    let command = format!("{} {}", exe.display(), all.join(" "));
+    let mut cmd = std::process::Command::new(&exe);
+    cmd.args(&all).stdin(std::process::Stdio::null()).stderr(std::process::Stdio::inherit());
+    rh_core::process::die_with_parent(&mut cmd);
+    let out = cmd.output().with_context(|| format!("{what}: starting `{command}`"))?;
+    if !out.status.success() {
+        anyhow::bail!("{what}: `{command}` failed ({}); its error is above", out.status);
+    }
+    Ok(out.stdout)
+}
+
 /// A progress bar with step/total, rate and ETA (hidden under `--quiet`).
 pub fn progress(total: u64, what: &str) -> ProgressBar {
     if quiet() {

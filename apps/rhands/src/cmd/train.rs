@@ -126,21 +126,21 @@ pub fn run(a: Args) -> Result<()> {
         };
         cfg.capture = Some(absolute(&capture)?);
         let cfg = cfg.with_overrides(&a.set)?;
-        let mut t = Trainer::new(cfg, &capture, &a.out).with_context(|| {
+        Trainer::new(cfg, &capture, &a.out).with_context(|| {
             format!("starting a {} run in {} on {}", a.method.name(), a.out.display(), capture.display())
-        })?;
-        if let (Some(n), Some(line)) = (t.distill_bases(), t.describe_distillation()) {
-            tracing::info!("{line}");
-            let bar = super::progress(n, "distil");
-            let t0 = Instant::now();
-            t.prepare(&|k| bar.inc(k)).context("rendering the teacher's distillation targets")?;
-            bar.finish_and_clear();
-            if let Some(times) = t.describe_distillation_times() {
-                tracing::info!("distillation set ready in {:.1} s ({times})", t0.elapsed().as_secs_f64());
-            }
-        }
-        t
+        })?
     };
+    // A student's or DRAM's distillation targets, for a new run and a resumed one alike.
+    if let (Some(n), Some(line)) = (trainer.distill_bases(), trainer.describe_distillation()) {
+        tracing::info!("{line}");
+        let bar = super::progress(n, "distil");
+        let t0 = Instant::now();
+        trainer.prepare(&|k| bar.inc(k)).context("rendering the teacher's distillation targets")?;
+        bar.finish_and_clear();
+        if let Some(times) = trainer.describe_distillation_times() {
+            tracing::info!("distillation set ready in {:.1} s ({times})", t0.elapsed().as_secs_f64());
+        }
+    }
     tracing::info!("{}", trainer.describe());
     let start = Instant::now();
     let bar = super::progress(trainer.cfg.steps, "train");
