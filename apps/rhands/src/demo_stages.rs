@@ -140,8 +140,8 @@ pub fn capture(dir: &Path, preset: &str, subject: usize) -> Result<bool> {
 /// Trains the run in `run` on `capture` to `steps` steps (`cfg` for a new run). Returns whether
 /// it trained: a run whose latest checkpoint has reached `steps` is left as it is. The training
 /// runs in a child process, `rhands train METHOD --out RUN --resume --steps N` on the config
-/// written here (`docs/ARCHITECTURE.md`, "Stages in processes of their own"): in the demo's
-/// process, after the earlier stages, the same training ran up to 1.6× slower.
+/// written here (`docs/ARCHITECTURE.md`, "Stages in processes of their own"), so that each
+/// stage starts from a fresh process, as a user's own `rhands train` does.
 pub fn train(run: &Path, capture: &Path, mut cfg: TrainConfig, steps: u64) -> Result<bool> {
     let dir = RunDir::new(run);
     let method = match dir.load_config() {
@@ -160,19 +160,16 @@ pub fn train(run: &Path, capture: &Path, mut cfg: TrainConfig, steps: u64) -> Re
             cfg.method
         }
     };
-    let path = |p: &Path| -> Result<String> {
-        Ok(std::path::absolute(p)?.to_str().with_context(|| format!("{}: not UTF-8", p.display()))?.to_string())
-    };
-    let args = [
-        "train".to_string(),
-        method.name().to_string(),
+    let args: [std::ffi::OsString; 9] = [
+        "train".into(),
+        method.name().into(),
         "--out".into(),
-        path(run)?,
+        std::path::absolute(run)?.into(),
         "--capture".into(),
-        path(capture)?,
+        std::path::absolute(capture)?.into(),
         "--resume".into(),
         "--steps".into(),
-        steps.to_string(),
+        steps.to_string().into(),
     ];
     let stdout = crate::cmd::run_self(&args, &format!("training {}", run.display()))?;
     for line in String::from_utf8_lossy(&stdout).lines().filter(|l| !l.trim().is_empty()) {

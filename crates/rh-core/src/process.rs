@@ -23,8 +23,10 @@ pub fn die_with_parent(cmd: &mut Command) {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
                     return Err(std::io::Error::last_os_error());
                 }
+                // The parent already ended: no such process to run for (an OS error allocates
+                // nothing, unlike a custom one).
                 if libc::getppid() as u32 != parent {
-                    return Err(std::io::Error::other("the parent process ended before the child started"));
+                    return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
                 }
                 Ok(())
             });

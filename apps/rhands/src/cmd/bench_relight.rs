@@ -133,12 +133,12 @@ pub fn run(a: &Args) -> Result<()> {
 /// (`docs/ARCHITECTURE.md`, "Runtime budget"). The child's log goes to this process's stderr;
 /// its JSON comes back pretty-printed.
 pub fn demo_json(preset: &str, frames: usize) -> Result<Vec<u8>> {
-    let mut args: Vec<String> =
-        ["bench", "relight", "--preset", preset, "--frames", &frames.max(1).to_string()].map(String::from).into();
+    let mut args: Vec<std::ffi::OsString> =
+        ["bench", "relight", "--preset", preset, "--frames", &frames.max(1).to_string()].map(Into::into).into();
     args.extend(
         "--hands both --warmup 2 --threads 2 --precision auto --teacher-frames 1 --dram-frames 3 --json"
             .split(' ')
-            .map(String::from),
+            .map(Into::into),
     );
     let stdout = super::run_self(&args, "the benchmark")?;
     let v: Value = serde_json::from_slice(&stdout).context("reading the JSON printed by the benchmark process")?;

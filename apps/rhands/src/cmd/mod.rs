@@ -48,15 +48,16 @@ pub fn lock_out(dir: &std::path::Path) -> anyhow::Result<rh_core::io::DirLock> {
 /// progress bars and logs on this process's stderr, killed if this process ends first. Returns
 /// its stdout; a child that fails is an error naming `what` and the command (its own error is
 /// already on stderr).
-pub fn run_self(args: &[String], what: &str) -> anyhow::Result<Vec<u8>> {
+pub fn run_self(args: &[std::ffi::OsString], what: &str) -> anyhow::Result<Vec<u8>> {
     use anyhow::Context;
     let exe = std::env::current_exe().with_context(|| format!("{what}: finding the rhands executable"))?;
-    let mut all: Vec<String> = Vec::with_capacity(args.len() + 1);
+    let mut all: Vec<std::ffi::OsString> = Vec::with_capacity(args.len() + 1);
     if quiet() {
         all.push("--quiet".into());
     }
     all.extend(args.iter().cloned());
-    let command = format!("{} {}", exe.display(), all.join(" "));
+    let shown: Vec<_> = all.iter().map(|a| a.to_string_lossy()).collect();
+    let command = format!("{} {}", exe.display(), shown.join(" "));
     let mut cmd = std::process::Command::new(&exe);
     cmd.args(&all).stdin(std::process::Stdio::null()).stderr(std::process::Stdio::inherit());
     rh_core::process::die_with_parent(&mut cmd);
