@@ -20,8 +20,8 @@ use rh_core::{Camera, RgbImage};
 use rh_light::{DirectionalLight, EnvMap, Light};
 use rh_nets::Runtime;
 use rh_nets::plan::TensorPlan;
+use rh_volume::RenderPlan;
 use rh_volume::march::Marcher;
-use rh_volume::{PrimitiveGrid, RenderPlan};
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{EnvConfig, TrainConfig};
@@ -33,11 +33,49 @@ use crate::model::{Model, render_slab};
 use crate::olat::olat_sum;
 use crate::times::{InferTimes, sync};
 
-/// The render plan of a camera as a tensor plan, `rays × rays` rays at silhouette pixels
-/// ([`RenderPlan::build_silhouette`]).
-pub fn tensor_plan(grid: &PrimitiveGrid, camera: &Camera, min_weight: f32, rays: u32, device: Device) -> TensorPlan {
-    let plan = RenderPlan::build_silhouette(&Marcher::new(grid), camera, min_weight, rays);
-    TensorPlan::from_csr(&plan.row_ptr, &plan.voxel, &plan.weight, &plan.alpha, plan.width, plan.height, device)
+/// A camera's render plan, ready to apply where the slab is: on the CPU the plan's own sparse
+/// product ([`RenderPlan::apply`]; rendering a trained model needs no gradient, and converting the
+/// plan to index tensors and applying it as a gather and `index_add` cost more than the product
+/// itself), on another device a [`TensorPlan`].
+pub enum FramePlan {
+    Cpu(RenderPlan),
+    Device(TensorPlan),
+}
+
+impl FramePlan {
+    /// The plan of `camera` for `grid` on `device`, marched by `marcher` (of that grid).
+    pub fn new(marcher: &Marcher, camera: &Camera, min_weight: f32, rays: u32, device: Device) -> FramePlan {
+        let plan = RenderPlan::build_silhouette(marcher, camera, min_weight, rays);
+        match device {
+            Device::Cpu => FramePlan::Cpu(plan),
+            _ => FramePlan::Device(TensorPlan::from_csr(
+                &plan.row_ptr,
+                &plan.voxel,
+                &plan.weight,
+                &plan.alpha,
+                plan.width,
+                plan.height,
+                device,
+            )),
+        }
+    }
+
+    /// The image `[1, 3, H, W]` (black background) of a lit slab `[1, 3S, H, W']` and the alpha
+    /// image `[1, H, W]`.
+    pub fn render(&self, slab: &Tensor) -> Result<(Tensor, Tensor)> {
+        match self {
+            FramePlan::Device(plan) => Ok((tch::no_grad(|| render_slab(slab, plan)), plan.alpha_image())),
+            FramePlan::Cpu(plan) => {
+                // `[1, 3S, H, W']` in NCHW order is the plan's slab layout `[S][3][H][W']`.
+                let flat = slab.detach().to_kind(Kind::Float).contiguous().view(-1);
+                let values = Vec::<f32>::try_from(&flat).map_err(InferError::from)?;
+                let img = plan.apply(&values)?;
+                let (w, h) = (plan.width as i64, plan.height as i64);
+                let planar: Vec<f32> = (0..3).flat_map(|c| img.data.iter().map(move |p| p[c])).collect();
+                Ok((Tensor::from_slice(&planar).view([1, 3, h, w]), Tensor::from_slice(&plan.alpha).view([1, h, w])))
+            }
+        }
+    }
 }
 
 /// What to light a frame with.
@@ -89,9 +127,10 @@ impl Renderer<'_> {
     ) -> Result<Vec<(Tensor, Tensor)>> {
         let device = self.rt.device;
         let t0 = Instant::now();
-        let plans: Vec<TensorPlan> = cameras
+        let marcher = Marcher::new(&frame.grid);
+        let plans: Vec<FramePlan> = cameras
             .iter()
-            .map(|camera| tensor_plan(&frame.grid, camera, self.cfg.min_weight, self.cfg.plan_rays, device))
+            .map(|camera| FramePlan::new(&marcher, camera, self.cfg.min_weight, self.cfg.plan_rays, device))
             .collect();
         times.plan += t0.elapsed();
         let env = self.env_config()?;
@@ -133,13 +172,12 @@ impl Renderer<'_> {
             .iter()
             .zip(&plans)
             .map(|(slab, plan)| {
-                let img = tch::no_grad(|| render_slab(slab, plan));
-                let alpha = plan.alpha_image();
+                let (img, alpha) = plan.render(slab)?;
                 sync(&img);
                 sync(&alpha);
-                (img, alpha)
+                Ok((img, alpha))
             })
-            .collect();
+            .collect::<Result<Vec<_>>>()?;
         times.march += t0.elapsed();
         Ok(images)
     }
@@ -200,4 +238,49 @@ pub fn tensor_image(t: &Tensor) -> Result<RgbImage> {
     let v: Vec<f32> = Vec::try_from(hwc.flatten(0, -1)).map_err(InferError::from)?;
     let data = v.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect();
     Ok(RgbImage::from_data(sz[3] as u32, sz[2] as u32, data)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rh_hand::{HandModel, RootTransform, Side, random_pose};
+    use rh_volume::plan::DEFAULT_MIN_WEIGHT;
+    use rh_volume::{GridConfig, PrimitiveGrid};
+
+    /// On the CPU a frame's plan is applied by the plan's own product: the image and alpha of a
+    /// tensor plan, for slabs in either memory layout, to rounding.
+    #[test]
+    fn the_cpu_plan_renders_what_the_tensor_plan_renders() {
+        let model = HandModel::load("procedural", Side::Right).unwrap();
+        let mesh = model.pose(&random_pose(3), &RootTransform::default());
+        let grid = PrimitiveGrid::build(&[&mesh], 16, 4, &GridConfig::default()).unwrap();
+        let camera =
+            rh_core::Framing::fit(Vec3::new(0.3, 0.2, 1.0).normalize(), 0.6, Vec3::Y, &mesh.positions, 0.08, 1.0)
+                .and_then(|f| f.camera(48, 40))
+                .unwrap();
+        let plan = RenderPlan::build_silhouette(&Marcher::new(&grid), &camera, DEFAULT_MIN_WEIGHT, 2);
+        assert!(plan.alpha.iter().filter(|a| **a > 0.99).count() > 100, "the hand covers the image");
+        let tensor = TensorPlan::from_csr(
+            &plan.row_ptr,
+            &plan.voxel,
+            &plan.weight,
+            &plan.alpha,
+            plan.width,
+            plan.height,
+            Device::Cpu,
+        );
+        let l = grid.layout;
+        tch::manual_seed(11);
+        let slab =
+            Tensor::rand([1, 3 * l.s as i64, l.height() as i64, l.width() as i64], (Kind::Float, Device::Cpu)) * 255.0;
+        let (want, want_alpha) = FramePlan::Device(tensor).render(&slab).unwrap();
+        let cpu = FramePlan::Cpu(plan);
+        for slab in [slab.shallow_clone(), rh_nets::layers::channels_last(&slab)] {
+            let (got, alpha) = cpu.render(&slab).unwrap();
+            assert_eq!(got.size(), want.size());
+            let diff = (&got - &want).abs().max().double_value(&[]);
+            assert!(diff < 1e-3, "images differ by {diff} (0–255 scale)");
+            assert!(alpha.equal(&want_alpha));
+        }
+    }
 }

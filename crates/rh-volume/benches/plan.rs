@@ -1,7 +1,8 @@
 //! Render-plan build time at the `cpu` preset's sizes (w 32, S 4, 128² image, one ray per pixel
 //! as the student's frame builds it), on posed procedural hands framed as the capture frames them,
 //! with 2 rayon threads; median of repeated builds per pose, and the plan's size; also the
-//! marcher's set-up (box BVH and the cells that may hold density), which a frame pays too.
+//! marcher's set-up (box BVH and the cells that may hold density), which a frame pays too, and
+//! the build on one thread (the ratio is how well the build's jobs share two threads).
 //! `cargo bench -p rh-volume --bench plan`.
 
 mod common;
@@ -16,11 +17,12 @@ use rh_volume::{GridConfig, PrimitiveGrid, RenderPlan};
 
 fn main() {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("a 2-thread pool");
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("a 1-thread pool");
     let p = rh_core::preset::Preset::cpu();
     let model = HandModel::load("procedural", Side::Right).expect("the built-in procedural hand");
     println!("preset cpu: w {}, S {}, image {}², 2 threads; median of 9 builds per pose", p.w, p.s, p.image);
-    println!("| pose | camera | build ms | marcher set-up ms | entries | pixels with entries |");
-    println!("| --- | --- | ---: | ---: | ---: | ---: |");
+    println!("| pose | camera | build ms | marcher set-up ms | entries | pixels with entries | 1-thread build ms |");
+    println!("| --- | --- | ---: | ---: | ---: | ---: | ---: |");
     let mut all = Vec::new();
     for seed in 0..4u64 {
         let mesh = model.pose(&random_pose(seed), &RootTransform::default());
@@ -34,10 +36,11 @@ fn main() {
             .expect("a framed camera");
         let build_ms = median_ms(1, 9, || pool.install(|| RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT)));
         let setup_ms = median_ms(0, 9, || pool.install(|| Marcher::new(&grid)));
+        let one_ms = median_ms(1, 9, || one.install(|| RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT)));
         let plan = RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT);
         let rows = plan.row_ptr.windows(2).filter(|w| w[1] > w[0]).count();
         println!(
-            "| {seed} | {:.2} {:.2} {:.2} | {:.2} | {:.2} | {} | {rows} |",
+            "| {seed} | {:.2} {:.2} {:.2} | {:.2} | {:.2} | {} | {rows} | {one_ms:.2} |",
             dir.x,
             dir.y,
             dir.z,

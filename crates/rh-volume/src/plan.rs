@@ -121,6 +121,9 @@ impl PixelBins {
 /// One image row of a plan: entry counts per pixel, voxels, weights, alphas.
 type PlanRow = (Vec<u32>, Vec<u32>, Vec<f32>, Vec<f32>);
 
+/// [`RenderPlan::apply_over`] runs on the calling thread below this many entries.
+const PARALLEL_APPLY_ENTRIES: usize = 1 << 20;
+
 /// Weights below this are dropped by default.
 pub const DEFAULT_MIN_WEIGHT: f32 = 1e-7;
 
@@ -226,80 +229,85 @@ impl RenderPlan {
             .map(|k| (((k % rays) as f32 + 0.5) / rays as f32, ((k / rays) as f32 + 0.5) / rays as f32))
             .collect();
         let inv = 1.0 / (rays * rays) as f32;
-        let rows: Vec<PlanRow> = (0..h)
-            .into_par_iter()
-            .map_init(
-                // Per thread: the march's buffers, and a pixel's weights summed per slab voxel
-                // (dense, zero between pixels) with the voxels it touched.
-                || (Scratch::default(), vec![0f32; layout.voxels()], Vec::<u32>::new()),
-                |(scratch, sums, touched), y| {
-                    let (mut counts, mut vox, mut wts, mut alpha) =
-                        (Vec::with_capacity(w), Vec::new(), Vec::new(), Vec::with_capacity(w));
-                    for x in 0..w {
-                        let p = y * w + x;
-                        if let Some((c, _)) = reuse.filter(|(_, keep)| keep[p]) {
-                            let (b, e) = (c.row_ptr[p] as usize, c.row_ptr[p + 1] as usize);
-                            vox.extend_from_slice(&c.voxel[b..e]);
-                            wts.extend_from_slice(&c.weight[b..e]);
-                            counts.push((e - b) as u32);
-                            alpha.push(c.alpha[p]);
-                            continue;
-                        }
-                        touched.clear();
-                        let mut a = 0.0;
-                        for &(ox, oy) in &offsets {
-                            let ray = camera.ray(x as f32 + ox, y as f32 + oy);
-                            let visit = |st: &Step| {
-                                if st.contrib <= 0.0 || st.alpha <= 0.0 {
-                                    return;
-                                }
-                                for ps in st.samples {
-                                    if ps.alpha <= 0.0 {
-                                        continue;
-                                    }
-                                    let share = inv * st.contrib * ps.alpha / st.alpha;
-                                    let b = base[ps.k as usize];
-                                    for (c, wt) in ps.corners.iter().zip(ps.weights) {
-                                        if wt > 0.0 {
-                                            let v = b + local_offset[*c as usize] as usize;
-                                            if sums[v] == 0.0 {
-                                                touched.push(v as u32);
-                                            }
-                                            sums[v] += share * wt;
-                                        }
-                                    }
-                                }
-                            };
-                            a += inv
-                                * match &bins {
-                                    Some(b) => marcher.march_candidates(
-                                        b.candidates(x, y, ray.dir),
-                                        0.0,
-                                        f32::INFINITY,
-                                        scratch,
-                                        visit,
-                                    ),
-                                    None => marcher.march(&ray, 0.0, f32::INFINITY, scratch, visit),
-                                };
-                        }
-                        touched.sort_unstable();
-                        let before = vox.len();
-                        for &v in touched.iter() {
-                            // A weight that underflowed to 0 may list its voxel twice; the
-                            // second read finds 0.
-                            let sum = std::mem::take(&mut sums[v as usize]);
-                            if sum > 0.0 && sum >= min_weight {
-                                vox.push(v);
-                                wts.push(sum);
-                            }
-                        }
-                        counts.push((vox.len() - before) as u32);
-                        alpha.push(a);
+        // Per thread, kept from build to build: the march's buffers, and a pixel's weights summed
+        // per slab voxel (dense, zero between pixels) with the voxels it touched. A fresh
+        // slab-sized array per rayon job (about ten per build on 2 threads) cost page faults and
+        // zeroing that kept the build from scaling with its threads.
+        thread_local! {
+            static BUFFERS: std::cell::RefCell<(Scratch, Vec<f32>, Vec<u32>)> = Default::default();
+        }
+        let row = |y: usize| -> PlanRow {
+            BUFFERS.with_borrow_mut(|(scratch, sums, touched)| {
+                if sums.len() != layout.voxels() {
+                    *sums = vec![0f32; layout.voxels()];
+                }
+                let (mut counts, mut vox, mut wts, mut alpha) =
+                    (Vec::with_capacity(w), Vec::new(), Vec::new(), Vec::with_capacity(w));
+                for x in 0..w {
+                    let p = y * w + x;
+                    if let Some((c, _)) = reuse.filter(|(_, keep)| keep[p]) {
+                        let (b, e) = (c.row_ptr[p] as usize, c.row_ptr[p + 1] as usize);
+                        vox.extend_from_slice(&c.voxel[b..e]);
+                        wts.extend_from_slice(&c.weight[b..e]);
+                        counts.push((e - b) as u32);
+                        alpha.push(c.alpha[p]);
+                        continue;
                     }
-                    (counts, vox, wts, alpha)
-                },
-            )
-            .collect();
+                    touched.clear();
+                    let mut a = 0.0;
+                    for &(ox, oy) in &offsets {
+                        let ray = camera.ray(x as f32 + ox, y as f32 + oy);
+                        let visit = |st: &Step| {
+                            if st.contrib <= 0.0 || st.alpha <= 0.0 {
+                                return;
+                            }
+                            for ps in st.samples {
+                                if ps.alpha <= 0.0 {
+                                    continue;
+                                }
+                                let share = inv * st.contrib * ps.alpha / st.alpha;
+                                let b = base[ps.k as usize];
+                                for (c, wt) in ps.corners.iter().zip(ps.weights) {
+                                    if wt > 0.0 {
+                                        let v = b + local_offset[*c as usize] as usize;
+                                        if sums[v] == 0.0 {
+                                            touched.push(v as u32);
+                                        }
+                                        sums[v] += share * wt;
+                                    }
+                                }
+                            }
+                        };
+                        a += inv
+                            * match &bins {
+                                Some(b) => marcher.march_candidates(
+                                    b.candidates(x, y, ray.dir),
+                                    0.0,
+                                    f32::INFINITY,
+                                    scratch,
+                                    visit,
+                                ),
+                                None => marcher.march(&ray, 0.0, f32::INFINITY, scratch, visit),
+                            };
+                    }
+                    touched.sort_unstable();
+                    let before = vox.len();
+                    for &v in touched.iter() {
+                        // A weight that underflowed to 0 may list its voxel twice; the
+                        // second read finds 0.
+                        let sum = std::mem::take(&mut sums[v as usize]);
+                        if sum > 0.0 && sum >= min_weight {
+                            vox.push(v);
+                            wts.push(sum);
+                        }
+                    }
+                    counts.push((vox.len() - before) as u32);
+                    alpha.push(a);
+                }
+                (counts, vox, wts, alpha)
+            })
+        };
+        let rows: Vec<PlanRow> = (0..h).into_par_iter().with_max_len(2).map(row).collect();
         let nnz: usize = rows.iter().map(|r| r.1.len()).sum();
         let mut plan = RenderPlan {
             width: camera.width,
@@ -349,19 +357,32 @@ impl RenderPlan {
     pub fn apply_over(&self, slab_rgb: &[f32], background: Vec3) -> Result<RgbImage> {
         self.check_slab(slab_rgb)?;
         let hw = self.layout.height() * self.layout.width();
-        let data: Vec<Vec3> = (0..self.alpha.len())
-            .into_par_iter()
-            .with_min_len(256)
-            .map(|p| {
-                let mut c = Vec3::ZERO;
-                for e in self.row_ptr[p] as usize..self.row_ptr[p + 1] as usize {
-                    let v = self.voxel[e] as usize;
-                    let b = (v / hw) * 3 * hw + v % hw;
-                    c += self.weight[e] * Vec3::new(slab_rgb[b], slab_rgb[b + hw], slab_rgb[b + 2 * hw]);
+        let pixel = |p: usize| {
+            // A pixel's voxels are in ascending order (as the build writes them), so the slice z
+            // of each follows from the previous one's without a division per entry; any order
+            // stays correct (z restarts at 0 when a voxel lies below it).
+            let (mut z, mut lo) = (0usize, 0usize);
+            let mut c = Vec3::ZERO;
+            for e in self.row_ptr[p] as usize..self.row_ptr[p + 1] as usize {
+                let v = self.voxel[e] as usize;
+                if v < lo {
+                    (z, lo) = (0, 0);
                 }
-                c + (1.0 - self.alpha[p]) * background
-            })
-            .collect();
+                while v >= lo + hw {
+                    (z, lo) = (z + 1, lo + hw);
+                }
+                let b = v + 2 * z * hw;
+                c += self.weight[e] * Vec3::new(slab_rgb[b], slab_rgb[b + hw], slab_rgb[b + 2 * hw]);
+            }
+            c + (1.0 - self.alpha[p]) * background
+        };
+        // A real-time frame's plan (about 2·10⁵ entries at cpu) takes a few tenths of a
+        // millisecond on one thread, less than waking the pool's threads costs inside a frame.
+        let data: Vec<Vec3> = if self.nnz() < PARALLEL_APPLY_ENTRIES {
+            (0..self.alpha.len()).map(pixel).collect()
+        } else {
+            (0..self.alpha.len()).into_par_iter().with_min_len(1024).with_max_len(1024).map(pixel).collect()
+        };
         Ok(RgbImage { width: self.width, height: self.height, data })
     }
 
@@ -414,6 +435,32 @@ mod tests {
     use crate::march::{box_interval_in, local_ray};
     use crate::{GridConfig, PrimitiveGrid};
     use rh_hand::{HandModel, RootTransform, Side, random_pose};
+
+    /// The product does not depend on the order of a pixel's entries (the build writes them in
+    /// ascending voxel order, which the product's slice tracking is fastest for).
+    #[test]
+    fn apply_does_not_depend_on_the_order_of_a_pixels_entries() {
+        let model = HandModel::load("procedural", Side::Right).unwrap();
+        let mesh = model.pose(&random_pose(1), &RootTransform::default());
+        let grid = PrimitiveGrid::build(&[&mesh], 16, 4, &GridConfig::default()).unwrap();
+        let cam = rh_core::Framing::fit(Vec3::Z, 0.6, Vec3::Y, &mesh.positions, 0.08, 1.0)
+            .and_then(|f| f.camera(40, 40))
+            .unwrap();
+        let plan = RenderPlan::build(&Marcher::new(&grid), &cam, DEFAULT_MIN_WEIGHT);
+        let slab: Vec<f32> = (0..grid.layout.rgb_len()).map(|i| ((i * 7919) % 1000) as f32 / 1000.0).collect();
+        let want = plan.apply_over(&slab, Vec3::new(0.1, 0.2, 0.3)).unwrap();
+        // Each pixel's entries reversed: descending voxels, every slice change a restart.
+        let mut reversed = plan.clone();
+        for p in 0..plan.alpha.len() {
+            let (b, e) = (plan.row_ptr[p] as usize, plan.row_ptr[p + 1] as usize);
+            reversed.voxel[b..e].reverse();
+            reversed.weight[b..e].reverse();
+        }
+        assert_ne!(reversed.voxel, plan.voxel);
+        let got = reversed.apply_over(&slab, Vec3::new(0.1, 0.2, 0.3)).unwrap();
+        assert!(got.max_abs_diff(&want) < 1e-5, "{}", got.max_abs_diff(&want));
+        assert!(want.data.iter().filter(|c| c.max_element() > 0.35).count() > 50);
+    }
 
     /// Every box whose marched part a ray of a pixel crosses (the march's own exact test) is in
     /// that pixel's candidate list, for rays anywhere in the pixel's square.

@@ -224,6 +224,9 @@ impl HandTemplate {
         let per_prim: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = primitives
             .par_iter()
             .enumerate()
+            // Jobs of at most 16 boxes: rayon only splits a job further when it is stolen, so
+            // the few large jobs it starts with leave a thread idle behind an uneven one.
+            .with_max_len(16)
             .map(|(k, p)| {
                 let (mut a, mut d, mut f) = (Vec::with_capacity(s3), Vec::with_capacity(s3), Vec::new());
                 for l in 0..s3 {

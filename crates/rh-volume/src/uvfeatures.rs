@@ -138,6 +138,9 @@ impl StudentUv {
         let traced: Vec<Traced> = directions
             .par_chunks(chunk)
             .enumerate()
+            // One job per chunk, so that a thread done with its chunks takes the next one
+            // (rayon splits larger jobs only when they are stolen).
+            .with_max_len(1)
             .map(|(c, lights)| {
                 // About half the lights are above a texel's horizon.
                 let room = self.points.len() * lights.len() / 2 + 64;
