@@ -155,6 +155,9 @@ impl DeepShadow {
         // Every ray's opacity profile, in lattice order.
         let profiles: Vec<Vec<ProfileSample>> = (0..resolution * resolution)
             .into_par_iter()
+            // Jobs of one lattice row: the rays through the hand cost far more than those past
+            // it, and rayon splits a job further only when it is stolen.
+            .with_max_len(resolution)
             .map_init(Scratch::default, |scratch, i| {
                 let ray = (lattice.ray)(i);
                 let mut profile = Vec::new();
