@@ -45,6 +45,12 @@ fn train_resume_and_eval_from_the_command_line() {
     assert!(table.contains("| teacher |") && table.contains("| ggx |"), "{table}");
     assert!(eval.join("images/right/frame001_cam01_light003_pred_ggx.png").is_file());
     assert!(eval.join("images/right/frame001_cam01_light003_gt.png").is_file());
+    // Holding out every map needs a folder of maps.
+    let e = eval.to_str().unwrap();
+    assert_clean_failure(
+        &rhands(&["--quiet", "eval", "--run", t, "--capture", c, "--out", e, "--env-all-maps"]),
+        "--envmaps",
+    );
 
     let missing = tmp("missing-capture");
     let out = rhands(&["--quiet", "train", "teacher", "--capture", missing.to_str().unwrap(), "--out", t]);

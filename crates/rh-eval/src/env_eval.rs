@@ -51,11 +51,14 @@ pub struct EnvEvalOptions {
     /// Ground-truth samples per pixel (default: twice the capture's training spp, 8 at cpu).
     pub spp: Option<u32>,
     pub seed: u64,
+    /// Every map of the folder is held out (a folder that trained none of the runs), not only
+    /// every third ([`EnvSet::every_map_held_out`]).
+    pub all_maps: bool,
 }
 
 impl Default for EnvEvalOptions {
     fn default() -> EnvEvalOptions {
-        EnvEvalOptions { draws: 3, cameras_per_draw: 2, gt_lights: 1024, spp: None, seed: 0 }
+        EnvEvalOptions { draws: 3, cameras_per_draw: 2, gt_lights: 1024, spp: None, seed: 0, all_maps: false }
     }
 }
 
@@ -101,6 +104,7 @@ pub fn evaluate_env(
 ) -> Result<EvalReport> {
     let capture = Capture::open(capture_dir)?;
     let envs = EnvSet::open(envmaps_dir)?;
+    let envs = if opts.all_maps { envs.every_map_held_out() } else { envs };
     let draws = envs.draws(EnvSplit::Test, opts.draws, opts.seed ^ 0xE7A1)?;
     let loaded: Vec<LoadedRun> = runs.iter().map(|r| Ok(load_run(r)?)).collect::<Result<_>>()?;
     // What each run is called in the tables, file names and figures.

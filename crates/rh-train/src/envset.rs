@@ -76,6 +76,15 @@ impl EnvSet {
         Ok(EnvSet { dir: dir.into(), names, maps, train, test })
     }
 
+    /// This set with every map held out and none for training: for evaluating runs under a
+    /// folder of maps that none of them trained on (maps a user brings, or the repository's
+    /// unseen maps), where holding out only every third map would waste the others.
+    pub fn every_map_held_out(mut self) -> EnvSet {
+        self.test = (0..self.maps.len()).collect();
+        self.train.clear();
+        self
+    }
+
     /// `n` seeded draws from a split (see the module doc).
     pub fn draws(&self, split: EnvSplit, n: usize, seed: u64) -> Result<Vec<EnvDraw>> {
         let maps = match split {
@@ -166,6 +175,23 @@ mod tests {
         assert!(d.iter().all(|d| set.train.contains(&d.map) && (0.0..360.0).contains(&d.rotation_deg)));
         assert_eq!(d, set.draws(EnvSplit::Train, 14, 1).unwrap(), "seeded");
         assert!(set.draws(EnvSplit::Test, 3, 1).unwrap().iter().all(|d| set.test.contains(&d.map)));
+    }
+
+    /// The unseen maps load, all held out, each drawn once in 7 draws; none of them shares a
+    /// name with a built-in map.
+    #[test]
+    fn unseen_maps_are_all_held_out() {
+        let set = EnvSet::open(&rh_core::assets::require("envmaps-unseen").unwrap()).unwrap().every_map_held_out();
+        assert_eq!((set.train.len(), set.test.len()), (0, 7));
+        let mut drawn: Vec<usize> = set.draws(EnvSplit::Test, 7, 5).unwrap().iter().map(|d| d.map).collect();
+        drawn.sort();
+        assert_eq!(drawn, (0..7).collect::<Vec<_>>());
+        assert!(set.draws(EnvSplit::Train, 1, 5).is_err(), "no training maps");
+        let builtin = EnvSet::open(&builtin()).unwrap();
+        assert!(set.names.iter().all(|n| !builtin.names.contains(n)), "{:?}", set.names);
+        for m in &set.maps {
+            assert_eq!((m.image().width, m.image().height), (512, 256));
+        }
     }
 
     #[test]

@@ -27,6 +27,10 @@ pub struct Args {
     /// when i % 3 == 2, sorted by name) against the light stage's ground truth.
     #[arg(long)]
     envmaps: Option<PathBuf>,
+    /// With --envmaps: every map of the folder is held out, not only every third (for a folder of
+    /// maps that trained none of the runs, e.g. assets/envmaps-unseen or maps of your own).
+    #[arg(long, requires = "envmaps")]
+    env_all_maps: bool,
     /// Held-out map draws (map, rotation) for --envmaps.
     #[arg(long, default_value_t = 3)]
     env_draws: usize,
@@ -61,6 +65,7 @@ pub fn run(a: Args) -> Result<()> {
             draws: a.env_draws,
             cameras_per_draw: a.env_cameras,
             gt_lights: a.gt_lights,
+            all_maps: a.env_all_maps,
             ..EnvEvalOptions::default()
         };
         let frames: usize = capture.splits.test_frames.values().map(|v| v.len()).sum();
