@@ -8,6 +8,7 @@
 use std::collections::HashMap;
 
 use glam::{Vec2, Vec3};
+use rayon::prelude::*;
 
 use crate::{Aabb, CoreError, Result};
 
@@ -74,6 +75,29 @@ impl TriMesh {
 
     /// Recomputes vertex normals as the angle-weighted mean of the adjacent face normals.
     pub fn recompute_normals(&mut self) {
+        // Each triangle's three weighted corner normals (the square roots and arccosines, most
+        // of the cost) in parallel, then summed into the vertices in triangle order on one
+        // thread: the same additions in the same order as the serial loop, so the same bits.
+        const CHUNK: usize = 1024;
+        let corners: Vec<Option<[Vec3; 3]>> = self
+            .triangles
+            .par_chunks(CHUNK)
+            .flat_map_iter(|chunk| {
+                chunk.iter().map(|t| corner_normals([0, 1, 2].map(|k| self.positions[t[k] as usize])))
+            })
+            .collect();
+        let mut n = vec![Vec3::ZERO; self.positions.len()];
+        for (t, c) in self.triangles.iter().zip(&corners) {
+            let Some(c) = c else { continue };
+            for k in 0..3 {
+                n[t[k] as usize] += c[k];
+            }
+        }
+        self.normals = n.into_iter().map(|v| v.normalize_or(Vec3::Z)).collect();
+    }
+
+    /// [`TriMesh::recompute_normals`] as one serial loop: the reference it is tested against.
+    pub fn recompute_normals_reference(&mut self) {
         let mut n = vec![Vec3::ZERO; self.positions.len()];
         for t in &self.triangles {
             let p = [0, 1, 2].map(|k| self.positions[t[k] as usize]);
@@ -198,9 +222,39 @@ impl TriMesh {
     }
 }
 
+/// A triangle's unit face normal times its angle at each corner (the corners' shares of the
+/// angle-weighted vertex normals); `None` for a triangle of zero area, which adds nothing.
+fn corner_normals(p: [Vec3; 3]) -> Option<[Vec3; 3]> {
+    let face = (p[1] - p[0]).cross(p[2] - p[0]);
+    if face.length_squared() == 0.0 {
+        return None;
+    }
+    let face = face.normalize();
+    Some([0, 1, 2].map(|k| {
+        let e1 = (p[(k + 1) % 3] - p[k]).normalize_or_zero();
+        let e2 = (p[(k + 2) % 3] - p[k]).normalize_or_zero();
+        face * e1.dot(e2).clamp(-1.0, 1.0).acos()
+    }))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The parallel normals are the serial loop's, bit for bit, on a mesh with a degenerate
+    /// triangle.
+    #[test]
+    fn parallel_normals_equal_the_serial_loop() {
+        let mut m = TriMesh::uv_sphere(Vec3::ZERO, 0.3, 48, 96);
+        m.positions.iter_mut().enumerate().for_each(|(i, p)| *p *= 1.0 + 0.05 * ((i * 37 % 11) as f32 / 11.0));
+        let t0 = m.triangles[0];
+        m.triangles.push([t0[0], t0[0], t0[1]]);
+        let mut reference = m.clone();
+        m.recompute_normals();
+        reference.recompute_normals_reference();
+        assert!(m.triangles.len() > 4 * 1024, "several chunks");
+        assert_eq!(m.normals, reference.normals);
+    }
 
     #[test]
     fn sphere_is_closed_and_has_the_right_volume() {
