@@ -131,8 +131,11 @@ impl StudentUv {
     /// [`StudentUv::visibility_reference`] up to rays that graze a triangle's edge.
     pub fn visibility(&self, directions: &[Vec3]) -> Visibility {
         let words = directions.len().div_ceil(64).max(1);
-        // A few chunks of lights per thread, each chunk's rays from every texel one stream.
-        let chunk = directions.len().div_ceil(4 * rayon::current_num_threads()).max(1);
+        // Two chunks of lights per thread, each chunk's rays from every texel one stream: longer
+        // streams share each node's cost among more rays, and with one chunk per job two per
+        // thread still balance (`cargo bench -p rh-volume --bench visibility`: 3.1 ms against 3.4
+        // with four per thread, 3.6 with one, 3.7 with eight).
+        let chunk = directions.len().div_ceil(2 * rayon::current_num_threads()).max(1);
         // Per chunk: (texel, light) of each ray, and whether it is occluded.
         type Traced = (Vec<(u32, u32)>, Vec<bool>);
         let traced: Vec<Traced> = directions
