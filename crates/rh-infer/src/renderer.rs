@@ -33,6 +33,11 @@ use crate::model::{Model, render_slab};
 use crate::olat::olat_sum;
 use crate::times::{InferTimes, sync};
 
+/// `plan` as a tensor plan on `device`.
+pub fn tensor_plan(plan: &RenderPlan, device: Device) -> TensorPlan {
+    TensorPlan::from_csr(&plan.row_ptr, &plan.voxel, &plan.weight, &plan.alpha, plan.width, plan.height, device)
+}
+
 /// A camera's render plan, ready to apply where the slab is: on the CPU the plan's own sparse
 /// product ([`RenderPlan::apply`]; rendering a trained model needs no gradient, and converting the
 /// plan to index tensors and applying it as a gather and `index_add` cost more than the product
@@ -48,15 +53,7 @@ impl FramePlan {
         let plan = RenderPlan::build_silhouette(marcher, camera, min_weight, rays);
         match device {
             Device::Cpu => FramePlan::Cpu(plan),
-            _ => FramePlan::Device(TensorPlan::from_csr(
-                &plan.row_ptr,
-                &plan.voxel,
-                &plan.weight,
-                &plan.alpha,
-                plan.width,
-                plan.height,
-                device,
-            )),
+            _ => FramePlan::Device(tensor_plan(&plan, device)),
         }
     }
 
@@ -260,15 +257,7 @@ mod tests {
                 .unwrap();
         let plan = RenderPlan::build_silhouette(&Marcher::new(&grid), &camera, DEFAULT_MIN_WEIGHT, 2);
         assert!(plan.alpha.iter().filter(|a| **a > 0.99).count() > 100, "the hand covers the image");
-        let tensor = TensorPlan::from_csr(
-            &plan.row_ptr,
-            &plan.voxel,
-            &plan.weight,
-            &plan.alpha,
-            plan.width,
-            plan.height,
-            Device::Cpu,
-        );
+        let tensor = tensor_plan(&plan, Device::Cpu);
         let l = grid.layout;
         tch::manual_seed(11);
         let slab =

@@ -335,15 +335,7 @@ impl SampleSource {
         let marcher = Marcher::new(&f.grid);
         let t0 = Instant::now();
         let plan = RenderPlan::build_silhouette(&marcher, &camera, self.min_weight, self.plan_rays);
-        let tplan = TensorPlan::from_csr(
-            &plan.row_ptr,
-            &plan.voxel,
-            &plan.weight,
-            &plan.alpha,
-            plan.width,
-            plan.height,
-            self.device,
-        );
+        let tplan = rh_infer::renderer::tensor_plan(&plan, self.device);
         self.times.plan += t0.elapsed();
         let t0 = Instant::now();
         // Capture::open guarantees at least one light.
