@@ -75,8 +75,10 @@ impl DemoPlan {
                 // same training runs at 5.99 steps/s instead of 4.22 (6000 steps: 1002 s, scoring
                 // 1.67 / 1.67 / 1.58). On a CPU with AVX-512-BF16 (bf16, the late learning-rate
                 // decay) 6000 steps scored 1.86 / 1.86 / 1.85 against 3600's 1.98 / 2.04 / 2.03
-                // (the teacher: 1.50 / 1.60 / 1.76).
-                fast_student_steps: 6000,
+                // (the teacher: 1.50 / 1.60 / 1.76), and 9000 steps 1.73 / 1.74 / 1.75 (trained
+                // in fp32: 1.78 / 1.78 / 1.77 against 6000's 1.95 / 1.92 / 1.88), within 1.2× the
+                // teacher for both precisions, for about 190 s more.
+                fast_student_steps: 9000,
                 dram_steps: 1500,
                 env_draws: 64,
                 eval_draws: 3,
