@@ -148,8 +148,9 @@ fn killed_teacher_and_ggx_runs_resume_to_the_same_weights() {
     std::fs::remove_dir_all(cap).ok();
 }
 
-/// Trains `method` 60 steps on `cap` twice, the second time killed after its first checkpoint
-/// (tiny: every 20 steps) and resumed; both must end with the same weights, each step logged once.
+/// Trains `method` 60 steps on `cap`, then a run planned for 6000 killed after its first checkpoint
+/// (tiny: every 20 steps) and resumed to 60; both must end with the same weights, each step logged
+/// once.
 fn killed_run_resumes(cap: &Path, method: &str) {
     let c = cap.to_str().unwrap();
     let (reference, killed) =
@@ -163,13 +164,17 @@ fn killed_run_resumes(cap: &Path, method: &str) {
     let out = go(with(&[&new_run[..], &[r]].concat()));
     assert!(out.status.success(), "{method}: {}", String::from_utf8_lossy(&out.stderr));
 
-    let a = with(&[&new_run[..], &[k]].concat());
+    // The run to kill plans 100× the steps, so that it is certainly still running (and holding
+    // its lock) when the second writer tries; it is resumed to the reference's 60. Its first 60
+    // steps are the reference's: the learning rate stays constant until 70 % of either total.
+    let long_run = ["--preset", "tiny", "--threads", "1", "--steps", "6000", "--out"];
+    let a = with(&[&long_run[..], &[k]].concat());
     let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(wait_for_checkpoint(&mut child, &killed, 20), "{method}: the run ended before it could be killed");
     assert_clean_failure(&go(with(&["--out", k, "--resume"])), "another rhands process");
     child.kill().unwrap();
     child.wait().unwrap();
-    let out = go(with(&["--out", k, "--resume"]));
+    let out = go(with(&["--out", k, "--resume", "--steps", "60"]));
     assert!(out.status.success(), "{method}: {}", String::from_utf8_lossy(&out.stderr));
     let weights = |run: &Path| std::fs::read(run.join("checkpoints/step_00000060/weights.safetensors")).unwrap();
     assert!(weights(&reference) == weights(&killed), "{method}: the resumed run's weights differ");
