@@ -148,38 +148,44 @@ fn killed_teacher_and_ggx_runs_resume_to_the_same_weights() {
     std::fs::remove_dir_all(cap).ok();
 }
 
-/// Trains `method` 60 steps on `cap`, then a run planned for 6000 killed after its first checkpoint
-/// (tiny: every 20 steps) and resumed to 60; both must end with the same weights, each step logged
-/// once.
+/// Trains `method` on `cap` in a run planned for 6000 steps, kills it after its first checkpoint
+/// (tiny: every 20 steps) and resumes it to the checkpoint after its latest; an uninterrupted run of
+/// that length must end with the same weights, and the resumed run must log each step once.
 fn killed_run_resumes(cap: &Path, method: &str) {
     let c = cap.to_str().unwrap();
     let (reference, killed) =
         (fresh_path("kill", &format!("{method}-ref")), fresh_path("kill", &format!("{method}-killed")));
-    // A new run pins one thread (bit-reproducible); a resumed run keeps its config's.
+    // A new run pins one thread (bit-reproducible); a resumed run keeps its config's. A constant
+    // learning rate (`lr_final=1`) makes the first n steps of any planned total the same, so the
+    // run to kill can plan far more steps than it will take: it is certainly still running (and
+    // holding its lock) when the second writer tries, however slow the machine.
     let base = ["--quiet", "train", method, "--capture", c];
     let with = |extra: &[&str]| -> Vec<String> { base.iter().chain(extra).map(|s| s.to_string()).collect() };
-    let new_run = ["--preset", "tiny", "--threads", "1", "--steps", "60", "--out"];
     let go = |a: Vec<String>| rhands(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let new_run = |steps: &str, out: &str| {
+        with(&["--preset", "tiny", "--threads", "1", "--set", "lr_final=1", "--steps", steps, "--out", out])
+    };
     let (r, k) = (reference.to_str().unwrap(), killed.to_str().unwrap());
-    let out = go(with(&[&new_run[..], &[r]].concat()));
-    assert!(out.status.success(), "{method}: {}", String::from_utf8_lossy(&out.stderr));
-
-    // The run to kill plans 100× the steps, so that it is certainly still running (and holding
-    // its lock) when the second writer tries; it is resumed to the reference's 60. Its first 60
-    // steps are the reference's: the learning rate stays constant until 70 % of either total.
-    let long_run = ["--preset", "tiny", "--threads", "1", "--steps", "6000", "--out"];
-    let a = with(&[&long_run[..], &[k]].concat());
-    let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let mut child = spawn(&new_run("6000", k).iter().map(String::as_str).collect::<Vec<_>>());
     assert!(wait_for_checkpoint(&mut child, &killed, 20), "{method}: the run ended before it could be killed");
     assert_clean_failure(&go(with(&["--out", k, "--resume"])), "another rhands process");
     child.kill().unwrap();
     child.wait().unwrap();
-    let out = go(with(&["--out", k, "--resume", "--steps", "60"]));
+    let latest = rh_train::Checkpoint::latest_step(&killed.join("checkpoints")).unwrap().unwrap();
+    let total = (latest + 20).to_string();
+
+    let out = go(new_run(&total, r));
     assert!(out.status.success(), "{method}: {}", String::from_utf8_lossy(&out.stderr));
-    let weights = |run: &Path| std::fs::read(run.join("checkpoints/step_00000060/weights.safetensors")).unwrap();
-    assert!(weights(&reference) == weights(&killed), "{method}: the resumed run's weights differ");
+    let out = go(with(&["--out", k, "--resume", "--steps", &total]));
+    assert!(out.status.success(), "{method}: {}", String::from_utf8_lossy(&out.stderr));
+    let last = format!("checkpoints/step_{:08}/weights.safetensors", latest + 20);
+    let weights = |run: &Path| std::fs::read(run.join(&last)).unwrap();
+    assert!(
+        weights(&reference) == weights(&killed),
+        "{method}: the resumed run's weights differ (killed after {latest})"
+    );
     let steps: Vec<u64> = rh_train::RunDir::new(&killed).read_metrics().unwrap().iter().map(|m| m.step).collect();
-    assert_eq!(steps, (1..=60).collect::<Vec<_>>(), "{method}: each step logged once");
+    assert_eq!(steps, (1..=latest + 20).collect::<Vec<_>>(), "{method}: each step logged once");
     for d in [reference, killed] {
         std::fs::remove_dir_all(d).ok();
     }
