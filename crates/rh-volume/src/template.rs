@@ -17,7 +17,9 @@
 //! primitive rigidly: where skin folds (the palm side of a bent finger) boxes crowd together, and
 //! two hands never shape each other's field (each hand's opacity comes from its own mesh).
 //! `apps/rhands/tests/alignment.rs` holds placed grids to the same silhouette and shadow bounds as
-//! built ones. Cost per frame: the w² anchors and a copy of the voxel arrays (about 1 ms).
+//! built ones. Cost per frame: the w² anchors, and per voxel near its surface its anchor's posed
+//! surface point and tangent frame (computed eight voxels at a time, `HandTemplate::mismatches`):
+//! about 3 ms per hand at the cpu preset on two cores.
 
 use crate::grid::{Anchor, SurfaceParts, VoxelAnchor, occupancy, primitive_at, voxel_local};
 use crate::uvmap::{SurfacePoint, surface_point, tangent_frame};
@@ -214,6 +216,12 @@ impl HandTemplate {
     /// opacity, never carry it into empty space (a bent finger's straight continuation). Voxels
     /// far from every own surface stay so.
     fn voxels_on(&self, primitives: &[Primitive], mesh: &TriMesh) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        self.voxels_with(primitives, mesh, Lanes::best())
+    }
+
+    /// [`HandTemplate::voxels_on`] with the mismatches computed by `path`. Each job writes its
+    /// boxes' voxels in place, and the voxels to recompute go through `path` eight at a time.
+    fn voxels_with(&self, primitives: &[Primitive], mesh: &TriMesh, path: Lanes) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
         let g = &self.grid;
         let s = g.s();
         let s3 = s * s * s;
@@ -221,59 +229,234 @@ impl HandTemplate {
         let offset = self.config.surface_offset_voxels * spacing;
         let radius = g.shell + g.ramp + offset + 2.0 * spacing;
         let sampled = !g.field.is_empty();
-        let per_prim: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = primitives
-            .par_iter()
+        let n = primitives.len() * s3;
+        let (mut a, mut d, mut f) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        a.par_chunks_mut(s3)
+            .zip(d.par_chunks_mut(s3))
+            .zip(f.par_chunks_mut(s3))
+            .zip(primitives)
             .enumerate()
             // Jobs of at most 16 boxes: rayon only splits a job further when it is stolen, so
             // the few large jobs it starts with leave a thread idle behind an uneven one.
             .with_max_len(16)
-            .map(|(k, p)| {
-                let (mut a, mut d, mut f) = (Vec::with_capacity(s3), Vec::with_capacity(s3), Vec::new());
-                for l in 0..s3 {
-                    let i = k * s3 + l;
-                    let (tri, w) = self.voxel_anchors[i];
-                    if tri == u32::MAX || g.voxel_sdf[i].is_nan() {
-                        a.push(g.opacity[i]);
-                        d.push(g.voxel_sdf[i]);
+            .for_each(|(k, (((a, d), f), p))| {
+                let base = k * s3;
+                // A voxel's opacity, distance and field: from its mismatch `m` where it has one,
+                // as at the bind pose where it is far from every own surface there.
+                let mut write = |l: usize, m: Option<f32>| {
+                    let i = base + l;
+                    let Some(m) = m else {
+                        a[l] = g.opacity[i];
+                        d[l] = g.voxel_sdf[i];
                         if sampled {
-                            f.push(g.field[i]);
+                            f[l] = g.field[i];
                         }
-                        continue;
-                    }
-                    let x = p.world(voxel_local(l, s));
-                    let sp = surface_point(mesh, tri, w);
-                    let [t, b, n] = tangent_frame(&sp);
-                    let to = x - sp.position;
-                    let m = (Vec3::new(to.dot(t), to.dot(b), to.dot(n)) - self.voxel_offsets[i]).length();
+                        return;
+                    };
                     let d0 = g.voxel_sdf[i];
                     let dist = d0 + m.copysign(d0);
                     let norm = if sampled { g.norm[i] } else { 1.0 };
                     if dist.abs() <= radius {
                         let dd = dist + offset;
-                        a.push(g.density * occupancy(dd, g.shell, g.ramp) * norm);
-                        d.push(dist);
-                        if sampled {
-                            f.push(dd.clamp(-radius, radius));
-                        }
+                        a[l] = g.density * occupancy(dd, g.shell, g.ramp) * norm;
+                        d[l] = dist;
+                        f[l] = dd.clamp(-radius, radius);
                     } else {
-                        a.push(0.0);
-                        d.push(f32::NAN);
-                        if sampled {
-                            f.push(radius.copysign(dist));
-                        }
+                        a[l] = 0.0;
+                        d[l] = f32::NAN;
+                        f[l] = radius.copysign(dist);
+                    }
+                };
+                let (mut pending, mut count) = ([0usize; LANES], 0);
+                for l in 0..s3 {
+                    let i = base + l;
+                    if self.voxel_anchors[i].0 == u32::MAX || g.voxel_sdf[i].is_nan() {
+                        write(l, None);
+                        continue;
+                    }
+                    pending[count] = l;
+                    count += 1;
+                    if count == LANES {
+                        self.mismatches(p, base, &pending, mesh, path, &mut write);
+                        count = 0;
                     }
                 }
-                (a, d, f)
-            })
-            .collect();
-        let (mut a, mut d, mut f) = (Vec::with_capacity(primitives.len() * s3), Vec::new(), Vec::new());
-        for (pa, pd, pf) in per_prim {
-            a.extend(pa);
-            d.extend(pd);
-            f.extend(pf);
+                self.mismatches(p, base, &pending[..count], mesh, path, &mut write);
+            });
+        if !sampled {
+            f.clear();
         }
         (a, d, f)
     }
+
+    /// The offset mismatch `m` of each voxel `l` of `live` (at most [`LANES`] indices into the
+    /// `s³` voxels of the primitive `p` whose first voxel is `base`) on `mesh`, handed to
+    /// `write(l, Some(m))`: the length of the voxel's offset from its anchor's posed surface point, in
+    /// that point's tangent frame, minus its bind-pose offset. The lane paths compute all of
+    /// `live` at once with the reference's operations in the reference's order; a lane that
+    /// meets one of the reference's degenerate branches (no normal, no UV Jacobian, a tangent or
+    /// bitangent of zero length) is recomputed by the reference.
+    fn mismatches(
+        &self,
+        p: &Primitive,
+        base: usize,
+        live: &[usize],
+        mesh: &TriMesh,
+        path: Lanes,
+        write: &mut impl FnMut(usize, Option<f32>),
+    ) {
+        let s = self.grid.s();
+        let voxel = |l: usize| (self.voxel_anchors[base + l], p.world(voxel_local(l, s)), self.voxel_offsets[base + l]);
+        if path == Lanes::Reference {
+            for &l in live {
+                let (a, x, o) = voxel(l);
+                write(l, Some(mismatch(mesh, a, x, o)));
+            }
+            return;
+        }
+        let mut b = Batch::default();
+        for (lane, &l) in live.iter().enumerate() {
+            let (a, x, o) = voxel(l);
+            b.set(lane, mesh, a, x, o);
+        }
+        let (mut m, mut bad) = ([0.0; LANES], [false; LANES]);
+        match path {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Lanes::best` picks this path only where the CPU has AVX2, and the tests
+            // take it only there.
+            Lanes::Avx2 => unsafe { batch_mismatch_avx2(&b, &mut m, &mut bad) },
+            _ => batch_mismatch(&b, &mut m, &mut bad),
+        }
+        for (lane, &l) in live.iter().enumerate() {
+            if bad[lane] {
+                let (a, x, o) = voxel(l);
+                write(l, Some(mismatch(mesh, a, x, o)));
+            } else {
+                write(l, Some(m[lane]));
+            }
+        }
+    }
+}
+
+/// How [`HandTemplate::place`] computes the voxels' offset mismatches.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Lanes {
+    /// One voxel at a time through [`surface_point`] and [`tangent_frame`].
+    Reference,
+    /// Eight voxels per step, as the compiler vectorises them for the baseline CPU.
+    Plain,
+    /// Eight voxels per step, compiled for AVX2 (x86-64 only).
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+}
+
+impl Lanes {
+    fn best() -> Lanes {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Lanes::Avx2;
+        }
+        Lanes::Plain
+    }
+}
+
+/// Voxels per step of the lane paths.
+const LANES: usize = 8;
+
+/// One voxel's offset mismatch (see [`HandTemplate::mismatches`]): its anchor `(triangle,
+/// barycentrics)` on `mesh`, its world position `x` and its bind-pose offset. The reference of
+/// [`batch_mismatch`].
+fn mismatch(mesh: &TriMesh, (tri, w): VoxelAnchor, x: Vec3, offset: Vec3) -> f32 {
+    let sp = surface_point(mesh, tri, w);
+    let [t, b, n] = tangent_frame(&sp);
+    let to = x - sp.position;
+    (Vec3::new(to.dot(t), to.dot(b), to.dot(n)) - offset).length()
+}
+
+/// Up to [`LANES`] voxels' inputs to [`mismatch`], one array per scalar (`[corner][axis][lane]`).
+#[derive(Default)]
+struct Batch {
+    p: [[[f32; LANES]; 3]; 3],
+    n: [[[f32; LANES]; 3]; 3],
+    uv: [[[f32; LANES]; 2]; 3],
+    w: [[f32; LANES]; 3],
+    x: [[f32; LANES]; 3],
+    offset: [[f32; LANES]; 3],
+}
+
+impl Batch {
+    fn set(&mut self, lane: usize, mesh: &TriMesh, (tri, w): VoxelAnchor, x: Vec3, offset: Vec3) {
+        let (v, u) = (mesh.triangles[tri as usize], mesh.uv_triangles[tri as usize]);
+        for k in 0..3 {
+            let (p, n, uv) = (mesh.positions[v[k] as usize], mesh.normals[v[k] as usize], mesh.uvs[u[k] as usize]);
+            for a in 0..3 {
+                self.p[k][a][lane] = p[a];
+                self.n[k][a][lane] = n[a];
+            }
+            self.uv[k][0][lane] = uv.x;
+            self.uv[k][1][lane] = uv.y;
+            self.w[k][lane] = w[k];
+        }
+        for a in 0..3 {
+            self.x[a][lane] = x[a];
+            self.offset[a][lane] = offset[a];
+        }
+    }
+}
+
+/// [`mismatch`] of every lane of `b` into `m`, with `bad` set where the reference would take a
+/// degenerate branch (the lane's `m` is then meaningless). The same operations in the same order
+/// as [`surface_point`], [`tangent_frame`] and glam's `dot`, `normalize` and `length`, written out
+/// per lane so that the compiler vectorises the loop over lanes.
+#[inline(always)]
+fn batch_mismatch(b: &Batch, m: &mut [f32; LANES], bad: &mut [bool; LANES]) {
+    type V = [f32; 3];
+    let dot = |a: V, c: V| a[0] * c[0] + a[1] * c[1] + a[2] * c[2];
+    for l in 0..LANES {
+        let (w0, w1, w2) = (b.w[0][l], b.w[1][l], b.w[2][l]);
+        let p = |k: usize| -> V { [b.p[k][0][l], b.p[k][1][l], b.p[k][2][l]] };
+        let nk = |k: usize| -> V { [b.n[k][0][l], b.n[k][1][l], b.n[k][2][l]] };
+        let (p0, p1, p2) = (p(0), p(1), p(2));
+        let (n0, n1, n2) = (nk(0), nk(1), nk(2));
+        let position: V = std::array::from_fn(|a| p0[a] * w0 + p1[a] * w1 + p2[a] * w2);
+        let sum: V = std::array::from_fn(|a| n0[a] * w0 + n1[a] * w1 + n2[a] * w2);
+        let n_len2 = dot(sum, sum);
+        let n_inv = 1.0 / n_len2.sqrt();
+        let n: V = sum.map(|c| c * n_inv);
+        let e1: V = std::array::from_fn(|a| p1[a] - p0[a]);
+        let e2: V = std::array::from_fn(|a| p2[a] - p0[a]);
+        let (d1x, d1y) = (b.uv[1][0][l] - b.uv[0][0][l], b.uv[1][1][l] - b.uv[0][1][l]);
+        let (d2x, d2y) = (b.uv[2][0][l] - b.uv[0][0][l], b.uv[2][1][l] - b.uv[0][1][l]);
+        let det = d1x * d2y - d1y * d2x;
+        let dpdu: V = std::array::from_fn(|a| (e1[a] * d2y - e2[a] * d1y) / det);
+        let dpdv: V = std::array::from_fn(|a| (e2[a] * d1x - e1[a] * d2x) / det);
+        let ndu = dot(n, dpdu);
+        let t0: V = std::array::from_fn(|a| dpdu[a] - n[a] * ndu);
+        let t_len2 = dot(t0, t0);
+        let t_inv = 1.0 / t_len2.sqrt();
+        let t: V = t0.map(|c| c * t_inv);
+        let (ndv, tdv) = (dot(n, dpdv), dot(t, dpdv));
+        let b0: V = std::array::from_fn(|a| dpdv[a] - n[a] * ndv - t[a] * tdv);
+        let b_len2 = dot(b0, b0);
+        let b_inv = 1.0 / b_len2.sqrt();
+        let bt: V = b0.map(|c| c * b_inv);
+        let to: V = std::array::from_fn(|a| b.x[a][l] - position[a]);
+        let q = [dot(to, t) - b.offset[0][l], dot(to, bt) - b.offset[1][l], dot(to, n) - b.offset[2][l]];
+        m[l] = dot(q, q).sqrt();
+        // The reference's regular branches (a NaN fails them too, and takes the reference).
+        let regular = (n_len2 > 1e-12) & (det.abs() > 1e-14) & (t_len2 >= 1e-16) & (b_len2 > 1e-16);
+        bad[l] = !regular;
+    }
+}
+
+/// [`batch_mismatch`] compiled for AVX2 (eight lanes in one vector).
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn batch_mismatch_avx2(b: &Batch, m: &mut [f32; LANES], bad: &mut [bool; LANES]) {
+    batch_mismatch(b, m, bad)
 }
 
 /// A bind-pose primitive moved to a posed surface point without re-deriving its size.
@@ -315,6 +498,48 @@ mod tests {
         let worst = (0..a.norm.len()).filter(|&i| near(i)).map(|i| (a.norm[i] - b.norm[i]).abs()).fold(0.0, f32::max);
         assert!(worst < 1e-3, "overlap normalisation differs by {worst}");
         assert_eq!((a.step, a.shell, a.ramp, a.density), (b.step, b.shell, b.ramp, b.density));
+    }
+
+    /// The lane paths of the voxels' offset mismatches give the reference's opacities,
+    /// distances and fields on a posed hand, bit for bit (the same IEEE operations in the same
+    /// order, none fused).
+    #[test]
+    fn the_lane_paths_place_the_voxels_the_reference_places() {
+        use rh_hand::{HandModel, RootTransform, Side, random_pose};
+        let model = HandModel::load("procedural", Side::Right).unwrap();
+        let bind = model.bind_mesh();
+        let t = HandTemplate::new(bind, &rigid(bind), 16, 4, &GridConfig::default()).unwrap();
+        let mut paths = vec![Lanes::Plain];
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            paths.push(Lanes::Avx2);
+        }
+        for seed in 0..3 {
+            let posed = model.pose(&random_pose(seed), &RootTransform::default());
+            let grid = HandTemplate::place(&[&t], &[&posed]).unwrap();
+            let (a0, d0, f0) = t.voxels_with(&grid.primitives, &posed, Lanes::Reference);
+            let recomputed = (0..t.voxel_anchors.len())
+                .filter(|&i| t.voxel_anchors[i].0 != u32::MAX && !t.grid.voxel_sdf[i].is_nan())
+                .count();
+            assert!(recomputed > a0.len() / 4, "{recomputed} of {} voxels recomputed", a0.len());
+            assert!(a0.iter().any(|&x| x > 0.0) && f0.len() == a0.len());
+            for &path in &paths {
+                let (a, d, f) = t.voxels_with(&grid.primitives, &posed, path);
+                assert_eq!((a.len(), d.len(), f.len()), (a0.len(), d0.len(), f0.len()));
+                let worst = |x: &[f32], y: &[f32]| {
+                    x.iter()
+                        .zip(y)
+                        .filter(|(p, q)| !(p.is_nan() && q.is_nan()))
+                        .map(|(p, q)| (p - q).abs())
+                        .fold(0.0f32, f32::max)
+                };
+                assert!(d.iter().zip(&d0).all(|(p, q)| p.is_nan() == q.is_nan()), "{path:?}: the same voxels are far");
+                for (name, x, y) in [("opacity", &a, &a0), ("distance", &d, &d0), ("field", &f, &f0)] {
+                    let w = worst(x, y);
+                    assert!(w == 0.0, "{path:?}, pose {seed}: {name} differs by {w}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -1,0 +1,62 @@
+//! The per-frame geometry of the student's frame at the `cpu` preset, split into its parts: the
+//! pose (linear blend skinning and the posed normals), the primitives placed from the template
+//! (boxes and voxel opacities), the refitted mesh BVH, and the texel points of the UV features.
+//! One procedural right hand, 2 rayon threads, median of repeated calls per pose.
+//! `cargo bench -p rh-infer --bench frame_geometry`.
+
+use std::time::Instant;
+
+use rh_core::preset::Preset;
+use rh_hand::{HandModel, RootTransform, Side, random_pose};
+use rh_volume::HandTemplate;
+use rh_volume::uvfeatures::{DEFAULT_OFFSET, StudentUv};
+use rh_volume::uvmap::UvLocator;
+
+fn median_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> f64 {
+    std::hint::black_box(f());
+    let mut t: Vec<f64> = (0..runs)
+        .map(|_| {
+            let s = Instant::now();
+            std::hint::black_box(f());
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[runs / 2]
+}
+
+fn main() {
+    rh_core::alloc::keep_freed_memory();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("a 2-thread pool");
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("a 1-thread pool");
+    let p = Preset::cpu();
+    let model = HandModel::load("procedural", Side::Right).expect("the built-in procedural hand");
+    let template = rh_infer::frame::hand_template(&model, p.w, p.s).expect("a template");
+    let bind = model.bind_mesh();
+    println!(
+        "preset cpu: w {}, S {}; procedural hand of {} vertices, {} triangles; 2 threads; median of 15 calls per pose",
+        p.w,
+        p.s,
+        bind.positions.len(),
+        bind.triangles.len()
+    );
+    println!(
+        "| pose | LBS + normals ms | place primitives ms | mesh BVH refit ms | place, 1 thread ms | texel points ms | of which UV locator ms |"
+    );
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: |");
+    for seed in 0..4u64 {
+        let (pose, root) = (random_pose(seed), RootTransform::default());
+        let lbs = median_ms(15, || model.pose(&pose, &root));
+        let mesh = model.pose(&pose, &root);
+        let place = median_ms(15, || pool.install(|| HandTemplate::place(&[&template], &[&mesh]).expect("placed")));
+        let bvh = median_ms(15, || HandTemplate::mesh_bvh(&[&template], &[&mesh]).expect("a BVH"));
+        let place1 = median_ms(15, || one.install(|| HandTemplate::place(&[&template], &[&mesh]).expect("placed")));
+        let tree = HandTemplate::mesh_bvh(&[&template], &[&mesh]).expect("a BVH");
+        let res = p.student_uv;
+        let texels = median_ms(15, || {
+            pool.install(|| StudentUv::with_bvh(&[&mesh], res, DEFAULT_OFFSET, tree.clone()).expect("texel points"))
+        });
+        let locator = median_ms(15, || UvLocator::new(&mesh).expect("a UV locator"));
+        println!("| {seed} | {lbs:.3} | {place:.3} | {bvh:.3} | {place1:.3} | {texels:.3} | {locator:.3} |");
+    }
+}
