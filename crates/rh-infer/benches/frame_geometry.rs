@@ -1,6 +1,7 @@
 //! The per-frame geometry of the student's frame at the `cpu` preset, split into its parts: the
 //! pose (linear blend skinning and the posed normals), the primitives placed from the template
-//! (boxes and voxel opacities), the refitted mesh BVH, and the texel points of the UV features.
+//! (boxes and voxel opacities), the refitted mesh BVH, and the texel points of the UV features
+//! (located in the atlas, or from the texel map the template keeps).
 //! One procedural right hand, 2 rayon threads, median of repeated calls per pose.
 //! `cargo bench -p rh-infer --bench frame_geometry`.
 
@@ -41,9 +42,10 @@ fn main() {
         bind.triangles.len()
     );
     println!(
-        "| pose | LBS + normals ms | place primitives ms | mesh BVH refit ms | place, 1 thread ms | texel points ms | of which UV locator ms |"
+        "| pose | LBS + normals ms | place primitives ms | mesh BVH refit ms | place, 1 thread ms \
+         | texel points, located ms | of which UV locator ms | texel points, kept map ms |"
     );
-    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
     for seed in 0..4u64 {
         let (pose, root) = (random_pose(seed), RootTransform::default());
         let lbs = median_ms(15, || model.pose(&pose, &root));
@@ -57,6 +59,14 @@ fn main() {
             pool.install(|| StudentUv::with_bvh(&[&mesh], res, DEFAULT_OFFSET, tree.clone()).expect("texel points"))
         });
         let locator = median_ms(15, || UvLocator::new(&mesh).expect("a UV locator"));
-        println!("| {seed} | {lbs:.3} | {place:.3} | {bvh:.3} | {place1:.3} | {texels:.3} | {locator:.3} |");
+        let map = template.texel_anchors(&mesh, res).expect("a texel map");
+        let kept = median_ms(15, || {
+            pool.install(|| {
+                StudentUv::with_anchors(&[&mesh], &[&map], DEFAULT_OFFSET, tree.clone()).expect("texel points")
+            })
+        });
+        println!(
+            "| {seed} | {lbs:.3} | {place:.3} | {bvh:.3} | {place1:.3} | {texels:.3} | {locator:.3} | {kept:.3} |"
+        );
     }
 }

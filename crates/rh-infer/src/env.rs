@@ -24,7 +24,7 @@ use rh_core::TriMesh;
 use rh_hand::Side;
 use rh_light::envmap::{direction_to_uv, lat_long_solid_angle};
 use rh_light::{DirectionalLight, EnvMap};
-use rh_volume::uvfeatures::{DEFAULT_OFFSET, STUDENT_CHANNELS, StudentUv, Visibility};
+use rh_volume::uvfeatures::{DEFAULT_OFFSET, STUDENT_CHANNELS, StudentUv, TexelAnchors, Visibility};
 use tch::{Device, Tensor};
 
 use crate::error::{InferError, Result};
@@ -94,9 +94,18 @@ pub struct StudentInputs {
 }
 
 impl StudentInputs {
+    /// The texel points of `frame` at `res × res` per hand: from the frame's texel maps where it
+    /// holds them at `res` (located once per hand model), else located in each mesh's atlas.
     pub fn new(frame: &HandsFrame, res: usize) -> Result<StudentInputs> {
         let refs: Vec<&TriMesh> = frame.meshes.iter().collect();
-        Ok(StudentInputs { uv: StudentUv::with_bvh(&refs, res, DEFAULT_OFFSET, frame.mesh_bvh.clone())? })
+        let bvh = frame.mesh_bvh.clone();
+        let uv = if frame.texels.len() == refs.len() && frame.texels.iter().all(|a| a.res == res) {
+            let anchors: Vec<&TexelAnchors> = frame.texels.iter().map(|a| a.as_ref()).collect();
+            StudentUv::with_anchors(&refs, &anchors, DEFAULT_OFFSET, bvh)?
+        } else {
+            StudentUv::with_bvh(&refs, res, DEFAULT_OFFSET, bvh)?
+        };
+        Ok(StudentInputs { uv })
     }
 
     /// Visibility of the lights' directions from every texel.

@@ -5,7 +5,9 @@
 use glam::Quat;
 use rh_core::{TriMesh, TriangleBvh};
 use rh_hand::{HandModel, Pose, RootTransform, Side};
+use rh_volume::uvfeatures::TexelAnchors;
 use rh_volume::{GridConfig, HandTemplate, PrimitiveGrid, SurfaceParts};
+use std::sync::Arc;
 use tch::{Device, Tensor};
 
 use crate::config::TrainConfig;
@@ -21,6 +23,9 @@ pub struct HandsFrame {
     pub grid: PrimitiveGrid,
     /// Triangle BVH over the meshes in order (the templates' bind-pose trees refitted).
     pub mesh_bvh: TriangleBvh,
+    /// Per hand: its atlas's texel map at the config's student UV resolution (runs with an
+    /// environment config; empty otherwise), kept by the hand's template.
+    pub texels: Vec<Arc<TexelAnchors>>,
 }
 
 /// A hand model's primitives at its bind pose (`w × w` of `s³` voxels), to be placed on each
@@ -86,7 +91,18 @@ impl HandsFrame {
         let refs: Vec<&TriMesh> = meshes.iter().collect();
         let grid = HandTemplate::place(templates, &refs)?;
         let mesh_bvh = HandTemplate::mesh_bvh(templates, &refs)?;
+        let texels = match &cfg.env {
+            Some(e) => templates
+                .iter()
+                .zip(&meshes)
+                .enumerate()
+                .map(|(h, (t, m))| {
+                    t.texel_anchors(m, e.uv).map_err(|e| InferError::invalid(format!("hands[{h}]"), e.to_string()))
+                })
+                .collect::<Result<_>>()?,
+            None => Vec::new(),
+        };
         let theta = Tensor::from_slice(&flat).view([meshes.len() as i64, 25]).to_device(device);
-        Ok(HandsFrame { meshes, roots, theta, grid, mesh_bvh })
+        Ok(HandsFrame { meshes, roots, theta, grid, mesh_bvh, texels })
     }
 }

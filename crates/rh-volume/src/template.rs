@@ -22,11 +22,13 @@
 //! about 3 ms per hand at the cpu preset on two cores.
 
 use crate::grid::{Anchor, SurfaceParts, VoxelAnchor, occupancy, primitive_at, voxel_local};
+use crate::uvfeatures::TexelAnchors;
 use crate::uvmap::{SurfacePoint, surface_point, tangent_frame};
 use crate::{GridConfig, Primitive, PrimitiveGrid, Result, SlabLayout, VolumeError};
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 use rh_core::{TriMesh, TriangleBvh};
+use std::sync::{Arc, Mutex};
 
 /// The primitives of one hand at its bind pose, ready to be placed on posed meshes.
 #[derive(Clone, Debug)]
@@ -47,6 +49,9 @@ pub struct HandTemplate {
     /// Topology of the bind mesh (a posed mesh must match).
     vertices: usize,
     triangles: usize,
+    /// The student's texel maps of this hand's atlas, one per resolution asked for so far
+    /// ([`HandTemplate::texel_anchors`]); clones share them.
+    texels: Arc<Mutex<Vec<Arc<TexelAnchors>>>>,
 }
 
 impl HandTemplate {
@@ -93,7 +98,42 @@ impl HandTemplate {
             },
             vertices: bind.positions.len(),
             triangles: bind.triangles.len(),
+            texels: Arc::default(),
         })
+    }
+
+    /// The texel map of this hand's atlas at `res × res` for the student's UV features, located
+    /// on `mesh` (any pose of this hand: the atlas does not move) the first time it is asked for
+    /// and kept for every later frame.
+    pub fn texel_anchors(&self, mesh: &TriMesh, res: usize) -> Result<Arc<TexelAnchors>> {
+        let cached = |t: &Self| {
+            let list = t.texels.lock().unwrap_or_else(|p| p.into_inner());
+            list.iter().find(|a| a.res == res).cloned()
+        };
+        if let Some(a) = cached(self) {
+            return Ok(a);
+        }
+        if mesh.positions.len() != self.vertices || mesh.triangles.len() != self.triangles {
+            return Err(VolumeError::invalid(
+                "mesh",
+                format!(
+                    "{} vertices, {} triangles: the hand's bind mesh has {} and {}",
+                    mesh.positions.len(),
+                    mesh.triangles.len(),
+                    self.vertices,
+                    self.triangles
+                ),
+            ));
+        }
+        // Located without holding the lock (it runs rayon jobs, and a thread waiting for them
+        // may take another frame's job that asks for the same map); the first one stored wins.
+        let located = Arc::new(TexelAnchors::new(mesh, res)?);
+        let mut list = self.texels.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(a) = list.iter().find(|a| a.res == res) {
+            return Ok(a.clone());
+        }
+        list.push(located.clone());
+        Ok(located)
     }
 
     /// Primitives per side and voxels per side.

@@ -22,7 +22,7 @@ use rh_core::bvh::TriangleBvh;
 use rh_core::{Ray, TriMesh};
 use rh_light::DirectionalLight;
 
-use crate::uvmap::UvLocator;
+use crate::uvmap::{UvLocator, surface_point};
 use crate::{Result, VolumeError};
 
 /// Feature channels: diffuse 3 + 3 Phong lobes × 3.
@@ -75,6 +75,36 @@ impl Visibility {
     }
 }
 
+/// Where each texel centre of a mesh's atlas lies on the mesh, at `res × res` (texel
+/// `y·res + x`): its triangle and barycentrics, or `None` where no chart covers it within half a
+/// texel. It depends only on the atlas (UVs and UV triangles), not on the pose.
+#[derive(Clone, Debug)]
+pub struct TexelAnchors {
+    pub res: usize,
+    anchors: Vec<Option<(u32, [f32; 3])>>,
+    /// Triangles of the mesh it was located on.
+    triangles: usize,
+}
+
+impl TexelAnchors {
+    /// Locates every texel centre of `mesh`'s atlas; fails when the mesh has no UV atlas or is
+    /// invalid, or when `res` is 0.
+    pub fn new(mesh: &TriMesh, res: usize) -> Result<TexelAnchors> {
+        if res == 0 {
+            return Err(VolumeError::invalid("student UV", "needs res ≥ 1"));
+        }
+        let loc = UvLocator::new(mesh)?;
+        let anchors = (0..res * res)
+            .into_par_iter()
+            .map(|t| {
+                let uv = Vec2::new(((t % res) as f32 + 0.5) / res as f32, ((t / res) as f32 + 0.5) / res as f32);
+                loc.locate(mesh, uv, 0.5 / res as f32).map(|sp| (sp.triangle, sp.bary))
+            })
+            .collect();
+        Ok(TexelAnchors { res, anchors, triangles: mesh.triangles.len() })
+    }
+}
+
 impl StudentUv {
     /// Locates every texel centre of every hand's atlas at `res × res` and builds the BVH.
     pub fn new(meshes: &[&TriMesh], res: usize, offset: f32) -> Result<StudentUv> {
@@ -91,6 +121,31 @@ impl StudentUv {
         if res == 0 || meshes.is_empty() {
             return Err(VolumeError::invalid("student UV", "needs res ≥ 1 and at least one mesh"));
         }
+        let anchors = meshes
+            .iter()
+            .enumerate()
+            .map(|(h, m)| {
+                TexelAnchors::new(m, res).map_err(|e| VolumeError::invalid(format!("meshes[{h}]"), e.to_string()))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        StudentUv::with_anchors(meshes, &anchors.iter().collect::<Vec<_>>(), offset, bvh)
+    }
+
+    /// As [`StudentUv::with_bvh`] with each mesh's texels already located in its atlas
+    /// (`anchors[h]`, found once per hand model: the atlas does not move with the pose). The
+    /// same points as locating them again, bit for bit.
+    pub fn with_anchors(
+        meshes: &[&TriMesh],
+        anchors: &[&TexelAnchors],
+        offset: f32,
+        bvh: TriangleBvh,
+    ) -> Result<StudentUv> {
+        let Some(res) = anchors.first().map(|a| a.res) else {
+            return Err(VolumeError::invalid("student UV", "needs at least one mesh"));
+        };
+        if anchors.len() != meshes.len() || anchors.iter().any(|a| a.res != res) || res == 0 {
+            return Err(VolumeError::invalid("student UV", "needs one texel map of one resolution ≥ 1 per mesh"));
+        }
         let triangles: usize = meshes.iter().map(|m| m.triangles.len()).sum();
         if bvh.triangle_count() != triangles {
             return Err(VolumeError::invalid(
@@ -98,12 +153,23 @@ impl StudentUv {
                 format!("the BVH holds {} triangles, the meshes {triangles}", bvh.triangle_count()),
             ));
         }
+        if let Some(h) = (0..meshes.len()).find(|&h| anchors[h].triangles != meshes[h].triangles.len()) {
+            return Err(VolumeError::invalid(
+                format!("meshes[{h}]"),
+                format!(
+                    "{} triangles; its texel map was located on a mesh of {}",
+                    meshes[h].triangles.len(),
+                    anchors[h].triangles
+                ),
+            ));
+        }
         let mut points = Vec::with_capacity(meshes.len() * res * res);
-        for (h, m) in meshes.iter().enumerate() {
-            let loc = UvLocator::new(m).map_err(|e| VolumeError::invalid(format!("meshes[{h}]"), e.to_string()))?;
-            points.par_extend((0..res * res).into_par_iter().map(|t| {
-                let uv = Vec2::new(((t % res) as f32 + 0.5) / res as f32, ((t / res) as f32 + 0.5) / res as f32);
-                loc.locate(m, uv, 0.5 / res as f32).map(|sp| (sp.position, sp.normal))
+        for (m, a) in meshes.iter().zip(anchors) {
+            points.par_extend(a.anchors.par_iter().map(|anchor| {
+                anchor.map(|(t, w)| {
+                    let sp = surface_point(m, t, w);
+                    (sp.position, sp.normal)
+                })
             }));
         }
         // Rays from inside a solid (a texel buried in an interpenetrating finger) all leave it

@@ -180,3 +180,58 @@ fn open_meshes_are_traced_without_culling() {
     assert!(shadowed * 20 > rays && rays > 10_000, "{shadowed} of {rays} rays shadowed");
     assert!(differ * 2000 <= rays, "{differ} of {rays} rays differ");
 }
+
+/// Texel points from texel maps located once per hand model (the atlas does not move with the
+/// pose) equal texel points located again on every posed mesh, bit for bit, and so does their
+/// visibility; a hand template keeps one map per resolution, and a map refuses a mesh of another
+/// topology.
+#[test]
+fn texel_maps_located_once_give_the_points_located_per_pose() {
+    use rh_core::bvh::TriangleBvh;
+    use rh_hand::{HandModel, RootTransform, Side, random_pose};
+    use rh_volume::uvfeatures::TexelAnchors;
+    use rh_volume::{GridConfig, HandTemplate, SurfaceParts};
+    let models = [Side::Right, Side::Left].map(|s| HandModel::load("procedural", s).unwrap());
+    let res = 16;
+    let maps: Vec<TexelAnchors> = models.iter().map(|m| TexelAnchors::new(m.bind_mesh(), res).unwrap()).collect();
+    let dirs = cell_directions();
+    for seed in 0..2 {
+        let posed: Vec<TriMesh> = models
+            .iter()
+            .zip([-0.06f32, 0.06])
+            .map(|(m, x)| {
+                let root = RootTransform { translation: Vec3::new(x, 0.0, 0.0), ..Default::default() };
+                m.pose(&random_pose(seed), &root)
+            })
+            .collect();
+        let refs: Vec<&TriMesh> = posed.iter().collect();
+        let located = StudentUv::new(&refs, res, DEFAULT_OFFSET).unwrap();
+        let mut all = TriMesh::default();
+        refs.iter().for_each(|m| all.append(m));
+        let mut bvh = TriangleBvh::new(&all);
+        bvh.set_closed(refs.iter().all(|m| m.bounds_solids()));
+        let kept = StudentUv::with_anchors(&refs, &maps.iter().collect::<Vec<_>>(), DEFAULT_OFFSET, bvh).unwrap();
+        assert!(located.points.iter().filter(|p| p.is_some()).count() > located.points.len() / 2);
+        assert_eq!(format!("{:?}", kept.points), format!("{:?}", located.points), "pose {seed}");
+        let (a, b) = (kept.visibility(&dirs), located.visibility(&dirs));
+        for t in 0..kept.points.len() {
+            assert!((0..dirs.len()).all(|l| a.get(t, l) == b.get(t, l)), "pose {seed}, texel {t}");
+        }
+    }
+    // A template locates its map once per resolution.
+    let bind = models[0].bind_mesh();
+    let parts = SurfaceParts { label: vec![0; bind.triangles.len()], parent: vec![None] };
+    let template = HandTemplate::new(bind, &parts, 8, 4, &GridConfig::default()).unwrap();
+    let posed = models[0].pose(&random_pose(7), &RootTransform::default());
+    let first = template.texel_anchors(&posed, res).unwrap();
+    assert!(std::sync::Arc::ptr_eq(&first, &template.clone().texel_anchors(bind, res).unwrap()));
+    assert_eq!(template.texel_anchors(bind, 8).unwrap().res, 8);
+    // Another topology is refused, by the template and by the points.
+    let sphere = TriMesh::uv_sphere(Vec3::ZERO, 0.05, 12, 24);
+    assert!(template.texel_anchors(&sphere, 4).is_err());
+    let sphere_map = TexelAnchors::new(&sphere, res).unwrap();
+    let err = StudentUv::with_anchors(&[&posed], &[&sphere_map], DEFAULT_OFFSET, TriangleBvh::new(&posed))
+        .err()
+        .expect("a map of another mesh is refused");
+    assert!(err.to_string().contains("meshes[0]"), "{err}");
+}
