@@ -5,26 +5,15 @@
 //! One procedural right hand, 2 rayon threads, median of repeated calls per pose.
 //! `cargo bench -p rh-infer --bench frame_geometry`.
 
-use std::time::Instant;
+#[path = "../../rh-volume/benches/common/mod.rs"]
+mod common;
 
+use common::median_ms;
 use rh_core::preset::Preset;
 use rh_hand::{HandModel, RootTransform, Side, random_pose};
 use rh_volume::HandTemplate;
 use rh_volume::uvfeatures::{DEFAULT_OFFSET, StudentUv};
 use rh_volume::uvmap::UvLocator;
-
-fn median_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> f64 {
-    std::hint::black_box(f());
-    let mut t: Vec<f64> = (0..runs)
-        .map(|_| {
-            let s = Instant::now();
-            std::hint::black_box(f());
-            s.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    t.sort_by(f64::total_cmp);
-    t[runs / 2]
-}
 
 fn main() {
     rh_core::alloc::keep_freed_memory();
@@ -48,19 +37,19 @@ fn main() {
     println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
     for seed in 0..4u64 {
         let (pose, root) = (random_pose(seed), RootTransform::default());
-        let lbs = median_ms(15, || model.pose(&pose, &root));
+        let lbs = median_ms(1, 15, || model.pose(&pose, &root));
         let mesh = model.pose(&pose, &root);
-        let place = median_ms(15, || pool.install(|| HandTemplate::place(&[&template], &[&mesh]).expect("placed")));
-        let bvh = median_ms(15, || HandTemplate::mesh_bvh(&[&template], &[&mesh]).expect("a BVH"));
-        let place1 = median_ms(15, || one.install(|| HandTemplate::place(&[&template], &[&mesh]).expect("placed")));
+        let place = median_ms(1, 15, || pool.install(|| HandTemplate::place(&[&template], &[&mesh]).expect("placed")));
+        let bvh = median_ms(1, 15, || HandTemplate::mesh_bvh(&[&template], &[&mesh]).expect("a BVH"));
+        let place1 = median_ms(1, 15, || one.install(|| HandTemplate::place(&[&template], &[&mesh]).expect("placed")));
         let tree = HandTemplate::mesh_bvh(&[&template], &[&mesh]).expect("a BVH");
         let res = p.student_uv;
-        let texels = median_ms(15, || {
+        let texels = median_ms(1, 15, || {
             pool.install(|| StudentUv::with_bvh(&[&mesh], res, DEFAULT_OFFSET, tree.clone()).expect("texel points"))
         });
-        let locator = median_ms(15, || UvLocator::new(&mesh).expect("a UV locator"));
+        let locator = median_ms(1, 15, || UvLocator::new(&mesh).expect("a UV locator"));
         let map = template.texel_anchors(&mesh, res).expect("a texel map");
-        let kept = median_ms(15, || {
+        let kept = median_ms(1, 15, || {
             pool.install(|| {
                 StudentUv::with_anchors(&[&mesh], &[&map], DEFAULT_OFFSET, tree.clone()).expect("texel points")
             })

@@ -102,6 +102,29 @@ impl HandTemplate {
         })
     }
 
+    /// Fails, naming `what`, unless `mesh` has the bind mesh's vertices and triangles (and a
+    /// normal per vertex).
+    fn check_topology(&self, mesh: &TriMesh, what: &str) -> Result<()> {
+        if mesh.positions.len() == self.vertices
+            && mesh.triangles.len() == self.triangles
+            && mesh.normals.len() == self.vertices
+        {
+            return Ok(());
+        }
+        Err(VolumeError::invalid(
+            what,
+            format!(
+                "{} vertices, {} triangles, {} normals: the hand's bind mesh has {} vertices and {} triangles \
+                 (pose the same mesh)",
+                mesh.positions.len(),
+                mesh.triangles.len(),
+                mesh.normals.len(),
+                self.vertices,
+                self.triangles
+            ),
+        ))
+    }
+
     /// The texel map of this hand's atlas at `res × res` for the student's UV features, located
     /// on `mesh` (any pose of this hand: the atlas does not move) the first time it is asked for
     /// and kept for every later frame.
@@ -113,18 +136,7 @@ impl HandTemplate {
         if let Some(a) = cached(self) {
             return Ok(a);
         }
-        if mesh.positions.len() != self.vertices || mesh.triangles.len() != self.triangles {
-            return Err(VolumeError::invalid(
-                "mesh",
-                format!(
-                    "{} vertices, {} triangles: the hand's bind mesh has {} and {}",
-                    mesh.positions.len(),
-                    mesh.triangles.len(),
-                    self.vertices,
-                    self.triangles
-                ),
-            ));
-        }
+        self.check_topology(mesh, "mesh")?;
         // Located without holding the lock (it runs rayon jobs, and a thread waiting for them
         // may take another frame's job that asks for the same map); the first one stored wins.
         let located = Arc::new(TexelAnchors::new(mesh, res)?);
@@ -201,21 +213,7 @@ impl HandTemplate {
                     ),
                 ));
             }
-            if mesh.positions.len() != t.vertices
-                || mesh.triangles.len() != t.triangles
-                || mesh.normals.len() != t.vertices
-            {
-                return Err(VolumeError::invalid(
-                    format!("meshes[{h}]"),
-                    format!(
-                        "{} vertices, {} triangles: the hand's bind mesh has {} and {} (pose the same mesh)",
-                        mesh.positions.len(),
-                        mesh.triangles.len(),
-                        t.vertices,
-                        t.triangles
-                    ),
-                ));
-            }
+            t.check_topology(mesh, &format!("meshes[{h}]"))?;
             for (k, (p0, a)) in t.grid.primitives.iter().zip(&t.anchors).enumerate() {
                 let (i, j) = (p0.slot as usize % w, p0.slot as usize / w);
                 let slot = layout.primitive_index(h, i, j) as u32;
