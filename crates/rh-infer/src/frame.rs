@@ -10,7 +10,7 @@ use rh_volume::{GridConfig, HandTemplate, PrimitiveGrid, SurfaceParts};
 use std::sync::Arc;
 use tch::{Device, Tensor};
 
-use crate::config::TrainConfig;
+use crate::config::{Method, TrainConfig};
 use crate::error::{InferError, Result};
 
 /// The posed hands of one frame, as the networks see them.
@@ -23,8 +23,8 @@ pub struct HandsFrame {
     pub grid: PrimitiveGrid,
     /// Triangle BVH over the meshes in order (the templates' bind-pose trees refitted).
     pub mesh_bvh: TriangleBvh,
-    /// Per hand: its atlas's texel map at the config's student UV resolution (runs with an
-    /// environment config; empty otherwise), kept by the hand's template.
+    /// Per hand: its atlas's texel map at the config's student UV resolution (student runs; empty
+    /// otherwise), kept by the hand's template.
     pub texels: Vec<Arc<TexelAnchors>>,
 }
 
@@ -92,7 +92,7 @@ impl HandsFrame {
         let grid = HandTemplate::place(templates, &refs)?;
         let mesh_bvh = HandTemplate::mesh_bvh(templates, &refs)?;
         let texels = match &cfg.env {
-            Some(e) => templates
+            Some(e) if cfg.method == Method::Student => templates
                 .iter()
                 .zip(&meshes)
                 .enumerate()
@@ -100,7 +100,7 @@ impl HandsFrame {
                     t.texel_anchors(m, e.uv).map_err(|e| InferError::invalid(format!("hands[{h}]"), e.to_string()))
                 })
                 .collect::<Result<_>>()?,
-            None => Vec::new(),
+            _ => Vec::new(),
         };
         let theta = Tensor::from_slice(&flat).view([meshes.len() as i64, 25]).to_device(device);
         Ok(HandsFrame { meshes, roots, theta, grid, mesh_bvh, texels })

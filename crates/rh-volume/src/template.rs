@@ -129,11 +129,8 @@ impl HandTemplate {
     /// on `mesh` (any pose of this hand: the atlas does not move) the first time it is asked for
     /// and kept for every later frame.
     pub fn texel_anchors(&self, mesh: &TriMesh, res: usize) -> Result<Arc<TexelAnchors>> {
-        let cached = |t: &Self| {
-            let list = t.texels.lock().unwrap_or_else(|p| p.into_inner());
-            list.iter().find(|a| a.res == res).cloned()
-        };
-        if let Some(a) = cached(self) {
+        let find = |list: &[Arc<TexelAnchors>]| list.iter().find(|a| a.res == res).cloned();
+        if let Some(a) = find(&self.texels.lock().unwrap_or_else(|p| p.into_inner())) {
             return Ok(a);
         }
         self.check_topology(mesh, "mesh")?;
@@ -141,8 +138,8 @@ impl HandTemplate {
         // may take another frame's job that asks for the same map); the first one stored wins.
         let located = Arc::new(TexelAnchors::new(mesh, res)?);
         let mut list = self.texels.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(a) = list.iter().find(|a| a.res == res) {
-            return Ok(a.clone());
+        if let Some(a) = find(&list) {
+            return Ok(a);
         }
         list.push(located.clone());
         Ok(located)
