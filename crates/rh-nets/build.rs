@@ -24,6 +24,8 @@ fn main() {
         .cpp(true)
         .pic(true)
         .warnings(false)
+        // The untied bias's loops rely on the compiler's vectorisation in every profile.
+        .opt_level(3)
         .include(&include)
         .flag("-std=c++20")
         .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))

@@ -37,3 +37,236 @@ extern "C" int rh_leaky_relu(const void* x, double slope, void** out, char* err,
   *out = nullptr;
   return 1;
 }
+
+// ---------------------------------------------------------------------------------------------
+// The untied bias of a convolution, `y + bias.to(y.dtype).unsqueeze(0)`, as one autograd node.
+//
+// `y` is `[N, C, H, W]` and `bias` `[C, H, W]`, one value per channel and pixel. Composed from
+// ATen operators, bf16 channels-last training pays for a cast of the bias, an add whose operands
+// have different layouts (ATen's strided loop), and in the backward pass a reduction over the
+// batch, a second cast and the gradient's accumulation: about a sixth of a decoder's training
+// step. Here the forward pass is one loop that reads `y` and the fp32 bias and writes the sum,
+// and the backward pass returns the incoming gradient for `y` as it is and writes the bias's
+// gradient in one loop. Values follow the composed form exactly: the bias is rounded to `y`'s
+// precision before the add (bf16: round to nearest even), the sum is rounded once, and the bias
+// gradient is the batch sum in float, rounded to `y`'s precision, then widened (for a batch of
+// one, the gradient itself).
+//
+// The loops serve bf16 or fp32 `y` with an fp32 bias, `y` and the gradient dense in NCHW or
+// channels-last order; anything else (f64, other layouts) is computed by the composed form inside
+// the same node, so the node accepts every input the composed form accepts.
+
+#include <ATen/Parallel.h>
+#include <torch/csrc/autograd/custom_function.h>
+
+#include <cstdint>
+#include <type_traits>
+#include <vector>
+
+namespace {
+
+using torch::autograd::AutogradContext;
+using torch::autograd::variable_list;
+
+inline float bf16_to_float(std::uint16_t b) {
+  std::uint32_t u = static_cast<std::uint32_t>(b) << 16;
+  float f;
+  std::memcpy(&f, &u, sizeof f);
+  return f;
+}
+
+// c10::BFloat16's rounding: to nearest, ties to even; NaN to a quiet NaN.
+inline std::uint16_t float_to_bf16(float f) {
+  std::uint32_t u;
+  std::memcpy(&u, &f, sizeof u);
+  if (f != f) return UINT16_C(0x7FC0);
+  return static_cast<std::uint16_t>((u + (((u >> 16) & 1U) + UINT32_C(0x7FFF))) >> 16);
+}
+
+enum class Layout { Nchw, ChannelsLast, Other };
+
+Layout layout_of(const at::Tensor& t) {
+  if (t.dim() != 4) return Layout::Other;
+  if (t.is_contiguous()) return Layout::Nchw;
+  if (t.is_contiguous(at::MemoryFormat::ChannelsLast)) return Layout::ChannelsLast;
+  return Layout::Other;
+}
+
+bool fast_kinds(const at::Tensor& y, const at::Tensor& bias) {
+  auto k = y.scalar_type();
+  return (k == at::kBFloat16 || k == at::kFloat) && bias.scalar_type() == at::kFloat && y.device().is_cpu() &&
+         bias.device().is_cpu() && bias.is_contiguous() && bias.dim() == 3 && y.size(1) == bias.size(0) &&
+         y.size(2) == bias.size(1) && y.size(3) == bias.size(2);
+}
+
+// The bias value as the composed form adds it: rounded to `y`'s precision.
+template <bool Bf16>
+inline float bias_value(float b) {
+  if constexpr (Bf16) {
+    return bf16_to_float(float_to_bf16(b));
+  } else {
+    return b;
+  }
+}
+
+template <bool Bf16>
+using Elem = std::conditional_t<Bf16, std::uint16_t, float>;
+
+template <bool Bf16>
+inline float load(Elem<Bf16> v) {
+  if constexpr (Bf16) {
+    return bf16_to_float(v);
+  } else {
+    return v;
+  }
+}
+
+template <bool Bf16>
+inline Elem<Bf16> store(float v) {
+  if constexpr (Bf16) {
+    return float_to_bf16(v);
+  } else {
+    return v;
+  }
+}
+
+// out = y + bias, over `count` contiguous elements whose fp32 bias values are `b`.
+template <bool Bf16>
+__attribute__((target_clones("avx2", "default"))) void add_row(const Elem<Bf16>* y, const float* b,
+                                                                 Elem<Bf16>* out, std::int64_t count) {
+  for (std::int64_t i = 0; i < count; ++i) out[i] = store<Bf16>(load<Bf16>(y[i]) + bias_value<Bf16>(b[i]));
+}
+
+template <bool Bf16>
+void forward_kernel(const at::Tensor& y, const at::Tensor& bias, at::Tensor& out, Layout layout) {
+  const std::int64_t n = y.size(0), c = y.size(1), h = y.size(2), w = y.size(3), hw = h * w;
+  const auto* yp = reinterpret_cast<const Elem<Bf16>*>(y.data_ptr());
+  auto* op = reinterpret_cast<Elem<Bf16>*>(out.data_ptr());
+  const float* bp = bias.data_ptr<float>();
+  if (layout == Layout::Nchw) {
+    // Rows of one channel: the bias row is contiguous too.
+    at::parallel_for(0, n * c, 1, [&](std::int64_t begin, std::int64_t end) {
+      for (std::int64_t r = begin; r < end; ++r) add_row<Bf16>(yp + r * hw, bp + (r % c) * hw, op + r * hw, hw);
+    });
+    return;
+  }
+  // Channels-last: one image row (`w` pixels of `c` channels) at a time, with that row of the
+  // bias transposed into pixel-major order first.
+  at::parallel_for(0, n * h, 1, [&](std::int64_t begin, std::int64_t end) {
+    std::vector<float> row(static_cast<std::size_t>(w * c));
+    for (std::int64_t r = begin; r < end; ++r) {
+      const std::int64_t yy = r % h;
+      for (std::int64_t ch = 0; ch < c; ++ch) {
+        const float* src = bp + ch * hw + yy * w;
+        for (std::int64_t x = 0; x < w; ++x) row[x * c + ch] = src[x];
+      }
+      add_row<Bf16>(yp + r * w * c, row.data(), op + r * w * c, w * c);
+    }
+  });
+}
+
+// grad_bias[c, y, x] = widen(round(sum over the batch of g[n, c, y, x])).
+template <bool Bf16>
+void backward_kernel(const at::Tensor& g, at::Tensor& gb, Layout layout) {
+  const std::int64_t n = g.size(0), c = g.size(1), h = g.size(2), w = g.size(3), hw = h * w;
+  const auto* gp = reinterpret_cast<const Elem<Bf16>*>(g.data_ptr());
+  float* bp = gb.data_ptr<float>();
+  auto finish = [](float acc) { return load<Bf16>(store<Bf16>(acc)); };
+  if (layout == Layout::Nchw) {
+    at::parallel_for(0, c, 1, [&](std::int64_t begin, std::int64_t end) {
+      for (std::int64_t ch = begin; ch < end; ++ch) {
+        float* dst = bp + ch * hw;
+        for (std::int64_t i = 0; i < hw; ++i) {
+          float acc = load<Bf16>(gp[ch * hw + i]);
+          for (std::int64_t k = 1; k < n; ++k) acc += load<Bf16>(gp[(k * c + ch) * hw + i]);
+          dst[i] = finish(acc);
+        }
+      }
+    });
+    return;
+  }
+  at::parallel_for(0, h, 1, [&](std::int64_t begin, std::int64_t end) {
+    std::vector<float> row(static_cast<std::size_t>(w * c));
+    for (std::int64_t yy = begin; yy < end; ++yy) {
+      const Elem<Bf16>* src = gp + yy * w * c;
+      for (std::int64_t i = 0; i < w * c; ++i) row[i] = load<Bf16>(src[i]);
+      for (std::int64_t k = 1; k < n; ++k) {
+        const Elem<Bf16>* s = gp + (k * h + yy) * w * c;
+        for (std::int64_t i = 0; i < w * c; ++i) row[i] += load<Bf16>(s[i]);
+      }
+      for (std::int64_t ch = 0; ch < c; ++ch) {
+        float* dst = bp + ch * hw + yy * w;
+        for (std::int64_t x = 0; x < w; ++x) dst[x] = finish(row[x * c + ch]);
+      }
+    }
+  });
+}
+
+at::Tensor bias_forward(const at::Tensor& y, const at::Tensor& bias) {
+  const Layout layout = layout_of(y);
+  if (layout == Layout::Other || !fast_kinds(y, bias)) return y + bias.to(y.scalar_type()).unsqueeze(0);
+  at::Tensor out = at::empty_like(y);
+  if (y.scalar_type() == at::kBFloat16) {
+    forward_kernel<true>(y, bias, out, layout);
+  } else {
+    forward_kernel<false>(y, bias, out, layout);
+  }
+  return out;
+}
+
+at::Tensor bias_backward(const at::Tensor& grad, at::ScalarType y_kind, at::IntArrayRef bias_sizes,
+                         const at::TensorOptions& bias_options) {
+  const Layout layout = layout_of(grad);
+  at::Tensor gb = at::empty(bias_sizes, bias_options);
+  if (layout == Layout::Other || grad.scalar_type() != y_kind || !fast_kinds(grad, gb)) {
+    return grad.sum(0).to(bias_options.dtype().toScalarType());
+  }
+  if (grad.scalar_type() == at::kBFloat16) {
+    backward_kernel<true>(grad, gb, layout);
+  } else {
+    backward_kernel<false>(grad, gb, layout);
+  }
+  return gb;
+}
+
+struct UntiedBiasAdd : public torch::autograd::Function<UntiedBiasAdd> {
+  static at::Tensor forward(AutogradContext* ctx, const at::Tensor& y, const at::Tensor& bias) {
+    // The backward pass needs kinds and shapes, not data: an empty tensor carries the bias's
+    // options.
+    ctx->saved_data["y_kind"] = static_cast<std::int64_t>(y.scalar_type());
+    ctx->saved_data["bias_sizes"] = bias.sizes().vec();
+    ctx->saved_data["bias_like"] = at::empty({0}, bias.options());
+    return bias_forward(y, bias);
+  }
+
+  static variable_list backward(AutogradContext* ctx, variable_list grads) {
+    const at::Tensor& g = grads[0];
+    const auto y_kind = static_cast<at::ScalarType>(ctx->saved_data["y_kind"].toInt());
+    const std::vector<std::int64_t> sizes = ctx->saved_data["bias_sizes"].toIntVector();
+    const at::Tensor bias_like = ctx->saved_data["bias_like"].toTensor();
+    return {g, bias_backward(g, y_kind, sizes, bias_like.options())};
+  }
+};
+
+}  // namespace
+
+extern "C" int rh_untied_bias_add(const void* y, const void* bias, void** out, char* err, std::size_t err_len) {
+  try {
+    const auto* yt = static_cast<const at::Tensor*>(y);
+    const auto* bt = static_cast<const at::Tensor*>(bias);
+    if (yt->dim() != 4 || bt->dim() != 3 || yt->size(1) != bt->size(0) || yt->size(2) != bt->size(1) ||
+        yt->size(3) != bt->size(2)) {
+      copy_message("untied bias: y must be [N, C, H, W] and the bias [C, H, W]", err, err_len);
+      *out = nullptr;
+      return 1;
+    }
+    *out = new at::Tensor(UntiedBiasAdd::apply(*yt, *bt));
+    return 0;
+  } catch (const std::exception& e) {
+    copy_message(e.what(), err, err_len);
+  } catch (...) {
+    copy_message("unknown C++ exception", err, err_len);
+  }
+  *out = nullptr;
+  return 1;
+}

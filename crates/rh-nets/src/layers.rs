@@ -10,8 +10,8 @@
 //! for channels-last inputs, copies it channels-last on every call (autograd needs that). For
 //! inference, [`Freeze::freeze`] prepares the effective weight and the bias once, for one
 //! precision in both layouts; `forward` then uses them whenever the input's precision and layout
-//! match, and the plain path ([`WnConv2d::forward_reference`]) otherwise,
-//! which tests compare the frozen path to.
+//! match, and the training path ([`WnConv2d::forward_training`]) otherwise. Both are compared
+//! to the plain path ([`WnConv2d::forward_reference`]) by tests.
 
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
@@ -115,6 +115,18 @@ impl WnConv2d {
         y + self.bias.to_kind(x.kind()).unsqueeze(0)
     }
 
+    /// The training path: [`WnConv2d::forward_reference`] with the untied bias added by one
+    /// autograd node ([`crate::native::untied_bias_add`]): the same values and gradients, without
+    /// the bias's per-call cast, the mixed-layout add and the backward pass's reduction and cast.
+    /// Where the node refuses an input, the composed form computes it or reports the error.
+    pub fn forward_training(&self, x: &Tensor) -> Tensor {
+        let w = self.weight().to_kind(x.kind());
+        let w = if is_channels_last(x) { channels_last(&w) } else { w };
+        let p = self.kernel / 2;
+        let y = x.conv2d::<Tensor>(&w, None, [1, 1], [p, p], [1, 1], 1);
+        crate::native::untied_bias_add(&y, &self.bias).unwrap_or_else(|_| y + self.bias.to_kind(x.kind()).unsqueeze(0))
+    }
+
     /// Whether the layer has been frozen ([`Freeze::freeze`]) in `kind`.
     pub fn is_frozen_in(&self, kind: Kind) -> bool {
         self.frozen.iter().any(|f| f.kind == kind)
@@ -148,7 +160,7 @@ impl Module for WnConv2d {
                 let p = self.kernel / 2;
                 x.conv2d::<Tensor>(&f.weight, None, [1, 1], [p, p], [1, 1], 1) + &f.bias
             }
-            _ => self.forward_reference(x),
+            _ => self.forward_training(x),
         }
     }
 }
@@ -320,6 +332,121 @@ mod tests {
             bump(eps);
             let numeric = (lp - lm) / (2.0 * eps);
             assert!((analytic - numeric).abs() < 1e-5 * (1.0 + numeric.abs()), "{analytic} vs {numeric}");
+        }
+    }
+
+    /// Runs `forward` on a copy of `x0` that requires a gradient and back-propagates
+    /// `Σ out · w`; returns the output and the gradients of x, v, g and the bias.
+    fn run_conv(conv: &WnConv2d, x0: &Tensor, w: &Tensor, forward: fn(&WnConv2d, &Tensor) -> Tensor) -> Vec<Tensor> {
+        for p in [&conv.v, &conv.g, &conv.bias] {
+            let mut grad = p.grad();
+            if grad.defined() {
+                let _ = grad.zero_();
+            }
+        }
+        let x = x0.detach().copy().set_requires_grad(true);
+        let y = forward(conv, &x);
+        (y.to_kind(Kind::Float) * w).sum(Kind::Float).backward();
+        vec![y, x.grad(), conv.v.grad().copy(), conv.g.grad().copy(), conv.bias.grad().copy()]
+    }
+
+    #[test]
+    fn the_untied_bias_node_gives_the_composed_values_and_gradients_bit_for_bit() {
+        tch::manual_seed(5);
+        let vs = VarStore::new(Device::Cpu);
+        let conv = WnConv2d::new(&vs.root(), 3, 5, 3, (6, 7));
+        tch::no_grad(|| {
+            let _ = conv.bias.shallow_clone().normal_(0.0, 1.0);
+        });
+        for kind in [Kind::Float, Kind::BFloat16] {
+            for batch in [1, 2, 3] {
+                let x = Tensor::randn([batch, 3, 6, 7], (Kind::Float, Device::Cpu)).to_kind(kind);
+                // An upstream gradient that is not uniform, so the bias's batch sum shows.
+                let w = Tensor::randn([batch, 5, 6, 7], (Kind::Float, Device::Cpu));
+                for xi in [x.shallow_clone(), channels_last(&x)] {
+                    // The upstream gradient in the output's layout, as a network's next layer gives it.
+                    let w = like(&w, &xi);
+                    let fast = run_conv(&conv, &xi, &w, WnConv2d::forward_training);
+                    let plain = run_conv(&conv, &xi, &w, WnConv2d::forward_reference);
+                    let what = format!("{kind:?}, batch {batch}, channels-last {}", is_channels_last(&xi));
+                    assert_eq!(is_channels_last(&fast[0]), is_channels_last(&xi), "{what}: the layout is kept");
+                    for (name, (a, b)) in ["output", "x", "v", "g", "bias"].iter().zip(fast.iter().zip(&plain)) {
+                        if kind == Kind::BFloat16 && batch == 3 && *name == "bias" {
+                            // Three bf16 gradients summed in another order than ATen's: within one
+                            // rounding of the result.
+                            let err = (a - b).abs().max().double_value(&[]);
+                            let scale = b.abs().max().double_value(&[]);
+                            assert!(err <= scale / 128.0, "{what}: {name} {err}");
+                        } else {
+                            assert!(a.equal(b), "{what}: {name} differs");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_untied_bias_node_takes_other_layouts_and_refuses_wrong_shapes() {
+        tch::manual_seed(6);
+        let bias = Tensor::randn([4, 3, 5], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        // A layout neither NCHW nor channels-last (a transposed view) and f64 take the composed form.
+        for y in [
+            Tensor::randn([2, 4, 5, 3], (Kind::Float, Device::Cpu)).transpose(2, 3),
+            Tensor::randn([2, 4, 3, 5], (Kind::Double, Device::Cpu)),
+        ] {
+            let out = crate::native::untied_bias_add(&y, &bias).unwrap();
+            let want = &y + bias.to_kind(y.kind()).unsqueeze(0);
+            assert!(out.equal(&want), "{:?} {:?}", y.kind(), y.stride());
+            out.sum(Kind::Double).backward();
+            let g = bias.grad();
+            assert!(g.equal(&Tensor::full([4, 3, 5], 2.0, (Kind::Float, Device::Cpu))), "two images' gradient");
+            let _ = bias.grad().zero_();
+        }
+        for (y, b) in [
+            (Tensor::zeros([1, 4, 3, 6], (Kind::Float, Device::Cpu)), bias.shallow_clone()),
+            (Tensor::zeros([4, 3, 5], (Kind::Float, Device::Cpu)), bias.shallow_clone()),
+            (
+                Tensor::zeros([1, 4, 3, 5], (Kind::Float, Device::Cpu)),
+                Tensor::zeros([4, 15], (Kind::Float, Device::Cpu)),
+            ),
+        ] {
+            let err = crate::native::untied_bias_add(&y, &b).expect_err("wrong shapes");
+            assert!(err.to_string().contains("untied bias"), "{err}");
+        }
+    }
+
+    #[test]
+    fn the_untied_bias_node_gradient_matches_finite_differences_in_fp32() {
+        // Σ w · (y + b) is linear in the bias: central differences are exact up to fp32 rounding.
+        tch::manual_seed(7);
+        let bias = Tensor::randn([3, 4, 5], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        let y0 = Tensor::randn([2, 3, 4, 5], (Kind::Float, Device::Cpu));
+        let w = Tensor::randn([2, 3, 4, 5], (Kind::Float, Device::Cpu));
+        for y in [y0.shallow_clone(), channels_last(&y0)] {
+            let w = like(&w, &y);
+            let loss = || (crate::native::untied_bias_add(&y, &bias).unwrap() * &w).sum(Kind::Float);
+            loss().backward();
+            let grad = bias.grad().copy();
+            let _ = bias.grad().zero_();
+            for idx in [[0i64, 0, 0], [1, 2, 3], [2, 3, 4]] {
+                let eps = 0.25;
+                let at = |d: f64| {
+                    tch::no_grad(|| {
+                        let cur = bias.double_value(&idx);
+                        let _ = element(&bias, &idx).fill_(cur + d);
+                    });
+                    let l = tch::no_grad(|| loss().double_value(&[]));
+                    tch::no_grad(|| {
+                        let cur = bias.double_value(&idx);
+                        let _ = element(&bias, &idx).fill_(cur - d);
+                    });
+                    l
+                };
+                let numeric = (at(eps) - at(-eps)) / (2.0 * eps);
+                let analytic = grad.double_value(&idx);
+                assert!((analytic - numeric).abs() < 1e-4 * (1.0 + numeric.abs()), "{idx:?}: {analytic} vs {numeric}");
+            }
         }
     }
 }
