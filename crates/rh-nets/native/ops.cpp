@@ -1,8 +1,10 @@
-// ATen operators that tch's generated bindings leave out, called through a C interface.
+// ATen operators that tch's generated bindings leave out, and one fused autograd node, called
+// through a C interface.
 //
 // tch drops defaulted scalar arguments from its bindings, so `leaky_relu` there always has
 // slope 0.01. The networks need 0.2: this calls ATen's own operator (one vectorised pass
 // forward and one backward, with its autograd node) instead of composing it from `maximum`.
+// The untied bias of the networks' convolutions is the node (below).
 //
 // A tensor crosses the interface as tch's handle, a heap-allocated `at::Tensor`; a result is
 // returned the same way and owned by the caller. No C++ exception crosses it: errors come back
