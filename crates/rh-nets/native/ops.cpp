@@ -24,12 +24,12 @@ void copy_message(const char* what, char* err, std::size_t err_len) {
   err[err_len - 1] = '\0';
 }
 
-}  // namespace
-
-extern "C" int rh_leaky_relu(const void* x, double slope, void** out, char* err, std::size_t err_len) {
+// Runs `make` (which returns a tensor) and hands the result over as a new heap tensor, or
+// returns 1 with the message of any exception it threw.
+template <class Make>
+int guarded(Make&& make, void** out, char* err, std::size_t err_len) {
   try {
-    const auto* t = static_cast<const at::Tensor*>(x);
-    *out = new at::Tensor(at::leaky_relu(*t, slope));
+    *out = new at::Tensor(make());
     return 0;
   } catch (const std::exception& e) {
     copy_message(e.what(), err, err_len);
@@ -38,6 +38,12 @@ extern "C" int rh_leaky_relu(const void* x, double slope, void** out, char* err,
   }
   *out = nullptr;
   return 1;
+}
+
+}  // namespace
+
+extern "C" int rh_leaky_relu(const void* x, double slope, void** out, char* err, std::size_t err_len) {
+  return guarded([&] { return at::leaky_relu(*static_cast<const at::Tensor*>(x), slope); }, out, err, err_len);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -62,6 +68,7 @@ extern "C" int rh_leaky_relu(const void* x, double slope, void** out, char* err,
 #include <torch/csrc/autograd/custom_function.h>
 
 #include <cstdint>
+#include <stdexcept>
 #include <type_traits>
 #include <vector>
 
@@ -253,22 +260,15 @@ struct UntiedBiasAdd : public torch::autograd::Function<UntiedBiasAdd> {
 }  // namespace
 
 extern "C" int rh_untied_bias_add(const void* y, const void* bias, void** out, char* err, std::size_t err_len) {
-  try {
-    const auto* yt = static_cast<const at::Tensor*>(y);
-    const auto* bt = static_cast<const at::Tensor*>(bias);
-    if (yt->dim() != 4 || bt->dim() != 3 || yt->size(1) != bt->size(0) || yt->size(2) != bt->size(1) ||
-        yt->size(3) != bt->size(2)) {
-      copy_message("untied bias: y must be [N, C, H, W] and the bias [C, H, W]", err, err_len);
-      *out = nullptr;
-      return 1;
-    }
-    *out = new at::Tensor(UntiedBiasAdd::apply(*yt, *bt));
-    return 0;
-  } catch (const std::exception& e) {
-    copy_message(e.what(), err, err_len);
-  } catch (...) {
-    copy_message("unknown C++ exception", err, err_len);
-  }
-  *out = nullptr;
-  return 1;
+  return guarded(
+      [&] {
+        const auto& yt = *static_cast<const at::Tensor*>(y);
+        const auto& bt = *static_cast<const at::Tensor*>(bias);
+        if (yt.dim() != 4 || bt.dim() != 3 || yt.size(1) != bt.size(0) || yt.size(2) != bt.size(1) ||
+            yt.size(3) != bt.size(2)) {
+          throw std::invalid_argument("y must be [N, C, H, W] and the bias [C, H, W]");
+        }
+        return UntiedBiasAdd::apply(yt, bt);
+      },
+      out, err, err_len);
 }
