@@ -101,11 +101,11 @@ Layout layout_of(const at::Tensor& t) {
   return Layout::Other;
 }
 
-bool fast_kinds(const at::Tensor& y, const at::Tensor& bias) {
-  auto k = y.scalar_type();
-  return (k == at::kBFloat16 || k == at::kFloat) && bias.scalar_type() == at::kFloat && y.device().is_cpu() &&
-         bias.device().is_cpu() && bias.is_contiguous() && bias.dim() == 3 && y.size(1) == bias.size(0) &&
-         y.size(2) == bias.size(1) && y.size(3) == bias.size(2);
+// Whether the loops serve `y` (or its gradient) and a bias of `bias_kind`: bf16 or fp32 data on
+// the CPU with an fp32 bias. Shapes are checked where the node is entered.
+bool fast_kinds(const at::Tensor& y, at::ScalarType bias_kind) {
+  const auto k = y.scalar_type();
+  return (k == at::kBFloat16 || k == at::kFloat) && bias_kind == at::kFloat && y.device().is_cpu();
 }
 
 // The bias value as the composed form adds it: rounded to `y`'s precision.
@@ -213,7 +213,10 @@ void backward_kernel(const at::Tensor& g, at::Tensor& gb, Layout layout) {
 
 at::Tensor bias_forward(const at::Tensor& y, const at::Tensor& bias) {
   const Layout layout = layout_of(y);
-  if (layout == Layout::Other || !fast_kinds(y, bias)) return y + bias.to(y.scalar_type()).unsqueeze(0);
+  if (layout == Layout::Other || !fast_kinds(y, bias.scalar_type()) || !bias.device().is_cpu() ||
+      !bias.is_contiguous()) {
+    return y + bias.to(y.scalar_type()).unsqueeze(0);
+  }
   at::Tensor out = at::empty_like(y);
   if (y.scalar_type() == at::kBFloat16) {
     forward_kernel<true>(y, bias, out, layout);
@@ -223,13 +226,11 @@ at::Tensor bias_forward(const at::Tensor& y, const at::Tensor& bias) {
   return out;
 }
 
-at::Tensor bias_backward(const at::Tensor& grad, at::ScalarType y_kind, at::IntArrayRef bias_sizes,
-                         const at::TensorOptions& bias_options) {
+// The bias's gradient (`bias_sizes`, of `bias_kind`, on the gradient's device) from the output's.
+at::Tensor bias_backward(const at::Tensor& grad, at::ScalarType bias_kind, at::IntArrayRef bias_sizes) {
   const Layout layout = layout_of(grad);
-  at::Tensor gb = at::empty(bias_sizes, bias_options);
-  if (layout == Layout::Other || grad.scalar_type() != y_kind || !fast_kinds(grad, gb)) {
-    return grad.sum(0).to(bias_options.dtype().toScalarType());
-  }
+  if (layout == Layout::Other || !fast_kinds(grad, bias_kind)) return grad.sum(0).to(bias_kind);
+  at::Tensor gb = at::empty(bias_sizes, grad.options().dtype(bias_kind));
   if (grad.scalar_type() == at::kBFloat16) {
     backward_kernel<true>(grad, gb, layout);
   } else {
@@ -240,20 +241,17 @@ at::Tensor bias_backward(const at::Tensor& grad, at::ScalarType y_kind, at::IntA
 
 struct UntiedBiasAdd : public torch::autograd::Function<UntiedBiasAdd> {
   static at::Tensor forward(AutogradContext* ctx, const at::Tensor& y, const at::Tensor& bias) {
-    // The backward pass needs kinds and shapes, not data: an empty tensor carries the bias's
-    // options.
-    ctx->saved_data["y_kind"] = static_cast<std::int64_t>(y.scalar_type());
+    // The backward pass needs the bias's kind and shape, not its data (autograd hands it a
+    // gradient of the output's kind and shape).
+    ctx->saved_data["bias_kind"] = static_cast<std::int64_t>(bias.scalar_type());
     ctx->saved_data["bias_sizes"] = bias.sizes().vec();
-    ctx->saved_data["bias_like"] = at::empty({0}, bias.options());
     return bias_forward(y, bias);
   }
 
   static variable_list backward(AutogradContext* ctx, variable_list grads) {
-    const at::Tensor& g = grads[0];
-    const auto y_kind = static_cast<at::ScalarType>(ctx->saved_data["y_kind"].toInt());
+    const auto kind = static_cast<at::ScalarType>(ctx->saved_data["bias_kind"].toInt());
     const std::vector<std::int64_t> sizes = ctx->saved_data["bias_sizes"].toIntVector();
-    const at::Tensor bias_like = ctx->saved_data["bias_like"].toTensor();
-    return {g, bias_backward(g, y_kind, sizes, bias_like.options())};
+    return {grads[0], bias_backward(grads[0], kind, sizes)};
   }
 };
 

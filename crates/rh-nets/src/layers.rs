@@ -108,11 +108,21 @@ pub fn like(t: &Tensor, of: &Tensor) -> Tensor {
 impl WnConv2d {
     /// The plain path: the weight normalised, cast and laid out for this call.
     pub fn forward_reference(&self, x: &Tensor) -> Tensor {
+        self.composed_bias(self.convolve(x))
+    }
+
+    /// The convolution without its bias, the weight normalised, cast and laid out for `x`.
+    fn convolve(&self, x: &Tensor) -> Tensor {
         let w = self.weight().to_kind(x.kind());
         let w = if is_channels_last(x) { channels_last(&w) } else { w };
         let p = self.kernel / 2;
-        let y = x.conv2d::<Tensor>(&w, None, [1, 1], [p, p], [1, 1], 1);
-        y + self.bias.to_kind(x.kind()).unsqueeze(0)
+        x.conv2d::<Tensor>(&w, None, [1, 1], [p, p], [1, 1], 1)
+    }
+
+    /// `y` plus the untied bias, composed from tch's operators.
+    fn composed_bias(&self, y: Tensor) -> Tensor {
+        let kind = y.kind();
+        y + self.bias.to_kind(kind).unsqueeze(0)
     }
 
     /// The training path: [`WnConv2d::forward_reference`] with the untied bias added by one
@@ -120,11 +130,8 @@ impl WnConv2d {
     /// the bias's per-call cast, the mixed-layout add and the backward pass's reduction and cast.
     /// Where the node refuses an input, the composed form computes it or reports the error.
     pub fn forward_training(&self, x: &Tensor) -> Tensor {
-        let w = self.weight().to_kind(x.kind());
-        let w = if is_channels_last(x) { channels_last(&w) } else { w };
-        let p = self.kernel / 2;
-        let y = x.conv2d::<Tensor>(&w, None, [1, 1], [p, p], [1, 1], 1);
-        crate::native::untied_bias_add(&y, &self.bias).unwrap_or_else(|_| y + self.bias.to_kind(x.kind()).unsqueeze(0))
+        let y = self.convolve(x);
+        crate::native::untied_bias_add(&y, &self.bias).unwrap_or_else(|_| self.composed_bias(y))
     }
 
     /// Whether the layer has been frozen ([`Freeze::freeze`]) in `kind`.
