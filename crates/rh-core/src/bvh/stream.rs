@@ -2,15 +2,20 @@
 //! Akenine-Möller, "Dynamic ray stream traversal", SIGGRAPH 2014).
 //!
 //! The tree is walked once, depth first, with the list of rays whose path crosses the current
-//! box. At an interior node the list is filtered against both children's boxes in one pass into
-//! two new lists (copies of the rays, every column contiguous), and a leaf tests its triangles
-//! against every ray of its list. Each ray meets the boxes its own traversal would, but the cost
-//! of visiting a node (loads, loop control, mispredicted branches) is paid once per node and list
-//! instead of once per node and ray, and the filter is a straight loop over contiguous columns:
-//! eight rays per step with AVX2 where the CPU has it (a left-packing permutation writes the kept
-//! rays), the same arithmetic one ray at a time elsewhere; the leaves' triangle tests likewise.
-//! Both give the same bits (same operations in the same order, no fused multiply-adds; a test
-//! compares them).
+//! box. At an interior node the list is filtered against its grandchildren's boxes (a child that
+//! is a leaf stands for itself: up to four boxes) in one pass into up to four new lists (copies
+//! of the rays, every column contiguous), and a leaf tests its triangles against every ray of its
+//! list. The binary tree is thus walked as a four-wide one: half the passes over the rays and the
+//! copies of a binary walk. A ray meets the boxes its own traversal would and the grandchildren of
+//! the boxes it misses (inside them, so it misses those too, up to rounding; a grandchild's normal
+//! cone may keep a ray its parent's culled, whose triangles the leaves then skip as seen from
+//! behind), but the cost of visiting a node (loads, loop control, mispredicted branches) is paid
+//! once per node and list instead of once per node and ray, and the filter is a straight loop
+//! over contiguous columns: eight rays per step with AVX2 where the CPU has it (a left-packing
+//! permutation writes the kept rays, and a box that keeps none of the eight writes nothing), the
+//! same arithmetic one ray at a time elsewhere; the leaves' triangle tests likewise. Both give
+//! the same bits (same operations in the same order, no fused multiply-adds; a test compares
+//! them).
 //!
 //! On a tree declared closed ([`TriangleBvh::set_closed`]) a child whose normal cone faces away
 //! from a ray leaves it out of its list, and a triangle seen from behind is not tested.
@@ -21,8 +26,15 @@ use glam::Vec3;
 
 use super::{NO_CONE, Node, TriangleBvh};
 
-/// Rays per SIMD step; every list has this much slack after it for whole-vector stores.
+/// Rays per AVX2 step.
 const LANES: usize = 8;
+
+/// Every list has this much slack after it for whole-vector loads and stores (the widest step:
+/// sixteen rays with AVX-512).
+const SLACK: usize = 16;
+
+/// The most nodes a list is filtered against in one pass.
+const WIDTH: usize = 4;
 
 /// Columns of a ray: origin, inverse direction, direction.
 const COLUMNS: usize = 9;
@@ -40,7 +52,7 @@ struct Lists {
 impl Lists {
     /// Room for `n` entries (and a vector's slack) from `top`.
     fn ensure(&mut self, n: usize) {
-        let need = self.top + n + 2 * LANES;
+        let need = self.top + n + 2 * SLACK;
         if self.id.len() < need {
             let cap = need.max(2 * self.id.len());
             self.f.iter_mut().for_each(|c| c.resize(cap, 0.0));
@@ -66,16 +78,29 @@ pub(super) enum Path {
     Scalar,
     /// Eight rays per step (x86-64 with AVX2 only).
     Avx2,
+    /// Sixteen rays per filter step (x86-64 with AVX-512F and AVX2 only); the leaves as `Avx2`.
+    Avx512,
 }
 
 impl Path {
+    /// Whether this CPU runs the path.
+    pub(super) fn available(self) -> bool {
+        match self {
+            Path::Scalar => true,
+            #[cfg(target_arch = "x86_64")]
+            Path::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            Path::Avx512 => {
+                std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("avx512f")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+
     /// The fastest path this CPU runs.
     pub(super) fn best() -> Path {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            return Path::Avx2;
-        }
-        Path::Scalar
+        [Path::Avx512, Path::Avx2].into_iter().find(|p| p.available()).unwrap_or(Path::Scalar)
     }
 }
 
@@ -122,7 +147,7 @@ impl TriangleBvh {
         if self.nodes.is_empty() || origins.is_empty() {
             return;
         }
-        let path = if path == Path::Avx2 && Path::best() != Path::Avx2 { Path::Scalar } else { path };
+        let path = if path.available() { path } else { Path::Scalar };
         // The lists' memory is kept per thread from call to call: growing fresh columns (page
         // faults, zeroing) would cost more than the traversal.
         thread_local! {
@@ -156,8 +181,8 @@ impl TriangleBvh {
         s.top = n;
         let mut occ: Vec<u32> = occluded.iter().map(|&o| o as u32).collect();
         let alive = compact(0..n, s, &occ);
-        // The root's box: filtered as the first of a pair whose second is the root again.
-        let [root, _] = self.filter(path, [0, 0], alive, s);
+        // The root's box: a filter of one.
+        let [root, ..] = self.filter(path, &[0], alive, s);
         if !root.is_empty() {
             self.walk(path, 0, root, t_max, s, &mut occ);
         }
@@ -172,24 +197,31 @@ impl TriangleBvh {
         Filter { min, max, axis: cone.axis, cull: if self.closed { cone.sin } else { NO_CONE } }
     }
 
-    /// Filters list `list` against nodes `a` and `b`: the rays that cross the node's box and may
-    /// meet one of its triangles from the front (`axis·d ≤ cull`), written from `s.top` (room for
-    /// the whole list and a vector's slack each, `b`'s after `a`'s); returns both ranges and
-    /// raises `top` past them.
-    fn filter(&self, path: Path, [a, b]: [usize; 2], list: Range<usize>, s: &mut Lists) -> [Range<usize>; 2] {
-        let len = list.len();
-        s.ensure(2 * (len + LANES));
-        let (top, stride) = (s.top, len + LANES);
-        let (fa, fb) = (self.filter_of(a), self.filter_of(b));
-        let (na, nb) = match path {
+    /// Filters list `list` against `nodes` (one to [`WIDTH`]): for each node, the rays that cross
+    /// its box and may meet one of its triangles from the front (`axis·d ≤ cull`), written from
+    /// `s.top` one after the other (room for the whole list and a vector's slack each); returns
+    /// the ranges (empty past `nodes.len()`) and raises `top` past them.
+    fn filter(&self, path: Path, nodes: &[usize], list: Range<usize>, s: &mut Lists) -> [Range<usize>; WIDTH] {
+        let (len, n) = (list.len(), nodes.len());
+        debug_assert!((1..=WIDTH).contains(&n));
+        s.ensure(n * (len + SLACK));
+        let (top, stride) = (s.top, len + SLACK);
+        let mut fs = [self.filter_of(nodes[0]); WIDTH];
+        for (f, &k) in fs.iter_mut().zip(nodes).skip(1) {
+            *f = self.filter_of(k);
+        }
+        let kept = match path {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `Path::Avx2` is only used where the CPU has AVX2 (`occluded_rays_on`), and
             // `ensure` made the columns long enough for the reads and writes it does.
-            Path::Avx2 => unsafe { avx2::filter(fa, fb, list, top, stride, s) },
-            _ => filter_scalar(fa, fb, list, top, stride, s),
+            Path::Avx2 => unsafe { avx2::filter(&fs[..n], list, top, stride, s) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX-512F.
+            Path::Avx512 => unsafe { avx512::filter(&fs[..n], list, top, stride, s) },
+            _ => filter_scalar(&fs[..n], list, top, stride, s),
         };
-        s.top = top + 2 * stride;
-        [top..top + na, top + stride..top + stride + nb]
+        s.top = top + n * stride;
+        std::array::from_fn(|j| if j < n { top + j * stride..top + j * stride + kept[j] } else { 0..0 })
     }
 
     /// Traces the rays of list `list` through the subtree of node `k`, whose box they cross
@@ -201,7 +233,7 @@ impl TriangleBvh {
             for tri in &self.tris[first..first + n.count as usize] {
                 let (v0, e1, e2) = (tri.v0, tri.e1, tri.e2);
                 #[cfg(target_arch = "x86_64")]
-                if path == Path::Avx2 {
+                if path != Path::Scalar {
                     // SAFETY: the CPU has AVX2 (`occluded_rays_on`), and every list has a vector's
                     // slack after it inside the columns (`filter` and `ensure`).
                     unsafe { avx2::leaf((v0, e1, e2), self.closed, list.clone(), t_max, s, occ) };
@@ -237,17 +269,29 @@ impl TriangleBvh {
             return;
         }
         let top = s.top;
-        let children = [k + 1, n.offset as usize];
-        // Every ray of `list` is unoccluded here: the list was just filtered, or compacted below.
-        let [sa, sb] = self.filter(path, children, list, s);
-        if !sa.is_empty() {
-            self.walk(path, children[0], sa, t_max, s, occ);
+        // The list is filtered against the node's grandchildren at once (a child that is a
+        // leaf stands for itself): one pass over the rays instead of two, and half the copies.
+        let mut nodes = [0usize; WIDTH];
+        let mut m = 0;
+        for c in [k + 1, n.offset as usize] {
+            let child = self.nodes[c];
+            if child.count == 0 {
+                nodes[m..m + 2].copy_from_slice(&[c + 1, child.offset as usize]);
+                m += 2;
+            } else {
+                nodes[m] = c;
+                m += 1;
+            }
         }
+        // Every ray of `list` is unoccluded here: the list was just filtered, or compacted below.
+        let lists = self.filter(path, &nodes[..m], list, s);
         let hits = s.hits;
-        // Rays the first child's subtree retired leave the second's list.
-        let sb = if s.hits != hits { compact(sb, s, occ) } else { sb };
-        if !sb.is_empty() {
-            self.walk(path, children[1], sb, t_max, s, occ);
+        for (&node, sub) in nodes[..m].iter().zip(lists) {
+            // Rays an earlier subtree retired leave the later lists.
+            let sub = if s.hits != hits { compact(sub, s, occ) } else { sub };
+            if !sub.is_empty() {
+                self.walk(path, node, sub, t_max, s, occ);
+            }
         }
         s.top = top;
     }
@@ -280,24 +324,24 @@ fn keeps(f: &Filter, r: &[f32; COLUMNS]) -> bool {
     (t0 <= t1) & (f.axis.x * dx + f.axis.y * dy + f.axis.z * dz <= f.cull)
 }
 
-/// The plain filter: one ray at a time, written to `top` (kept by `a`) and `top + stride`.
-fn filter_scalar(a: Filter, b: Filter, list: Range<usize>, top: usize, stride: usize, s: &mut Lists) -> (usize, usize) {
-    let (mut na, mut nb) = (0, 0);
+/// The plain filter: one ray at a time, written to `top + j·stride` for filter `j`; returns how
+/// many rays each kept.
+fn filter_scalar(fs: &[Filter], list: Range<usize>, top: usize, stride: usize, s: &mut Lists) -> [usize; WIDTH] {
+    let mut kept = [0usize; WIDTH];
     for i in list {
         let r: [f32; COLUMNS] = std::array::from_fn(|c| s.f[c][i]);
         let id = s.id[i];
-        let (ka, kb) = (keeps(&a, &r), keeps(&b, &r));
-        // Branchless compaction: always write, advance only for a kept ray.
-        for (c, v) in r.into_iter().enumerate() {
-            s.f[c][top + na] = v;
-            s.f[c][top + stride + nb] = v;
+        for (j, f) in fs.iter().enumerate() {
+            // Branchless compaction: always write, advance only for a kept ray.
+            let at = top + j * stride + kept[j];
+            for (c, v) in r.into_iter().enumerate() {
+                s.f[c][at] = v;
+            }
+            s.id[at] = id;
+            kept[j] += keeps(f, &r) as usize;
         }
-        s.id[top + na] = id;
-        s.id[top + stride + nb] = id;
-        na += ka as usize;
-        nb += kb as usize;
     }
-    (na, nb)
+    kept
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -307,7 +351,7 @@ mod avx2 {
 
     use glam::Vec3;
 
-    use super::{COLUMNS, Filter, LANES, Lists};
+    use super::{COLUMNS, Filter, LANES, Lists, WIDTH};
 
     /// For each 8-bit mask, the lane permutation that moves the set lanes to the front in order.
     static LEFT_PACK: [[u32; LANES]; 256] = {
@@ -436,18 +480,18 @@ mod avx2 {
     /// `super::filter_scalar`, eight rays per step.
     ///
     /// # Safety
-    /// The CPU must have AVX2, and every column of `s` must hold `top + 2·stride` entries, with
-    /// `list.end + LANES ≤ top` or the columns long enough past `list.end` for a vector read.
+    /// The CPU must have AVX2, and every column of `s` must hold `top + fs.len()·stride` entries,
+    /// with `list.end + LANES ≤ top` or the columns long enough past `list.end` for a vector read,
+    /// and `stride ≥ list.len() + LANES`.
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn filter(
-        a: Filter,
-        b: Filter,
+        fs: &[Filter],
         list: Range<usize>,
         top: usize,
         stride: usize,
         s: &mut Lists,
-    ) -> (usize, usize) {
-        let (mut na, mut nb) = (0usize, 0usize);
+    ) -> [usize; WIDTH] {
+        let mut kept = [0usize; WIDTH];
         let cols: [*mut f32; COLUMNS] = std::array::from_fn(|c| s.f[c].as_mut_ptr());
         let ids = s.id.as_mut_ptr();
         let lane_index = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
@@ -457,26 +501,113 @@ mod avx2 {
             let tail = _mm256_cmpgt_epi32(_mm256_set1_epi32(rest), lane_index);
             // SAFETY (all pointer use below): reads of lanes i..i + 8 stay inside the columns
             // (the caller's contract); lanes past the list are masked out of the kept mask, and
-            // the writes at `top + na` and `top + stride + nb` stay below
-            // `top + 2·stride` because at most `list.len()` rays are kept per child.
+            // the writes at `top + j·stride + kept[j]` stay below `top + (j + 1)·stride`
+            // because at most `list.len()` rays are kept per filter.
             unsafe {
                 let r: [__m256; COLUMNS] = std::array::from_fn(|c| _mm256_loadu_ps(cols[c].add(i)));
                 let id = _mm256_loadu_si256(ids.add(i) as *const __m256i);
                 let alive = _mm256_castsi256_ps(tail);
-                for (f, base, n) in [(&a, top, &mut na), (&b, top + stride, &mut nb)] {
+                for (j, f) in fs.iter().enumerate() {
                     let m = _mm256_movemask_ps(_mm256_and_ps(alive, keeps(f, &r))) as usize;
+                    if m == 0 {
+                        // Nothing to write: most rays miss most of a node's children.
+                        continue;
+                    }
                     let perm = _mm256_loadu_si256(LEFT_PACK[m].as_ptr() as *const __m256i);
-                    let at = base + *n;
+                    let at = top + j * stride + kept[j];
                     for c in 0..COLUMNS {
                         _mm256_storeu_ps(cols[c].add(at), _mm256_permutevar8x32_ps(r[c], perm));
                     }
                     _mm256_storeu_si256(ids.add(at) as *mut __m256i, _mm256_permutevar8x32_epi32(id, perm));
-                    *n += m.count_ones() as usize;
+                    kept[j] += m.count_ones() as usize;
                 }
             }
             i += LANES;
         }
-        (na, nb)
+        kept
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+    use std::ops::Range;
+
+    use super::{COLUMNS, Filter, Lists, WIDTH};
+
+    /// Rays per step.
+    const LANES: usize = 16;
+
+    /// The lanes of `r` that pass `f`, as a mask (same operations as `super::keeps`;
+    /// `_mm512_min_ps(a, b)` is `a < b ? a : b`, as `fmin`, likewise max).
+    #[target_feature(enable = "avx512f")]
+    fn keeps(f: &Filter, r: &[__m512; COLUMNS]) -> __mmask16 {
+        let s = _mm512_set1_ps;
+        macro_rules! slab {
+            ($lo:expr, $hi:expr, $o:expr, $inv:expr) => {{
+                let a = _mm512_mul_ps(_mm512_sub_ps(s($lo), $o), $inv);
+                let b = _mm512_mul_ps(_mm512_sub_ps(s($hi), $o), $inv);
+                (_mm512_min_ps(a, b), _mm512_max_ps(a, b))
+            }};
+        }
+        let (nx, fx) = slab!(f.min.x, f.max.x, r[0], r[3]);
+        let (ny, fy) = slab!(f.min.y, f.max.y, r[1], r[4]);
+        let (nz, fz) = slab!(f.min.z, f.max.z, r[2], r[5]);
+        let t0 = _mm512_max_ps(_mm512_max_ps(nx, ny), _mm512_max_ps(nz, _mm512_setzero_ps()));
+        let t1 = _mm512_min_ps(_mm512_min_ps(fx, fy), fz);
+        let dot = _mm512_add_ps(
+            _mm512_add_ps(_mm512_mul_ps(s(f.axis.x), r[6]), _mm512_mul_ps(s(f.axis.y), r[7])),
+            _mm512_mul_ps(s(f.axis.z), r[8]),
+        );
+        _mm512_cmp_ps_mask::<_CMP_LE_OQ>(t0, t1) & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(dot, s(f.cull))
+    }
+
+    /// `super::filter_scalar`, sixteen rays per step; the kept rays are written with the
+    /// compress instruction into a register and stored whole (a compressing store to memory is
+    /// slow on some CPUs).
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F, and every column of `s` must hold `top + fs.len()·stride`
+    /// entries, with `list.end + LANES ≤ top` or the columns long enough past `list.end` for a
+    /// vector read, and `stride ≥ list.len() + LANES`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn filter(
+        fs: &[Filter],
+        list: Range<usize>,
+        top: usize,
+        stride: usize,
+        s: &mut Lists,
+    ) -> [usize; WIDTH] {
+        let mut kept = [0usize; WIDTH];
+        let cols: [*mut f32; COLUMNS] = std::array::from_fn(|c| s.f[c].as_mut_ptr());
+        let ids = s.id.as_mut_ptr();
+        let mut i = list.start;
+        while i < list.end {
+            let rest = (list.end - i).min(LANES);
+            let alive: __mmask16 = if rest == LANES { 0xffff } else { (1u16 << rest) - 1 };
+            // SAFETY (all pointer use below): reads of lanes i..i + 16 stay inside the columns
+            // (the caller's contract); lanes past the list are masked out of the kept mask, and
+            // the writes at `top + j·stride + kept[j]` stay below `top + (j + 1)·stride`
+            // because at most `list.len()` rays are kept per filter.
+            unsafe {
+                let r: [__m512; COLUMNS] = std::array::from_fn(|c| _mm512_loadu_ps(cols[c].add(i)));
+                let id = _mm512_loadu_si512(ids.add(i) as *const __m512i);
+                for (j, f) in fs.iter().enumerate() {
+                    let m = alive & keeps(f, &r);
+                    if m == 0 {
+                        continue;
+                    }
+                    let at = top + j * stride + kept[j];
+                    for c in 0..COLUMNS {
+                        _mm512_storeu_ps(cols[c].add(at), _mm512_maskz_compress_ps(m, r[c]));
+                    }
+                    _mm512_storeu_si512(ids.add(at) as *mut __m512i, _mm512_maskz_compress_epi32(m, id));
+                    kept[j] += m.count_ones() as usize;
+                }
+            }
+            i += LANES;
+        }
+        kept
     }
 }
 
@@ -502,13 +633,16 @@ mod tests {
         let mut occluded = 0;
         for closed in [false, true] {
             bvh.set_closed(closed);
-            for n in [1usize, 7, 8, 9, 300, 1001] {
+            for n in [1usize, 7, 8, 9, 15, 16, 17, 300, 1001] {
                 let origins: Vec<Vec3> = (0..n).map(|_| Vec3::new(f(), f(), f()) * 1.2).collect();
                 let dirs: Vec<Vec3> = (0..n).map(|_| Vec3::new(f(), f(), f()).normalize()).collect();
-                let (mut a, mut b) = (vec![false; n], vec![false; n]);
+                let mut a = vec![false; n];
                 bvh.occluded_rays_on(Path::Scalar, &origins, &dirs, None, &mut a);
-                bvh.occluded_rays_on(Path::best(), &origins, &dirs, None, &mut b);
-                assert_eq!(a, b, "closed {closed}, {n} rays");
+                for path in [Path::Avx2, Path::Avx512].into_iter().filter(|p| p.available()) {
+                    let mut b = vec![false; n];
+                    bvh.occluded_rays_on(path, &origins, &dirs, None, &mut b);
+                    assert_eq!(a, b, "{path:?}, closed {closed}, {n} rays");
+                }
                 if !closed {
                     // And the open tree answers what single rays answer (up to edge grazers).
                     let differ = (0..n)
@@ -523,7 +657,7 @@ mod tests {
     }
 
     /// Segments: a hit counts only below each ray's bound, as in the per-ray test with the same
-    /// `t_max`; both filter paths agree bit for bit.
+    /// `t_max`; every filter path agrees bit for bit.
     #[test]
     fn segments_answer_what_single_rays_answer() {
         let mut mesh = TriMesh::uv_sphere(Vec3::ZERO, 0.5, 16, 32);
@@ -545,6 +679,11 @@ mod tests {
         bvh.occluded_segments(&origins, &dirs, &t_max, &mut b);
         bvh.occluded_rays(&origins, &dirs, &mut whole);
         assert_eq!(a, b);
+        for path in [Path::Avx2, Path::Avx512].into_iter().filter(|p| p.available()) {
+            let mut c = vec![false; n];
+            bvh.occluded_rays_on(path, &origins, &dirs, Some(&t_max), &mut c);
+            assert_eq!(a, c, "{path:?}");
+        }
         let differ = (0..n).filter(|&i| a[i] != bvh.occluded(&Ray::new(origins[i], dirs[i]), 0.0, t_max[i])).count();
         assert!(differ * 500 <= n, "{differ} of {n} segments differ");
         // The bounds matter: some rays hit only beyond their segment's end.
