@@ -15,7 +15,9 @@
 //! permutation writes the kept rays, and a box that keeps none of the eight writes nothing), the
 //! same arithmetic one ray at a time elsewhere; the leaves' triangle tests likewise. Both give
 //! the same bits (same operations in the same order, no fused multiply-adds; a test compares
-//! them).
+//! them). Rays found occluded in one sibling's subtree leave the later siblings' lists before
+//! those are walked, by a compaction that gathers the rays' flags and packs the rest, eight or
+//! sixteen per step (a test holds it to the one-ray loop).
 //!
 //! On a tree declared closed ([`TriangleBvh::set_closed`]) a child whose normal cone faces away
 //! from a ray leaves it out of its list, and a triangle seen from behind is not tested.
@@ -180,11 +182,10 @@ impl TriangleBvh {
         }
         s.top = n;
         let mut occ: Vec<u32> = occluded.iter().map(|&o| o as u32).collect();
-        let alive = compact(0..n, s, &occ);
-        // The root's box: a filter of one.
-        let [root, ..] = self.filter(path, &[0], alive, s);
-        if !root.is_empty() {
-            self.walk(path, 0, root, t_max, s, &mut occ);
+        // The root's box is not tested: the walk tests its grandchildren's, which lie inside it.
+        let alive = if occ.contains(&1) { compact(path, 0..n, s, &occ) } else { 0..n };
+        if !alive.is_empty() {
+            self.walk(path, 0, alive, t_max, s, &mut occ);
         }
         for (o, &w) in occluded.iter_mut().zip(&occ) {
             *o = w != 0;
@@ -224,8 +225,9 @@ impl TriangleBvh {
         std::array::from_fn(|j| if j < n { top + j * stride..top + j * stride + kept[j] } else { 0..0 })
     }
 
-    /// Traces the rays of list `list` through the subtree of node `k`, whose box they cross
-    /// (hits only below `t_max[id]` where bounds are given).
+    /// Traces the rays of list `list` through the subtree of node `k` (hits only below
+    /// `t_max[id]` where bounds are given). The rays have passed `k`'s filter, or `k` is the
+    /// root, whose box is not tested: a ray that misses it misses every box below.
     fn walk(&self, path: Path, k: usize, list: Range<usize>, t_max: Option<&[f32]>, s: &mut Lists, occ: &mut [u32]) {
         let n = self.nodes[k];
         if n.count > 0 {
@@ -288,7 +290,7 @@ impl TriangleBvh {
         let hits = s.hits;
         for (&node, sub) in nodes[..m].iter().zip(lists) {
             // Rays an earlier subtree retired leave the later lists.
-            let sub = if s.hits != hits { compact(sub, s, occ) } else { sub };
+            let sub = if s.hits != hits { compact(path, sub, s, occ) } else { sub };
             if !sub.is_empty() {
                 self.walk(path, node, sub, t_max, s, occ);
             }
@@ -298,7 +300,22 @@ impl TriangleBvh {
 }
 
 /// Drops the occluded rays from list `list`, in place; returns what is left of it.
-fn compact(list: Range<usize>, s: &mut Lists, occ: &[u32]) -> Range<usize> {
+fn compact(path: Path, list: Range<usize>, s: &mut Lists, occ: &[u32]) -> Range<usize> {
+    match path {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has AVX2 or AVX-512F as the path says (`occluded_rays_on`), every list
+        // has a vector's slack after it inside the columns (`filter` and `ensure`), and every id
+        // of the list indexes `occ` (one flag per ray of the stream).
+        Path::Avx2 => unsafe { avx2::compact(list, s, occ) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Path::Avx512 => unsafe { avx512::compact(list, s, occ) },
+        _ => compact_scalar(list, s, occ),
+    }
+}
+
+/// [`compact`] one ray at a time.
+fn compact_scalar(list: Range<usize>, s: &mut Lists, occ: &[u32]) -> Range<usize> {
     let mut k = list.start;
     for i in list.clone() {
         let id = s.id[i];
@@ -477,6 +494,44 @@ mod avx2 {
         }
     }
 
+    /// `super::compact_scalar`, eight rays per step: the flags gathered by id, the kept rays
+    /// moved to the front with the left-packing permutation. A step's whole-vector stores at
+    /// `k ≤ i` reach at most the lanes it has just loaded, so the compaction may run in place.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, the columns and ids of `s` must be readable and writable for a
+    /// whole vector past `list.end`, and every id of the list must index `occ`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn compact(list: Range<usize>, s: &mut Lists, occ: &[u32]) -> Range<usize> {
+        let cols: [*mut f32; COLUMNS] = std::array::from_fn(|c| s.f[c].as_mut_ptr());
+        let ids = s.id.as_mut_ptr();
+        let lane_index = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let (mut i, mut k) = (list.start, list.start);
+        while i < list.end {
+            let rest = (list.end - i).min(LANES) as i32;
+            let tail = _mm256_cmpgt_epi32(_mm256_set1_epi32(rest), lane_index);
+            // SAFETY: lanes i..i + 8 are inside the columns (the caller's contract); the gather
+            // reads `occ` only for the lanes of the list (`tail`), whose ids index it; the stores
+            // at k ≤ i stay below i + 8.
+            unsafe {
+                let id = _mm256_loadu_si256(ids.add(i) as *const __m256i);
+                let flags =
+                    _mm256_mask_i32gather_epi32::<4>(_mm256_set1_epi32(1), occ.as_ptr() as *const i32, id, tail);
+                let keep = _mm256_cmpeq_epi32(flags, _mm256_setzero_si256());
+                let m = _mm256_movemask_ps(_mm256_castsi256_ps(keep)) as usize;
+                let perm = _mm256_loadu_si256(LEFT_PACK[m].as_ptr() as *const __m256i);
+                let r: [__m256; COLUMNS] = std::array::from_fn(|c| _mm256_loadu_ps(cols[c].add(i)));
+                for c in 0..COLUMNS {
+                    _mm256_storeu_ps(cols[c].add(k), _mm256_permutevar8x32_ps(r[c], perm));
+                }
+                _mm256_storeu_si256(ids.add(k) as *mut __m256i, _mm256_permutevar8x32_epi32(id, perm));
+                k += m.count_ones() as usize;
+            }
+            i += LANES;
+        }
+        list.start..k
+    }
+
     /// `super::filter_scalar`, eight rays per step.
     ///
     /// # Safety
@@ -560,6 +615,40 @@ mod avx512 {
             _mm512_mul_ps(s(f.axis.z), r[8]),
         );
         _mm512_cmp_ps_mask::<_CMP_LE_OQ>(t0, t1) & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(dot, s(f.cull))
+    }
+
+    /// `super::compact_scalar`, sixteen rays per step (as the AVX2 loop, with the compress
+    /// instruction).
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F, the columns and ids of `s` must be readable and writable for
+    /// a whole vector past `list.end`, and every id of the list must index `occ`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn compact(list: Range<usize>, s: &mut Lists, occ: &[u32]) -> Range<usize> {
+        let cols: [*mut f32; COLUMNS] = std::array::from_fn(|c| s.f[c].as_mut_ptr());
+        let ids = s.id.as_mut_ptr();
+        let (mut i, mut k) = (list.start, list.start);
+        while i < list.end {
+            let rest = (list.end - i).min(LANES);
+            let alive: __mmask16 = if rest == LANES { 0xffff } else { (1u16 << rest) - 1 };
+            // SAFETY: lanes i..i + 16 are inside the columns (the caller's contract); the gather
+            // reads `occ` only for the lanes of the list (`alive`), whose ids index it; the
+            // stores at k ≤ i stay below i + 16.
+            unsafe {
+                let id = _mm512_loadu_si512(ids.add(i) as *const __m512i);
+                let flags =
+                    _mm512_mask_i32gather_epi32::<4>(_mm512_set1_epi32(1), alive, id, occ.as_ptr() as *const i32);
+                let m = _mm512_mask_cmpeq_epi32_mask(alive, flags, _mm512_setzero_si512());
+                for col in cols {
+                    let r = _mm512_loadu_ps(col.add(i));
+                    _mm512_storeu_ps(col.add(k), _mm512_maskz_compress_ps(m, r));
+                }
+                _mm512_storeu_si512(ids.add(k) as *mut __m512i, _mm512_maskz_compress_epi32(m, id));
+                k += m.count_ones() as usize;
+            }
+            i += LANES;
+        }
+        list.start..k
     }
 
     /// `super::filter_scalar`, sixteen rays per step; the kept rays are written with the
@@ -654,6 +743,40 @@ mod tests {
             }
         }
         assert!(occluded > 100, "only {occluded} rays occluded");
+    }
+
+    /// Every compaction path keeps exactly the unoccluded rays, in order, with their columns,
+    /// for lists of every length modulo 16 and starting anywhere.
+    #[test]
+    fn compaction_paths_keep_what_the_scalar_loop_keeps() {
+        let mut x = 0x1234_5677u32;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x
+        };
+        let rays = 200usize;
+        for (start, len) in [(0usize, 0usize), (0, 1), (3, 15), (5, 16), (7, 17), (1, 100), (0, 200)] {
+            let occ: Vec<u32> = (0..rays).map(|_| (next() % 3 == 0) as u32).collect();
+            let mut base = Lists { f: Default::default(), id: Vec::new(), top: 0, hits: 0 };
+            base.ensure(start + len + 2 * SLACK);
+            for c in 0..COLUMNS {
+                base.f[c].iter_mut().for_each(|v| *v = next() as f32);
+            }
+            base.id.iter_mut().for_each(|v| *v = next() % rays as u32);
+            let mut want = Lists { f: base.f.clone(), id: base.id.clone(), top: 0, hits: 0 };
+            let kept = compact_scalar(start..start + len, &mut want, &occ);
+            assert_eq!(kept.len(), (start..start + len).filter(|&i| occ[base.id[i] as usize] == 0).count());
+            for path in [Path::Avx2, Path::Avx512].into_iter().filter(|p| p.available()) {
+                let mut got = Lists { f: base.f.clone(), id: base.id.clone(), top: 0, hits: 0 };
+                assert_eq!(compact(path, start..start + len, &mut got, &occ), kept, "{path:?}");
+                assert_eq!(got.id[kept.clone()], want.id[kept.clone()], "{path:?}");
+                for c in 0..COLUMNS {
+                    assert_eq!(got.f[c][kept.clone()], want.f[c][kept.clone()], "{path:?} column {c}");
+                }
+            }
+        }
     }
 
     /// Segments: a hit counts only below each ray's bound, as in the per-ray test with the same
