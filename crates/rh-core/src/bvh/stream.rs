@@ -361,6 +361,28 @@ fn filter_scalar(fs: &[Filter], list: Range<usize>, top: usize, stride: usize, s
     kept
 }
 
+/// The vector filters' test of `keeps`, written once for both widths from the width's
+/// intrinsics: the slab test's entry and exit distances `(t0, t1)` and the cone's `axis·d`, the
+/// same operations in the same order as the one-ray test.
+#[cfg(target_arch = "x86_64")]
+macro_rules! slab_and_cone {
+    ($f:expr, $r:expr, $set1:ident, $zero:ident, $sub:ident, $mul:ident, $add:ident, $min:ident, $max:ident) => {{
+        let (f, r) = ($f, $r);
+        let slab = |lo: f32, hi: f32, o, inv| {
+            let a = $mul($sub($set1(lo), o), inv);
+            let b = $mul($sub($set1(hi), o), inv);
+            ($min(a, b), $max(a, b))
+        };
+        let (nx, fx) = slab(f.min.x, f.max.x, r[0], r[3]);
+        let (ny, fy) = slab(f.min.y, f.max.y, r[1], r[4]);
+        let (nz, fz) = slab(f.min.z, f.max.z, r[2], r[5]);
+        let t0 = $max($max(nx, ny), $max(nz, $zero()));
+        let t1 = $min($min(fx, fy), fz);
+        let dot = $add($add($mul($set1(f.axis.x), r[6]), $mul($set1(f.axis.y), r[7])), $mul($set1(f.axis.z), r[8]));
+        (t0, t1, dot)
+    }};
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
@@ -391,25 +413,19 @@ mod avx2 {
     /// The lanes of `r` that pass `f`, as a mask vector (same operations as `super::keeps`).
     #[target_feature(enable = "avx2")]
     fn keeps(f: &Filter, r: &[__m256; COLUMNS]) -> __m256 {
-        let s = _mm256_set1_ps;
         // _mm256_min_ps(a, b) is `a < b ? a : b`, as `fmin`; likewise max.
-        macro_rules! slab {
-            ($lo:expr, $hi:expr, $o:expr, $inv:expr) => {{
-                let a = _mm256_mul_ps(_mm256_sub_ps(s($lo), $o), $inv);
-                let b = _mm256_mul_ps(_mm256_sub_ps(s($hi), $o), $inv);
-                (_mm256_min_ps(a, b), _mm256_max_ps(a, b))
-            }};
-        }
-        let (nx, fx) = slab!(f.min.x, f.max.x, r[0], r[3]);
-        let (ny, fy) = slab!(f.min.y, f.max.y, r[1], r[4]);
-        let (nz, fz) = slab!(f.min.z, f.max.z, r[2], r[5]);
-        let t0 = _mm256_max_ps(_mm256_max_ps(nx, ny), _mm256_max_ps(nz, _mm256_setzero_ps()));
-        let t1 = _mm256_min_ps(_mm256_min_ps(fx, fy), fz);
-        let dot = _mm256_add_ps(
-            _mm256_add_ps(_mm256_mul_ps(s(f.axis.x), r[6]), _mm256_mul_ps(s(f.axis.y), r[7])),
-            _mm256_mul_ps(s(f.axis.z), r[8]),
+        let (t0, t1, dot) = slab_and_cone!(
+            f,
+            r,
+            _mm256_set1_ps,
+            _mm256_setzero_ps,
+            _mm256_sub_ps,
+            _mm256_mul_ps,
+            _mm256_add_ps,
+            _mm256_min_ps,
+            _mm256_max_ps
         );
-        _mm256_and_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(t0, t1), _mm256_cmp_ps::<_CMP_LE_OQ>(dot, s(f.cull)))
+        _mm256_and_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(t0, t1), _mm256_cmp_ps::<_CMP_LE_OQ>(dot, _mm256_set1_ps(f.cull)))
     }
 
     /// The leaf test of `TriangleBvh::walk` for one triangle `(v0, e1, e2)` against every ray of `list`, eight
@@ -597,24 +613,18 @@ mod avx512 {
     /// `_mm512_min_ps(a, b)` is `a < b ? a : b`, as `fmin`, likewise max).
     #[target_feature(enable = "avx512f")]
     fn keeps(f: &Filter, r: &[__m512; COLUMNS]) -> __mmask16 {
-        let s = _mm512_set1_ps;
-        macro_rules! slab {
-            ($lo:expr, $hi:expr, $o:expr, $inv:expr) => {{
-                let a = _mm512_mul_ps(_mm512_sub_ps(s($lo), $o), $inv);
-                let b = _mm512_mul_ps(_mm512_sub_ps(s($hi), $o), $inv);
-                (_mm512_min_ps(a, b), _mm512_max_ps(a, b))
-            }};
-        }
-        let (nx, fx) = slab!(f.min.x, f.max.x, r[0], r[3]);
-        let (ny, fy) = slab!(f.min.y, f.max.y, r[1], r[4]);
-        let (nz, fz) = slab!(f.min.z, f.max.z, r[2], r[5]);
-        let t0 = _mm512_max_ps(_mm512_max_ps(nx, ny), _mm512_max_ps(nz, _mm512_setzero_ps()));
-        let t1 = _mm512_min_ps(_mm512_min_ps(fx, fy), fz);
-        let dot = _mm512_add_ps(
-            _mm512_add_ps(_mm512_mul_ps(s(f.axis.x), r[6]), _mm512_mul_ps(s(f.axis.y), r[7])),
-            _mm512_mul_ps(s(f.axis.z), r[8]),
+        let (t0, t1, dot) = slab_and_cone!(
+            f,
+            r,
+            _mm512_set1_ps,
+            _mm512_setzero_ps,
+            _mm512_sub_ps,
+            _mm512_mul_ps,
+            _mm512_add_ps,
+            _mm512_min_ps,
+            _mm512_max_ps
         );
-        _mm512_cmp_ps_mask::<_CMP_LE_OQ>(t0, t1) & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(dot, s(f.cull))
+        _mm512_cmp_ps_mask::<_CMP_LE_OQ>(t0, t1) & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(dot, _mm512_set1_ps(f.cull))
     }
 
     /// `super::compact_scalar`, sixteen rays per step (as the AVX2 loop, with the compress
