@@ -25,8 +25,8 @@ pub struct DemoPlan {
     pub ggx_steps: u64,
     /// Student steps with the paper's decoder.
     pub student_steps: u64,
-    /// Student steps with the fast decoder: about the wall time of the paper decoder's
-    /// `student_steps` on a CPU without AMX units, where the fast one is the default.
+    /// Student steps with the fast decoder (the default on every CPU): more than the paper
+    /// decoder's `student_steps` for a similar wall time.
     pub fast_student_steps: u64,
     pub dram_steps: u64,
     /// Training-map draws the student and DRAM see (targets are sums of per-light teacher images).

@@ -82,11 +82,10 @@ fn bench_relight_json_has_every_stage() {
         let rate = ms(&v, section, "visibility_rays_per_s");
         let want = rays / (ms(&v, section, "visibility_ms") / 1e3);
         assert!(rays > 0.0 && (rate - want).abs() < 1e-6 * want, "{section}: {rate} rays/s vs {rays} rays");
-        // The default student has this machine's decoder (fast without AMX units); the other
+        // The default student has this machine's decoder (fast on every CPU); the other
         // decoder is timed on the same frames, under its own key.
         let decoder = v[section]["decoder"].as_str().unwrap();
-        let amx = v["machine"]["vector_units"].as_array().unwrap().iter().any(|u| u == "AMX-BF16");
-        assert_eq!(decoder == "fast", v["device"] == "cpu" && !amx, "{decoder}");
+        assert_eq!(decoder == "fast", v["device"] == "cpu", "{decoder}");
         let other = if decoder == "fast" { "paper" } else { "fast" };
         let key = format!("{section}_{other}_decoder");
         assert_eq!(v[&key]["decoder"], other, "{key}");

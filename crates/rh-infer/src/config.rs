@@ -231,7 +231,7 @@ pub struct EnvConfig {
     pub transfer: bool,
     /// The texture decoder's widths, the student's and DRAM's alike: `paper` or `fast` (half
     /// the widths, `rh_nets::student::Decoder`). A new config gets this machine's default
-    /// ([`Decoder::machine_default`]: fast on CPUs without AMX units); runs written before the
+    /// ([`Decoder::machine_default`]: fast on every CPU); runs written before the
     /// field load as `paper`, which they are.
     #[serde(default)]
     pub decoder: Decoder,

@@ -63,11 +63,6 @@ pub fn cpu_vector_units() -> Vec<&'static str> {
     .collect()
 }
 
-/// Whether this CPU has AMX-BF16 matrix units (where the paper's decoder fits a real-time frame).
-pub fn cpu_has_amx_bf16() -> bool {
-    cpu_flags().iter().any(|f| f == "amx_bf16")
-}
-
 /// Whether this CPU has native bf16 matrix or dot-product units.
 pub fn cpu_has_native_bf16() -> bool {
     cpu_flags().iter().any(|f| f == "amx_bf16" || f == "avx512_bf16")

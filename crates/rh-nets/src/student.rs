@@ -39,9 +39,9 @@ pub const WIDTHS: [i64; 7] = [256, 256, 128, 128, 64, 64, 32];
 /// arithmetic (2.6 against 9.6 GFLOP per frame at `cpu`).
 pub const FAST_WIDTHS: [i64; 7] = [128, 128, 64, 64, 32, 32, 16];
 
-/// Which texture decoder a student (or DRAM) has: the paper's, or the fast one for CPUs without
-/// AMX units, where the paper's 9.6 GFLOP per frame cannot fit a real-time frame
-/// (`docs/ARCHITECTURE.md`, "Fast decoder"). Same layers, upsamplings and heads; only the
+/// Which texture decoder a student (or DRAM) has: the paper's, or the fast one for CPUs, where
+/// the paper's 9.6 GFLOP per frame does not fit a real-time frame beside the frame's other
+/// stages (`docs/ARCHITECTURE.md`, "Fast decoder"). Same layers, upsamplings and heads; only the
 /// widths differ.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -60,14 +60,14 @@ impl Decoder {
         }
     }
 
-    /// The decoder a new run gets on this machine: the paper's on a CUDA device or a CPU with
-    /// AMX-BF16 matrix units, the fast one on every other CPU. Without AMX the paper's decoder
-    /// does not fit a real-time frame: in fp32 (AVX2 only) it alone costs more than the budget,
-    /// and with AVX-512-BF16 dot products but no AMX its two-hand frame missed the budget too,
-    /// while the fast student, trained in a similar time, scored better under held-out maps
-    /// (`docs/ARCHITECTURE.md`, "Fast decoder").
+    /// The decoder a new run gets on this machine: the paper's on a CUDA device, the fast one on
+    /// every CPU. On a CPU the paper's decoder does not fit a real-time frame: in fp32 (AVX2
+    /// only) it alone costs more than the budget, with AVX-512-BF16 dot products its two-hand
+    /// frame missed the budget, and with AMX-BF16 matrix units it takes twice the fast one's
+    /// time in the frame; and the fast student, trained for more steps in a similar time,
+    /// scores better under held-out maps (`docs/ARCHITECTURE.md`, "Fast decoder").
     pub fn machine_default() -> Decoder {
-        if tch::Cuda::is_available() || crate::device::cpu_has_amx_bf16() { Decoder::Paper } else { Decoder::Fast }
+        if tch::Cuda::is_available() { Decoder::Paper } else { Decoder::Fast }
     }
 
     /// The other decoder: the fast one for the paper's and the other way round.

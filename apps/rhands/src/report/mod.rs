@@ -327,7 +327,7 @@ fn env_section(doc: &mut Doc, env: Option<&Path>) -> Result<()> {
     if r.methods.contains_key("student_fast") {
         doc.para(
             "student_fast is the student with the fast decoder (every width halved, a quarter of the arithmetic), the \
-             default on CPUs without AMX units; student and DRAM without the suffix have the paper's decoder.",
+             default on every CPU; student and DRAM without the suffix have the paper's decoder.",
         );
     }
     let pairs = [
