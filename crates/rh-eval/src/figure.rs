@@ -167,39 +167,70 @@ fn fitting_scale(text: &str, width: u32, scale: u32) -> u32 {
     (1..=scale.max(1)).rev().find(|&s| text_width(text, s) <= width).unwrap_or(1)
 }
 
+/// How a column's name is drawn in `width` pixels at text `scale` or smaller: the lines and their
+/// scale. A name that fits is one line at `scale`; one that does not but whose words fit on two
+/// lines at `scale` is wrapped there (split at the space that makes the longer line shortest);
+/// otherwise it is one line, shrunk to the largest scale at which it fits and cut to what fits
+/// at scale 1.
+fn column_label(name: &str, width: u32, scale: u32) -> (Vec<String>, u32) {
+    let scale = scale.max(1);
+    if text_width(name, scale) <= width {
+        return (vec![name.to_string()], scale);
+    }
+    let chars: Vec<char> = name.chars().collect();
+    let split = (0..chars.len())
+        .filter(|&i| chars[i] == ' ')
+        .map(|i| {
+            let (a, b): (String, String) = (chars[..i].iter().collect(), chars[i + 1..].iter().collect());
+            let longer = text_width(&a, scale).max(text_width(&b, scale));
+            (longer, a, b)
+        })
+        .min_by_key(|(longer, _, _)| *longer);
+    if let Some((longer, a, b)) = split
+        && longer <= width
+        && !a.is_empty()
+        && !b.is_empty()
+    {
+        return (vec![a, b], scale);
+    }
+    let fit = (width / GLYPH).max(1) as usize;
+    let cut: String = if text_width(name, 1) > width { chars.iter().take(fit).collect() } else { name.to_string() };
+    let s = fitting_scale(&cut, width, scale);
+    (vec![cut], s)
+}
+
 /// A grid of tiles with its labels drawn in: a strip above the columns names each column
-/// (centred), and a strip above each row names the row (left-aligned), at text `scale` (shrunk
-/// where a name is wider than its column, and cut where it is wider even at scale 1). Rows may
-/// have fewer tiles than there are columns.
+/// (centred; wrapped onto two lines, or shrunk, or cut, where a name is wider than its column:
+/// [`column_label`]), and a strip above each row names the row (left-aligned, shrunk where it is
+/// wider than the figure), at text `scale`. Rows may have fewer tiles than there are columns.
 pub fn labelled(columns: &[String], rows: &[(String, Vec<RgbImage>)], scale: u32) -> RgbImage {
+    let scale = scale.max(1);
     let tiles: Vec<Vec<RgbImage>> = rows.iter().map(|(_, r)| r.clone()).collect();
     let n = columns.len().max(tiles.iter().map(|r| r.len()).max().unwrap_or(0));
     let col_w: Vec<u32> =
         (0..n).map(|c| tiles.iter().filter_map(|r| r.get(c)).map(|t| t.width).max().unwrap_or(0)).collect();
     let line = GLYPH * scale + 2 * GAP;
+    let labels: Vec<(Vec<String>, u32)> =
+        columns.iter().enumerate().map(|(c, name)| column_label(name, col_w[c], scale)).collect();
+    let header_lines = labels.iter().map(|(l, _)| l.len() as u32).max().unwrap_or(1).max(1);
+    let header = header_lines * GLYPH * scale + (header_lines - 1) * GAP + 2 * GAP;
     let width = col_w.iter().sum::<u32>() + GAP * (n as u32 + 1);
     let row_h: Vec<u32> = tiles.iter().map(|r| r.iter().map(|t| t.height).max().unwrap_or(0)).collect();
-    let height = line + row_h.iter().map(|h| h + line + GAP).sum::<u32>() + GAP;
+    let height = header + row_h.iter().map(|h| h + line + GAP).sum::<u32>() + GAP;
     let mut out = RgbImage::filled(width, height, GAP_COLOUR);
     let mut x0 = GAP;
-    for (c, name) in columns.iter().enumerate() {
-        // A name too wide for its column even at scale 1 is cut to what fits.
-        let fit = (col_w[c] / GLYPH).max(1) as usize;
-        let name: String = if text_width(name, 1) > col_w[c] { name.chars().take(fit).collect() } else { name.clone() };
-        let name = &name;
-        let s = fitting_scale(name, col_w[c], scale);
-        let tw = text_width(name, s);
-        draw_text(
-            &mut out,
-            x0 + col_w[c].saturating_sub(tw) / 2,
-            GAP + (GLYPH * (scale - s)) / 2,
-            name,
-            s,
-            TEXT_COLOUR,
-        );
+    for (c, (lines, s)) in labels.iter().enumerate() {
+        // The lines are centred in the header as a block.
+        let block = lines.len() as u32 * GLYPH * s + (lines.len() as u32 - 1) * GAP;
+        let mut y = (header - block) / 2;
+        for text in lines {
+            let tw = text_width(text, *s);
+            draw_text(&mut out, x0 + col_w[c].saturating_sub(tw) / 2, y, text, *s, TEXT_COLOUR);
+            y += GLYPH * s + GAP;
+        }
         x0 += col_w[c] + GAP;
     }
-    let mut y0 = line;
+    let mut y0 = header;
     for (r, (name, row)) in rows.iter().enumerate() {
         let s = fitting_scale(name, width - 2 * GAP, scale);
         draw_text(&mut out, GAP, y0 + GAP, name, s, TEXT_COLOUR);
@@ -264,6 +295,26 @@ mod tests {
         assert_eq!(fitting_scale("GT", 40, 2), 2);
         let narrow = labelled(&["studentstudent".to_string()], &[(String::new(), vec![tile.clone()])], 1);
         assert!((0..line).all(|y| (GAP + 40..narrow.width).all(|x| narrow.get(x, y) != TEXT_COLOUR)));
+        // A two-word name too wide for its column at the figure's scale, whose words fit there,
+        // is wrapped onto two lines at that scale (the header grows by a line), centred in its
+        // column, and nothing is drawn over the gap to the next column.
+        assert_eq!(column_label("student fast", 128, 2), (vec!["student".to_string(), "fast".to_string()], 2));
+        assert_eq!(column_label("GT", 128, 2), (vec!["GT".to_string()], 2));
+        assert_eq!(column_label("teacher", 56, 2), (vec!["teacher".to_string()], 1));
+        assert_eq!(column_label("teacher", 40, 2), (vec!["teach".to_string()], 1), "cut to what fits");
+        assert_eq!(column_label("a studentstudent", 40, 2).0.len(), 1, "a word wider than the column");
+        let wide = RgbImage::filled(128, 20, Vec3::splat(0.5));
+        let cols = vec!["student fast".to_string(), "GT".to_string()];
+        let g = labelled(&cols, &[(String::new(), vec![wide.clone(), wide.clone()])], 2);
+        let header = 2 * GLYPH * 2 + 3 * GAP;
+        assert_eq!(g.height, header + (2 * GLYPH + 2 * GAP) + 20 + GAP + GAP);
+        let lit2 = |x0: u32, x1: u32, y0: u32, y1: u32| {
+            (y0..y1).flat_map(|y| (x0..x1).map(move |x| (x, y))).filter(|&(x, y)| g.get(x, y) == TEXT_COLOUR).count()
+        };
+        let first_line = GAP + 2 * GLYPH;
+        assert!(lit2(GAP, GAP + 128, GAP, first_line) > 40, "'student' on the first line");
+        assert!(lit2(GAP, GAP + 128, first_line + GAP, header - GAP) > 20, "'fast' on the second");
+        assert_eq!(lit2(GAP + 128, 2 * GAP + 128, 0, header), 0);
         // Error maps: zero error is black, large error white; upscaling replicates pixels.
         let a = RgbImage::filled(2, 2, Vec3::splat(0.2));
         assert_eq!(error_map(&a, &a, 4.0).get(1, 1), Vec3::ZERO);
