@@ -164,7 +164,9 @@ pub struct Step<'a> {
 /// A primitive grid with its box BVH, ready to march.
 pub struct Marcher<'g> {
     pub grid: &'g PrimitiveGrid,
-    bvh: BoxBvh,
+    /// Built on the first march that traverses it: a render plan whose camera bins the boxes per
+    /// pixel ([`crate::RenderPlan::build`]) never does, and the student's frame pays for no tree.
+    bvh: std::sync::OnceLock<BoxBvh>,
     /// Per primitive: the local box a ray is marched over. Most samples inside a box fall
     /// where its density is exactly 0 (the shell around the skin is thin), so by default this is
     /// the box of the cells that may have density ([`PrimitiveGrid::occupied_cells`]; `None` for
@@ -192,8 +194,15 @@ impl<'g> Marcher<'g> {
     }
 
     fn with(grid: &'g PrimitiveGrid, extent: Vec<Option<(Vec3, Vec3)>>, cells: Vec<u64>, words: usize) -> Marcher<'g> {
-        let boxes: Vec<_> = grid.primitives.iter().map(|p| p.aabb()).collect();
-        Marcher { grid, bvh: BoxBvh::build(&boxes), extent, cells, words }
+        Marcher { grid, bvh: std::sync::OnceLock::new(), extent, cells, words }
+    }
+
+    /// The box BVH over the primitives' world boxes (built once, on first use).
+    fn bvh(&self) -> &BoxBvh {
+        self.bvh.get_or_init(|| {
+            let boxes: Vec<_> = self.grid.primitives.iter().map(|p| p.aabb()).collect();
+            BoxBvh::build(&boxes)
+        })
     }
 
     /// The local box of primitive `k` that a ray is marched over (`None`: not marched).
@@ -235,7 +244,7 @@ impl<'g> Marcher<'g> {
         scratch.segments.clear();
         let segments = &mut scratch.segments;
         let extent = &self.extent;
-        self.bvh.for_each_hit(ray.origin, ray.dir, t_min, t_max, |k| {
+        self.bvh().for_each_hit(ray.origin, ray.dir, t_min, t_max, |k| {
             let local = local_ray(&grid.primitives[k as usize], ray);
             push_segment(segments, k, local, extent[k as usize], t_min, t_max, dt);
         });
