@@ -178,7 +178,8 @@ fn column_label(name: &str, width: u32, scale: u32) -> (Vec<String>, u32) {
         return (vec![name.to_string()], scale);
     }
     let chars: Vec<char> = name.chars().collect();
-    let split = (0..chars.len())
+    // Spaces inside the name only: a split there leaves a word on each line.
+    let split = (1..chars.len().saturating_sub(1))
         .filter(|&i| chars[i] == ' ')
         .map(|i| {
             let (a, b): (String, String) = (chars[..i].iter().collect(), chars[i + 1..].iter().collect());
@@ -188,8 +189,6 @@ fn column_label(name: &str, width: u32, scale: u32) -> (Vec<String>, u32) {
         .min_by_key(|(longer, _, _)| *longer);
     if let Some((longer, a, b)) = split
         && longer <= width
-        && !a.is_empty()
-        && !b.is_empty()
     {
         return (vec![a, b], scale);
     }
