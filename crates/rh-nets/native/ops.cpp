@@ -67,6 +67,7 @@ extern "C" int rh_leaky_relu(const void* x, double slope, void** out, char* err,
 #include <ATen/Parallel.h>
 #include <torch/csrc/autograd/custom_function.h>
 
+#include <algorithm>
 #include <cstdint>
 #include <stdexcept>
 #include <type_traits>
@@ -268,5 +269,180 @@ extern "C" int rh_untied_bias_add(const void* y, const void* bias, void** out, c
         }
         return UntiedBiasAdd::apply(yt, bt);
       },
+      out, err, err_len);
+}
+
+// ---------------------------------------------------------------------------------------------
+// A frozen (inference) decoder layer's output on its way into the next layer, in one pass:
+// `z = upsample_bilinear2d(leaky_relu(y + bias, slope), [2H, 2W], align_corners = false)`.
+//
+// Composed from ATen operators this is three passes, each writing a fresh tensor the next reads
+// back, and ATen's bilinear kernel for a channels-last map costs several times the add and the
+// activation together. Here each output element is written once: a task owns a few input rows
+// of one image, keeps the activated rows it needs (rows i − 1, i, i + 1) in float, and writes
+// the two output rows each input row gives. The values are the composed form's up to the order
+// of the interpolation's additions: the sum and the activation are rounded to `y`'s precision
+// as the composed form rounds them (bf16: to nearest even), the ×2's source indices and weights
+// are ATen's (`scale · (o + ½) − ½`, clamped at 0; the upper index clamped at the border), and
+// the result is rounded once. A test holds it to the composed form.
+//
+// The loops serve CPU bf16 or fp32 `y` `[N, C, H, W]` in channels-last order with a bias
+// `[1, C, H, W]` of the same kind and order, and no gradient; the composed form computes
+// anything else. No autograd node: the op serves inference only. (Where no ×2 follows, ATen's
+// add and activation, two vectorised passes, were as fast as one pass of this kind.)
+
+namespace {
+
+// Bit casts, and c10::BFloat16's rounding written with masks instead of branches or selects,
+// which GCC does not vectorise: to nearest, ties to even; NaN to a quiet NaN.
+inline std::uint32_t bits_of(float f) {
+  std::uint32_t u;
+  std::memcpy(&u, &f, sizeof u);
+  return u;
+}
+
+inline float float_of(std::uint32_t u) {
+  float f;
+  std::memcpy(&f, &u, sizeof f);
+  return f;
+}
+
+inline std::uint16_t float_to_bf16_masked(float f) {
+  const std::uint32_t u = bits_of(f);
+  const std::uint32_t rounded = (u + (((u >> 16) & 1U) + UINT32_C(0x7FFF))) >> 16;
+  const std::uint32_t nan = 0U - static_cast<std::uint32_t>((u & UINT32_C(0x7FFFFFFF)) > UINT32_C(0x7F800000));
+  return static_cast<std::uint16_t>((rounded & ~nan) | (UINT32_C(0x7FC0) & nan));
+}
+
+template <bool Bf16>
+inline Elem<Bf16> store_masked(float v) {
+  if constexpr (Bf16) {
+    return float_to_bf16_masked(v);
+  } else {
+    return v;
+  }
+}
+
+template <bool Bf16>
+inline float round_to(float v) {
+  return load<Bf16>(store_masked<Bf16>(v));
+}
+
+// ATen's LeakyReLU: `x` where `x > 0`, else `x · slope` (chosen by a mask, so that it vectorises).
+inline float leaky(float x, float slope) {
+  const std::uint32_t positive = 0U - static_cast<std::uint32_t>(x > 0.0f);
+  return float_of((bits_of(x) & positive) | (bits_of(x * slope) & ~positive));
+}
+
+// out = leaky(y + b) over `count` elements, rounded as the composed form rounds, kept in float.
+template <bool Bf16>
+__attribute__((target_clones("arch=x86-64-v4", "avx2", "default"))) void activate_row(
+    const Elem<Bf16>* __restrict y, const Elem<Bf16>* __restrict b, float* __restrict out, std::int64_t count,
+    float slope) {
+  for (std::int64_t i = 0; i < count; ++i) {
+    out[i] = round_to<Bf16>(leaky(round_to<Bf16>(load<Bf16>(y[i]) + load<Bf16>(b[i])), slope));
+  }
+}
+
+// v = l0 · a + l1 · b over `count` floats.
+__attribute__((target_clones("arch=x86-64-v4", "avx2", "default"))) void lerp_rows(
+    const float* __restrict a, const float* __restrict b, float l0, float l1, float* __restrict v,
+    std::int64_t count) {
+  for (std::int64_t i = 0; i < count; ++i) v[i] = l0 * a[i] + l1 * b[i];
+}
+
+// ATen's source indices and weights of output index `o` of a ×2 over `in` (align_corners = false).
+struct Tap {
+  std::int64_t i0, i1;
+  float l0, l1;
+};
+
+inline Tap tap(std::int64_t o, std::int64_t in) {
+  const float scale = static_cast<float>(in) / static_cast<float>(2 * in);
+  float src = scale * (static_cast<float>(o) + 0.5f) - 0.5f;
+  if (src < 0.0f) src = 0.0f;
+  const std::int64_t i0 = static_cast<std::int64_t>(src);
+  const std::int64_t i1 = i0 + (i0 < in - 1 ? 1 : 0);
+  const float l1 = src - static_cast<float>(i0);
+  return {i0, i1, 1.0f - l1, l1};
+}
+
+// One output row of the ×2 from its vertically interpolated row `v` (pixels of `c` channels).
+template <bool Bf16>
+__attribute__((target_clones("arch=x86-64-v4", "avx2", "default"))) void widen_row(
+    const float* __restrict v, const Tap* taps, Elem<Bf16>* __restrict out, std::int64_t w_out, std::int64_t c) {
+  for (std::int64_t o = 0; o < w_out; ++o) {
+    const float* a = v + taps[o].i0 * c;
+    const float* b = v + taps[o].i1 * c;
+    Elem<Bf16>* dst = out + o * c;
+    const float wa = taps[o].l0, wb = taps[o].l1;
+    for (std::int64_t ch = 0; ch < c; ++ch) dst[ch] = store_masked<Bf16>(wa * a[ch] + wb * b[ch]);
+  }
+}
+
+template <bool Bf16>
+void activate_upsample(const at::Tensor& y, const at::Tensor& bias, at::Tensor& out, float slope) {
+  const std::int64_t n = y.size(0), c = y.size(1), h = y.size(2), w = y.size(3);
+  const std::int64_t row = w * c, w_out = 2 * w, row_out = w_out * c;
+  const auto* yp = reinterpret_cast<const Elem<Bf16>*>(y.data_ptr());
+  const auto* bp = reinterpret_cast<const Elem<Bf16>*>(bias.data_ptr());
+  auto* op = reinterpret_cast<Elem<Bf16>*>(out.data_ptr());
+  std::vector<Tap> taps(static_cast<std::size_t>(w_out));
+  for (std::int64_t o = 0; o < w_out; ++o) taps[o] = tap(o, w);
+  constexpr std::int64_t rows_per_task = 4;
+  const std::int64_t tasks_per_image = (h + rows_per_task - 1) / rows_per_task;
+  at::parallel_for(0, n * tasks_per_image, 1, [&](std::int64_t begin, std::int64_t end) {
+    std::vector<float> act(static_cast<std::size_t>(3 * row)), v(static_cast<std::size_t>(row));
+    // The input row each of the three buffers holds (−1: none). An output row reads two
+    // adjacent input rows, so a buffer outside rows r − 1 .. r + 1 is always free for row r.
+    std::int64_t held[3];
+    auto activated = [&](std::int64_t img, std::int64_t r) -> const float* {
+      for (int k = 0; k < 3; ++k)
+        if (held[k] == r) return act.data() + k * row;
+      int k = 0;
+      while (k < 2 && held[k] != -1 && held[k] >= r - 1 && held[k] <= r + 1) ++k;
+      float* dst = act.data() + k * row;
+      activate_row<Bf16>(yp + (img * h + r) * row, bp + r * row, dst, row, slope);
+      held[k] = r;
+      return dst;
+    };
+    for (std::int64_t t = begin; t < end; ++t) {
+      const std::int64_t img = t / tasks_per_image, first = (t % tasks_per_image) * rows_per_task;
+      const std::int64_t last = std::min(h, first + rows_per_task);
+      held[0] = held[1] = held[2] = -1;
+      for (std::int64_t o = 2 * first; o < 2 * last; ++o) {
+        const Tap t_h = tap(o, h);
+        const float* a = activated(img, t_h.i0);
+        const float* b = activated(img, t_h.i1);
+        lerp_rows(a, b, t_h.l0, t_h.l1, v.data(), row);
+        widen_row<Bf16>(v.data(), taps.data(), op + (img * 2 * h + o) * row_out, w_out, c);
+      }
+    }
+  });
+}
+
+at::Tensor bias_leaky_upsample(const at::Tensor& y, const at::Tensor& bias, double slope) {
+  if (y.dim() != 4 || bias.dim() != 4 || bias.size(0) != 1 || bias.size(1) != y.size(1) ||
+      bias.size(2) != y.size(2) || bias.size(3) != y.size(3)) {
+    throw std::invalid_argument("y must be [N, C, H, W] and the bias [1, C, H, W]");
+  }
+  const auto k = y.scalar_type();
+  const bool fast = (k == at::kBFloat16 || k == at::kFloat) && bias.scalar_type() == k && y.device().is_cpu() &&
+                    bias.device().is_cpu() && !y.requires_grad() && !bias.requires_grad() &&
+                    layout_of(y) == Layout::ChannelsLast && layout_of(bias) == Layout::ChannelsLast;
+  if (!fast) return at::upsample_bilinear2d(at::leaky_relu(y + bias, slope), {2 * y.size(2), 2 * y.size(3)}, false);
+  at::Tensor out = at::empty({y.size(0), y.size(1), 2 * y.size(2), 2 * y.size(3)},
+                             y.options().memory_format(at::MemoryFormat::ChannelsLast));
+  const float s = static_cast<float>(slope);
+  k == at::kBFloat16 ? activate_upsample<true>(y, bias, out, s) : activate_upsample<false>(y, bias, out, s);
+  return out;
+}
+
+}  // namespace
+
+extern "C" int rh_bias_leaky_upsample(const void* y, const void* bias, double slope, void** out, char* err,
+                                      std::size_t err_len) {
+  return guarded(
+      [&] { return bias_leaky_upsample(*static_cast<const at::Tensor*>(y), *static_cast<const at::Tensor*>(bias), slope); },
       out, err, err_len);
 }

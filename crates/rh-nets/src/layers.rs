@@ -134,6 +134,19 @@ impl WnConv2d {
         crate::native::untied_bias_add(&y, &self.bias).unwrap_or_else(|_| self.composed_bias(y))
     }
 
+    /// The frozen layer, its LeakyReLU and the bilinear ×2 before the next layer, with the
+    /// bias, the activation and the ×2 in one pass over the convolution's output
+    /// ([`crate::native::bias_leaky_upsample`]). `None` where no frozen weight serves `x`.
+    pub fn forward_frozen_upsampled(&self, x: &Tensor) -> Option<Tensor> {
+        let f = self.frozen_for(x)?;
+        let p = self.kernel / 2;
+        let y = x.conv2d::<Tensor>(&f.weight, None, [1, 1], [p, p], [1, 1], 1);
+        Some(
+            crate::native::bias_leaky_upsample(&y, &f.bias, LEAKY_SLOPE)
+                .unwrap_or_else(|_| crate::teacher::resize(&leaky_relu(&(y + &f.bias)), 2.0)),
+        )
+    }
+
     /// Whether the layer has been frozen ([`Freeze::freeze`]) in `kind`.
     pub fn is_frozen_in(&self, kind: Kind) -> bool {
         self.frozen.iter().any(|f| f.kind == kind)
@@ -390,6 +403,73 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// Bias, LeakyReLU and the bilinear ×2 from ATen's three operators.
+    fn composed_bias_leaky_upsample(y: &Tensor, b: &Tensor) -> Tensor {
+        crate::teacher::resize(&leaky_relu(&(y + b)), 2.0)
+    }
+
+    #[test]
+    fn the_one_pass_bias_leaky_upsample_gives_aten_s_values() {
+        tch::manual_seed(11);
+        // Odd sizes, a single row and column, two images (the bias shared across them).
+        for (n, c, h, w) in [(1, 5, 4, 6), (2, 3, 1, 3), (1, 16, 7, 1), (2, 33, 5, 8)] {
+            for kind in [Kind::Float, Kind::BFloat16] {
+                let y = channels_last(&(Tensor::randn([n, c, h, w], (Kind::Float, Device::Cpu)) * 3.0).to_kind(kind));
+                let b = channels_last(&Tensor::randn([1, c, h, w], (Kind::Float, Device::Cpu)).to_kind(kind));
+                let fast = crate::native::bias_leaky_upsample(&y, &b, LEAKY_SLOPE).unwrap();
+                let want = composed_bias_leaky_upsample(&y, &b);
+                let what = format!("{kind:?}, [{n}, {c}, {h}, {w}]");
+                assert_eq!(fast.size(), vec![n, c, 2 * h, 2 * w], "{what}");
+                assert_eq!(fast.kind(), kind, "{what}");
+                assert!(is_channels_last(&fast) || c == 1, "{what}: channels-last out");
+                let (fast, want) = (fast.to_kind(Kind::Double), want.to_kind(Kind::Double));
+                // The interpolation's additions in another order: within one rounding of the
+                // result (fp32: a few units in the last place; bf16: 2⁻⁸ relative).
+                let slack = if kind == Kind::Float { 1e-6 } else { 1.0 / 256.0 };
+                let excess = ((&fast - &want).abs() - want.abs() * slack - 1e-6).max().double_value(&[]);
+                assert!(excess <= 0.0, "{what}: {excess}");
+                if kind == Kind::Float && n * c * h * w > 1000 {
+                    // The one pass ran, not ATen's operators: its order of additions shows in
+                    // some of fp32's last bits.
+                    assert!(!fast.equal(&want), "{what}: ATen's bits everywhere");
+                }
+                if kind == Kind::BFloat16 {
+                    // bf16's rounding hides the order of the additions almost everywhere.
+                    let exact = fast.eq_tensor(&want).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+                    assert!(exact > 0.9, "{what}: only {exact} of the values are ATen's bit for bit");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_one_pass_bias_leaky_upsample_composes_what_it_does_not_serve() {
+        tch::manual_seed(12);
+        let y = Tensor::randn([1, 4, 3, 5], (Kind::Float, Device::Cpu));
+        let b = Tensor::randn([1, 4, 3, 5], (Kind::Float, Device::Cpu));
+        // NCHW, f64, and a bias in another layout than `y`: ATen's operators, so the same bits.
+        for (y, b) in [
+            (y.shallow_clone(), b.shallow_clone()),
+            (channels_last(&y.to_kind(Kind::Double)), channels_last(&b.to_kind(Kind::Double))),
+            (channels_last(&y), b.shallow_clone()),
+        ] {
+            let out = crate::native::bias_leaky_upsample(&y, &b, LEAKY_SLOPE).unwrap();
+            assert!(out.equal(&composed_bias_leaky_upsample(&y, &b)), "{:?} {:?}", y.kind(), y.stride());
+        }
+        // With a gradient to carry, ATen's operators carry it.
+        let yg = channels_last(&y).set_requires_grad(true);
+        crate::native::bias_leaky_upsample(&yg, &channels_last(&b), LEAKY_SLOPE).unwrap().sum(Kind::Float).backward();
+        assert!(yg.grad().defined(), "the gradient reaches y");
+        for b in [
+            Tensor::zeros([1, 4, 3, 6], (Kind::Float, Device::Cpu)),
+            Tensor::zeros([4, 3, 5], (Kind::Float, Device::Cpu)),
+        ] {
+            let err =
+                crate::native::bias_leaky_upsample(&channels_last(&y), &b, LEAKY_SLOPE).expect_err("wrong shapes");
+            assert!(err.to_string().contains("x2") && err.to_string().contains("[1, C, H, W]"), "{err}");
         }
     }
 

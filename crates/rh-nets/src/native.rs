@@ -16,6 +16,14 @@ unsafe extern "C" {
         err: *mut c_char,
         err_len: usize,
     ) -> i32;
+    fn rh_bias_leaky_upsample(
+        y: *const c_void,
+        bias: *const c_void,
+        slope: f64,
+        out: *mut *mut c_void,
+        err: *mut c_char,
+        err_len: usize,
+    ) -> i32;
 }
 
 /// ATen's `leaky_relu(x, slope)`: one pass forward and one backward, with autograd.
@@ -50,6 +58,31 @@ pub fn untied_bias_add(y: &Tensor, bias: &Tensor) -> Result<Tensor, TchError> {
     };
     // SAFETY: as above.
     unsafe { result("untied bias", status, out, &err) }
+}
+
+/// A frozen decoder layer's output on its way into the next layer, in one pass
+/// (`native/ops.cpp`): `upsample_bilinear2d(leaky_relu(y + bias, slope), [2H, 2W],
+/// align_corners = false)` for `y` `[N, C, H, W]` and `bias` `[1, C, H, W]`. The composed form's
+/// values up to the order of the interpolation's additions where `y` and `bias` are CPU bf16 or
+/// fp32 tensors of one kind in channels-last order without gradients; the composed form
+/// otherwise. Inference only: no autograd node.
+pub fn bias_leaky_upsample(y: &Tensor, bias: &Tensor, slope: f64) -> Result<Tensor, TchError> {
+    let mut err = [0 as c_char; 512];
+    let mut out: *mut c_void = std::ptr::null_mut();
+    // SAFETY: as in `leaky_relu`: both handles are tch's live tensors, only read by the call,
+    // `out` and `err` are valid for writes, and no C++ exception crosses the interface.
+    let status = unsafe {
+        rh_bias_leaky_upsample(
+            y.as_ptr() as *const c_void,
+            bias.as_ptr() as *const c_void,
+            slope,
+            &mut out,
+            err.as_mut_ptr(),
+            err.len(),
+        )
+    };
+    // SAFETY: as above.
+    unsafe { result("bias, LeakyReLU and x2", status, out, &err) }
 }
 
 /// A shim call's result: the tensor it returned, or its message as tch's error.

@@ -203,7 +203,34 @@ pub fn decoder(
 
 /// Runs the layers of [`decoder`] on `x` `[B, c_in, U, U]`: LeakyReLU 0.2 after every layer but
 /// the last, bilinear ×2 before the layers in `upsample_before`.
-pub fn decode(layers: &[WnConv2d], upsample_before: &[usize], x: Tensor) -> Tensor {
+pub fn decode(layers: &[WnConv2d], upsample_before: &[usize], mut x: Tensor) -> Tensor {
+    // A frozen layer followed by a ×2 writes its bias, activation and that ×2 in one pass
+    // (`WnConv2d::forward_frozen_upsampled`); `upsampled` says that `x` already carries it.
+    let mut upsampled = false;
+    for (i, conv) in layers.iter().enumerate() {
+        if upsample_before.contains(&i) && !upsampled {
+            x = resize(&x, 2.0);
+        }
+        upsampled = false;
+        let last = i + 1 == layers.len();
+        if !last && upsample_before.contains(&(i + 1)) {
+            if let Some(y) = conv.forward_frozen_upsampled(&x) {
+                (x, upsampled) = (y, true);
+                continue;
+            }
+        }
+        x = conv.forward(&x);
+        if !last {
+            x = leaky_relu(&x);
+        }
+    }
+    x
+}
+
+/// [`decode`] with every layer's bias, activation and ×2 as separate operators (the frozen
+/// convolutions, then ATen's add, LeakyReLU and bilinear resize): what the one-pass
+/// bias-activation-×2 is compared and timed against.
+pub fn decode_composed(layers: &[WnConv2d], upsample_before: &[usize], x: Tensor) -> Tensor {
     decode_via(layers, upsample_before, x, |conv, x| conv.forward(x))
 }
 
@@ -261,6 +288,44 @@ mod tests {
         assert!(c.min().double_value(&[]) >= 0.0);
         assert_eq!(tiny.colour(&(out.ones_like() * -5.0), &f).max().double_value(&[]), 0.0, "can render black");
         assert_eq!(tiny.colour(&out.zeros_like(), &f).min().double_value(&[]), LAMBDA_B);
+    }
+
+    #[test]
+    fn the_frozen_decoder_s_one_pass_upsampling_keeps_the_composed_values() {
+        tch::manual_seed(13);
+        let vs = VarStore::new(Device::Cpu);
+        let mut net = Student::new(&vs.root(), 4, 8, 32, true, Decoder::Fast);
+        tch::no_grad(|| {
+            for (_, v) in vs.variables() {
+                if v.dim() == 3 {
+                    let _ = v.shallow_clone().normal_(0.0, 0.5); // nonzero untied biases
+                }
+            }
+        });
+        assert_eq!(net.upsample_before, vec![2, 4], "two ×2 stages at slab / UV = 4");
+        let x = Tensor::randn([2, 76, 8, 8], (Kind::Float, Device::Cpu));
+        for kind in [Kind::Float, Kind::BFloat16] {
+            net.freeze(kind);
+            let xi = crate::layers::channels_last(&x.to_kind(kind));
+            assert!(net.layers.iter().all(|l| l.is_frozen_for(&xi)), "{kind:?}: the frozen path serves");
+            let (fast, composed) = tch::no_grad(|| {
+                (
+                    decode(&net.layers, &net.upsample_before, xi.shallow_clone()),
+                    decode_composed(&net.layers, &net.upsample_before, xi.shallow_clone()),
+                )
+            });
+            assert_eq!(fast.size(), vec![2, 24, 32, 32], "{kind:?}");
+            let (fast, composed) = (fast.to_kind(Kind::Float), composed.to_kind(Kind::Float));
+            let err = (&fast - &composed).abs().max().double_value(&[]);
+            let scale = composed.abs().max().double_value(&[]);
+            let tol = if kind == Kind::Float { 1e-5 } else { 1e-2 };
+            assert!(err <= tol * scale, "{kind:?}: {err} against {scale}");
+        }
+        // Unfrozen (training) layers take the plain path: the same bits as composing it.
+        let vs = VarStore::new(Device::Cpu);
+        let net = Student::new(&vs.root(), 4, 8, 32, true, Decoder::Fast);
+        let a = decode(&net.layers, &net.upsample_before, x.shallow_clone());
+        assert!(a.equal(&decode_composed(&net.layers, &net.upsample_before, x.shallow_clone())));
     }
 
     #[test]

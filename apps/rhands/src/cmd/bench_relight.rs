@@ -37,7 +37,7 @@ use rh_infer::model::split_hands;
 use rh_infer::times::sync;
 use rh_infer::{EnvConfig, HandsFrame, InferTimes, Lighting, Method, Model, Renderer, TrainConfig};
 use rh_light::{DirectionalLight, EnvMap};
-use rh_nets::student::{decode, decode_reference};
+use rh_nets::student::{decode, decode_composed, decode_reference};
 use rh_nets::{Precision, Runtime, Student};
 use rh_stage::CaptureConfig;
 use rh_stage::capture::framed_rig;
@@ -312,12 +312,15 @@ fn decoder_what_if(
     // The concatenation as `Student::decode` makes it.
     let j = rh_nets::layers::like(&s.joint.forward_theta(&frame.theta.to_kind(rt.kind)).to_kind(x.kind()), &x);
     let cat = Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1);
-    let (mut plain, mut nchw, mut unfrozen) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut plain, mut composed, mut nchw, mut unfrozen) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let input = || Tensor::cat(&[x.shallow_clone(), j.shallow_clone()], 1);
     for _ in 0..reps.max(1) {
         let start = Instant::now();
         sync(&decode(&s.layers, &s.upsample_before, input()));
         plain.push(start.elapsed().as_secs_f64());
+        let start = Instant::now();
+        sync(&decode_composed(&s.layers, &s.upsample_before, input()));
+        composed.push(start.elapsed().as_secs_f64());
         let start = Instant::now();
         sync(&decode(&s.layers, &s.upsample_before, input().contiguous()));
         nchw.push(start.elapsed().as_secs_f64());
@@ -328,6 +331,7 @@ fn decoder_what_if(
     let mut m = Map::new();
     m.insert("concat_channels_last".into(), json!(rh_nets::layers::is_channels_last(&cat)));
     m.insert("as_model_ms".into(), json!(median(&plain) * 1e3));
+    m.insert("composed_ms".into(), json!(median(&composed) * 1e3));
     m.insert("nchw_ms".into(), json!(median(&nchw) * 1e3));
     m.insert("frozen".into(), json!(s.layers.first().is_some_and(|c| c.is_frozen_for(&cat))));
     m.insert("unfrozen_ms".into(), json!(median(&unfrozen) * 1e3));
@@ -695,11 +699,12 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
     );
     if let Some(d) = &decoder_variants {
         println!(
-            "texture decoding, {} (what-if, same inputs, alternating): as Student::forward_raw (channels-last: {}, frozen weights: {}) {:.1} ms; in NCHW {:.1} ms; weights normalised per call (unfrozen) {:.1} ms",
+            "texture decoding, {} (what-if, same inputs, alternating): as Student::forward_raw (channels-last: {}, frozen weights: {}) {:.1} ms; bias, activation and ×2 as separate operators {:.1} ms; in NCHW {:.1} ms; weights normalised per call (unfrozen) {:.1} ms",
             cases[0].name.replace('_', " "),
             d["concat_channels_last"],
             d["frozen"],
             ms(d, "as_model_ms"),
+            ms(d, "composed_ms"),
             ms(d, "nchw_ms"),
             ms(d, "unfrozen_ms")
         );
