@@ -213,11 +213,12 @@ pub fn decode(layers: &[WnConv2d], upsample_before: &[usize], mut x: Tensor) -> 
         }
         upsampled = false;
         let last = i + 1 == layers.len();
-        if !last && upsample_before.contains(&(i + 1)) {
-            if let Some(y) = conv.forward_frozen_upsampled(&x) {
-                (x, upsampled) = (y, true);
-                continue;
-            }
+        if !last
+            && upsample_before.contains(&(i + 1))
+            && let Some(y) = conv.forward_frozen_upsampled(&x)
+        {
+            (x, upsampled) = (y, true);
+            continue;
         }
         x = conv.forward(&x);
         if !last {
