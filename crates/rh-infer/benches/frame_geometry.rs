@@ -2,8 +2,10 @@
 //! pose (linear blend skinning and the posed normals), the primitives placed from the template
 //! (boxes and voxel opacities), the refitted mesh BVH, and the texel points of the UV features
 //! (located in the atlas, or from the texel map the template keeps).
-//! One procedural right hand, 2 rayon threads, median of repeated calls per pose.
-//! `cargo bench -p rh-infer --bench frame_geometry`.
+//! One procedural right hand, 2 rayon threads, median of repeated calls per pose. Then, for one
+//! and two hands, what `HandsFrame::new` and the frame's posing overlap, against the same work
+//! one step after the other, alternating in one process: the placement and the mesh BVH's
+//! refit, and two hands' posing. `cargo bench -p rh-infer --bench frame_geometry`.
 
 #[path = "../../rh-volume/benches/common/mod.rs"]
 mod common;
@@ -57,5 +59,52 @@ fn main() {
         println!(
             "| {seed} | {lbs:.3} | {place:.3} | {bvh:.3} | {place1:.3} | {texels:.3} | {locator:.3} | {kept:.3} |"
         );
+    }
+    overlap(&pool, &model, &template);
+}
+
+/// Sequential against overlapped: placement then refit against `rayon::join` of the two, and
+/// (two hands) posing the hands one after the other against side by side; medians of 40
+/// alternating rounds over four poses.
+fn overlap(pool: &rayon::ThreadPool, right: &HandModel, right_template: &HandTemplate) {
+    let p = Preset::cpu();
+    let left = HandModel::load("procedural", Side::Left).expect("the built-in procedural left hand");
+    let left_template = rh_infer::frame::hand_template(&left, p.w, p.s).expect("a template");
+    println!();
+    println!(
+        "| hands | place, then refit ms | place ‖ refit ms | pose one after the other ms | pose side by side ms |"
+    );
+    println!("| --- | ---: | ---: | ---: | ---: |");
+    for hands in [1usize, 2] {
+        let models: Vec<&HandModel> = [right, &left][..hands].to_vec();
+        let templates: Vec<&HandTemplate> = [right_template, &left_template][..hands].to_vec();
+        let root = RootTransform::default();
+        let mut t = [Vec::new(), Vec::new(), Vec::new(), Vec::new()];
+        for round in 0..40u64 {
+            let pose = random_pose(round % 4);
+            let meshes: Vec<_> = models.iter().map(|m| m.pose(&pose, &root)).collect();
+            let refs: Vec<_> = meshes.iter().collect();
+            pool.install(|| {
+                t[0].push(median_ms(0, 1, || {
+                    (
+                        HandTemplate::place(&templates, &refs).expect("placed"),
+                        HandTemplate::mesh_bvh(&templates, &refs).expect("a BVH"),
+                    )
+                }));
+                t[1].push(median_ms(0, 1, || {
+                    rayon::join(|| HandTemplate::place(&templates, &refs), || HandTemplate::mesh_bvh(&templates, &refs))
+                }));
+                t[2].push(median_ms(0, 1, || models.iter().map(|m| m.pose(&pose, &root)).collect::<Vec<_>>()));
+                t[3].push(median_ms(0, 1, || {
+                    use rayon::prelude::*;
+                    models.par_iter().map(|m| m.pose(&pose, &root)).collect::<Vec<_>>()
+                }));
+            });
+        }
+        let m = t.map(|mut v| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        });
+        println!("| {hands} | {:.3} | {:.3} | {:.3} | {:.3} |", m[0], m[1], m[2], m[3]);
     }
 }

@@ -89,8 +89,11 @@ impl HandsFrame {
             ));
         }
         let refs: Vec<&TriMesh> = meshes.iter().collect();
-        let grid = HandTemplate::place(templates, &refs)?;
-        let mesh_bvh = HandTemplate::mesh_bvh(templates, &refs)?;
+        // The placement (parallel over boxes) and the mesh BVH's refit (one thread) are
+        // independent: the refit runs beside the placement's jobs instead of after them.
+        let (grid, mesh_bvh) =
+            rayon::join(|| HandTemplate::place(templates, &refs), || HandTemplate::mesh_bvh(templates, &refs));
+        let (grid, mesh_bvh) = (grid?, mesh_bvh?);
         let texels = match &cfg.env {
             Some(e) if cfg.method == Method::Student => templates
                 .iter()

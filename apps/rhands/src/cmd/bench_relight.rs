@@ -29,6 +29,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use glam::Quat;
+use rayon::prelude::*;
 use rh_core::metrics::median;
 use rh_core::{Camera, TriMesh};
 use rh_hand::{HandModel, SequenceKind, Side};
@@ -237,15 +238,19 @@ impl Scene {
 
     fn pose(&self, i: usize) -> Result<Posed> {
         let f = &self.frames[i % self.frames.len()];
-        let mut p = Posed { meshes: vec![], thetas: vec![], roots: vec![] };
-        for h in &f.hands {
-            // Scene::new loads a model for every side its sequence kind shows.
-            let m = &self.models.iter().find(|(s, _)| *s == h.side).context("no hand model for this side")?.1;
-            p.meshes.push(m.pose(&h.pose, &h.root));
-            p.thetas.push(h.pose.theta.to_vec());
-            p.roots.push((h.side, h.root.rotation));
-        }
-        Ok(p)
+        // Scene::new loads a model for every side its sequence kind shows.
+        let models = f
+            .hands
+            .iter()
+            .map(|h| Ok(&self.models.iter().find(|(s, _)| *s == h.side).context("no hand model for this side")?.1))
+            .collect::<Result<Vec<&HandModel>>>()?;
+        // Two hands are posed side by side, as the viewer poses them.
+        let meshes = f.hands.par_iter().zip(models).map(|(h, m)| m.pose(&h.pose, &h.root)).collect();
+        Ok(Posed {
+            meshes,
+            thetas: f.hands.iter().map(|h| h.pose.theta.to_vec()).collect(),
+            roots: f.hands.iter().map(|h| (h.side, h.root.rotation)).collect(),
+        })
     }
 }
 

@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use glam::{Quat, Vec3};
+use rayon::prelude::*;
 use rh_core::{Camera, Framing, RgbImage, TriMesh};
 use rh_hand::{HandModel, Pose, RootTransform, Side};
 use rh_infer::renderer::tensor_image;
@@ -181,11 +182,13 @@ struct Posed {
 
 fn pose_hands(scene: &Scene, c: &Control) -> Result<Posed> {
     let pose = pose_of(c)?;
+    // Two hands are posed side by side.
+    let models = &scene.models;
     let hands: Vec<(Side, [f32; 3], TriMesh)> = roots(c.hands)
-        .into_iter()
+        .into_par_iter()
         .map(|(side, t)| {
             let root = RootTransform { rotation: Quat::IDENTITY, translation: Vec3::from(t) };
-            (side, t, scene.models[&side].pose(&pose, &root))
+            (side, t, models[&side].pose(&pose, &root))
         })
         .collect();
     let points: Vec<Vec3> = hands.iter().flat_map(|h| h.2.positions.iter().copied()).collect();
