@@ -1,13 +1,17 @@
 //! A frozen decoder layer's output on its way into the next layer (untied bias, LeakyReLU and
 //! the bilinear ×2) at the `cpu` preset's shapes, both decoders: ATen's three operators against
 //! the one pass of `rh_nets::native::bias_leaky_upsample`, alternating, median of repeated
-//! calls, and the largest difference between the two. `cargo bench -p rh-nets --bench tail`.
+//! calls, and the largest difference between the two; then whole frozen networks (the fast and
+//! the paper's student decoder, the teacher's U-Net) with their ×2s in one pass against the
+//! separate operators. `cargo bench -p rh-nets --bench tail`.
 
 use std::time::Instant;
 
-use rh_nets::layers::{LEAKY_SLOPE, channels_last, leaky_relu};
+use rh_nets::layers::{Freeze, LEAKY_SLOPE, channels_last, leaky_relu};
+use rh_nets::student::{Decoder, decode, decode_composed};
 use rh_nets::teacher::resize;
-use tch::{Device, Kind, Tensor};
+use rh_nets::{OlatTeacher, Student};
+use tch::{Device, Kind, Tensor, nn};
 
 fn main() {
     // As `rhands` runs: freed memory kept, so large outputs do not fault their pages each call.
@@ -40,6 +44,62 @@ fn main() {
             println!("| {decoder} | {c} × {hw}² → {}² | {a:.3} | {b:.3} | {:.2} | {diff:.2e} |", 2 * hw, b / a);
         }
     }
+    networks();
+}
+
+/// Frozen networks at cpu sizes, bf16 channels-last, random weights: the ×2s in one pass
+/// against separate operators, alternating, median of 30 calls each.
+fn networks() {
+    let p = rh_core::preset::Preset::cpu();
+    let (s, slab, uv) = (p.s as i64, p.slab as i64, p.student_uv as i64);
+    let kind = Kind::BFloat16;
+    let vs = nn::VarStore::new(Device::Cpu);
+    let mut fast = Student::new(&(vs.root() / "fast"), s, uv, slab, true, Decoder::Fast);
+    let mut paper = Student::new(&(vs.root() / "paper"), s, uv, slab, true, Decoder::Paper);
+    let mut teacher = OlatTeacher::new(&(vs.root() / "teacher"), s, slab);
+    fast.freeze(kind);
+    paper.freeze(kind);
+    teacher.freeze(kind);
+    let xs = channels_last(&Tensor::randn([1, 76, uv, uv], (Kind::Float, Device::Cpu)).to_kind(kind));
+    let xt = channels_last(&Tensor::randn([1, 7 * s, slab, slab], (Kind::Float, Device::Cpu)).to_kind(kind));
+    let theta = (Tensor::randn([1, 25], (Kind::Float, Device::Cpu)) * 0.3).to_kind(kind);
+    let joint = tch::no_grad(|| teacher.unet.joint.forward_theta(&theta));
+    println!("\nwhole frozen networks, bf16 channels-last, median of 30 alternating calls");
+    println!("| network | separate operators ms | ×2s in one pass ms | ratio |");
+    println!("| --- | ---: | ---: | ---: |");
+    type Pair<'a> = (&'a str, Box<dyn Fn() -> Tensor + 'a>, Box<dyn Fn() -> Tensor + 'a>);
+    let cases: [Pair; 3] = [
+        (
+            "fast student decoder",
+            Box::new(|| decode_composed(&fast.layers, &fast.upsample_before, xs.shallow_clone())),
+            Box::new(|| decode(&fast.layers, &fast.upsample_before, xs.shallow_clone())),
+        ),
+        (
+            "paper student decoder",
+            Box::new(|| decode_composed(&paper.layers, &paper.upsample_before, xs.shallow_clone())),
+            Box::new(|| decode(&paper.layers, &paper.upsample_before, xs.shallow_clone())),
+        ),
+        (
+            "teacher U-Net",
+            Box::new(|| teacher.unet.forward_joint_composed(&xt, &joint)),
+            Box::new(|| teacher.unet.forward_joint(&xt, &joint)),
+        ),
+    ];
+    tch::no_grad(|| {
+        for (name, composed, one_pass) in &cases {
+            let (mut ta, mut tb) = (Vec::new(), Vec::new());
+            for _ in 0..31 {
+                let s = Instant::now();
+                let _ = composed();
+                ta.push(s.elapsed().as_secs_f64() * 1e3);
+                let s = Instant::now();
+                let _ = one_pass();
+                tb.push(s.elapsed().as_secs_f64() * 1e3);
+            }
+            let (a, b) = (median(ta), median(tb));
+            println!("| {name} | {a:.2} | {b:.2} | {:.2} |", b / a);
+        }
+    });
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

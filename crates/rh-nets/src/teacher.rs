@@ -105,7 +105,19 @@ impl UNet {
     }
 
     /// [`UNet::forward`] with the joint feature `[B, 64, wS/8, wS/8]` of θ already computed.
+    /// Frozen decoder levels write their bias, activation and the ×2 before the next level in
+    /// one pass (`WnConv2d::forward_frozen_upsampled`).
     pub fn forward_joint(&self, features: &Tensor, joint: &Tensor) -> Tensor {
+        self.forward_with(features, joint, true)
+    }
+
+    /// [`UNet::forward_joint`] with every bias, activation and ×2 as separate operators: what the
+    /// one-pass form is compared against.
+    pub fn forward_joint_composed(&self, features: &Tensor, joint: &Tensor) -> Tensor {
+        self.forward_with(features, joint, false)
+    }
+
+    fn forward_with(&self, features: &Tensor, joint: &Tensor, one_pass: bool) -> Tensor {
         let mut skips = Vec::with_capacity(LEVELS);
         let mut x = features.shallow_clone();
         for (k, conv) in self.encoder.iter().enumerate() {
@@ -116,12 +128,24 @@ impl UNet {
             skips.push(x.shallow_clone());
         }
         x = Tensor::cat(&[x.shallow_clone(), like(&joint.to_kind(features.kind()), &x)], 1);
+        // Every decoder level but the last is followed by a ×2; `upsampled`: `x` carries it.
+        let mut upsampled = false;
         for (i, conv) in self.decoder.iter().enumerate() {
             if i > 0 {
-                x = Tensor::cat(&[dense_gradient(resize(&x, 2.0)), skips[LEVELS - 1 - i].shallow_clone()], 1);
+                let up = if upsampled { x } else { resize(&x, 2.0) };
+                x = Tensor::cat(&[dense_gradient(up), skips[LEVELS - 1 - i].shallow_clone()], 1);
+            }
+            let last = i + 1 == self.decoder.len();
+            upsampled = false;
+            if one_pass
+                && !last
+                && let Some(y) = conv.forward_frozen_upsampled(&x)
+            {
+                (x, upsampled) = (y, true);
+                continue;
             }
             x = conv.forward(&x);
-            if i + 1 < self.decoder.len() {
+            if !last {
                 x = leaky_relu(&x);
             }
         }
@@ -176,6 +200,37 @@ mod tests {
 
     fn conv_params(ci: i64, co: i64, k: i64, hw: i64) -> i64 {
         co * ci * k * k + co + co * hw * hw
+    }
+
+    #[test]
+    fn the_frozen_u_net_s_one_pass_upsampling_keeps_the_composed_values() {
+        tch::manual_seed(14);
+        let vs = VarStore::new(Device::Cpu);
+        let mut net = OlatTeacher::new(&vs.root(), 2, 16);
+        tch::no_grad(|| {
+            for (_, v) in vs.variables() {
+                if v.dim() == 3 {
+                    let _ = v.shallow_clone().normal_(0.0, 0.5); // nonzero untied biases
+                }
+            }
+        });
+        let x = Tensor::randn([2, 14, 16, 16], (Kind::Float, Device::Cpu));
+        let theta = Tensor::randn([2, 25], (Kind::Float, Device::Cpu)) * 0.3;
+        for kind in [Kind::Float, Kind::BFloat16] {
+            net.freeze(kind);
+            let xi = crate::layers::channels_last(&x.to_kind(kind));
+            assert!(net.unet.decoder.iter().all(|l| l.is_frozen_for(&xi)), "{kind:?}: the frozen path serves");
+            let (fast, composed) = tch::no_grad(|| {
+                let j = net.unet.joint.forward_theta(&theta.to_kind(kind));
+                (net.unet.forward_joint(&xi, &j), net.unet.forward_joint_composed(&xi, &j))
+            });
+            assert_eq!(fast.size(), vec![2, 8, 16, 16], "{kind:?}");
+            let (fast, composed) = (fast.to_kind(Kind::Float), composed.to_kind(Kind::Float));
+            let err = (&fast - &composed).abs().max().double_value(&[]);
+            let scale = composed.abs().max().double_value(&[]);
+            let tol = if kind == Kind::Float { 1e-5 } else { 1e-2 };
+            assert!(err <= tol * scale, "{kind:?}: {err} against {scale}");
+        }
     }
 
     #[test]
