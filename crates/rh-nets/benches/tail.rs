@@ -31,16 +31,7 @@ fn main() {
             let composed = || resize(&leaky_relu(&(&y + &b)), 2.0);
             let fused = || rh_nets::native::bias_leaky_upsample(&y, &b, LEAKY_SLOPE).expect("the one-pass kernel");
             let diff = (composed().to_kind(Kind::Float) - fused().to_kind(Kind::Float)).abs().max().double_value(&[]);
-            let (mut ta, mut tb) = (Vec::new(), Vec::new());
-            for _ in 0..60 {
-                let s = Instant::now();
-                let _ = composed();
-                ta.push(s.elapsed().as_secs_f64() * 1e3);
-                let s = Instant::now();
-                let _ = fused();
-                tb.push(s.elapsed().as_secs_f64() * 1e3);
-            }
-            let (a, b) = (median(ta), median(tb));
+            let (a, b) = alternate(60, composed, fused);
             println!("| {decoder} | {c} × {hw}² → {}² | {a:.3} | {b:.3} | {:.2} | {diff:.2e} |", 2 * hw, b / a);
         }
     }
@@ -87,19 +78,24 @@ fn networks() {
     ];
     tch::no_grad(|| {
         for (name, composed, one_pass) in &cases {
-            let (mut ta, mut tb) = (Vec::new(), Vec::new());
-            for _ in 0..31 {
-                let s = Instant::now();
-                let _ = composed();
-                ta.push(s.elapsed().as_secs_f64() * 1e3);
-                let s = Instant::now();
-                let _ = one_pass();
-                tb.push(s.elapsed().as_secs_f64() * 1e3);
-            }
-            let (a, b) = (median(ta), median(tb));
+            let (a, b) = alternate(31, composed, one_pass);
             println!("| {name} | {a:.2} | {b:.2} | {:.2} |", b / a);
         }
     });
+}
+
+/// Medians (ms) of `calls` calls of `a` and of `b`, alternating.
+fn alternate<T>(calls: usize, a: impl Fn() -> T, b: impl Fn() -> T) -> (f64, f64) {
+    let (mut ta, mut tb) = (Vec::new(), Vec::new());
+    for _ in 0..calls {
+        let s = Instant::now();
+        std::hint::black_box(a());
+        ta.push(s.elapsed().as_secs_f64() * 1e3);
+        let s = Instant::now();
+        std::hint::black_box(b());
+        tb.push(s.elapsed().as_secs_f64() * 1e3);
+    }
+    (median(ta), median(tb))
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

@@ -32,6 +32,21 @@ pub fn leaky_relu_reference(x: &Tensor) -> Tensor {
     x.maximum(&(x * LEAKY_SLOPE))
 }
 
+/// One layer of a decoder: `conv`, then its LeakyReLU unless it is the `last` layer; where a
+/// bilinear ×2 comes next (`upsample_next`, never after the last) and the layer is frozen for `x`,
+/// the bias, the activation and that ×2 in one pass ([`WnConv2d::forward_frozen_upsampled`]).
+/// Returns the output and whether it already carries the ×2.
+pub fn decoder_layer(conv: &WnConv2d, x: &Tensor, last: bool, upsample_next: bool) -> (Tensor, bool) {
+    if !last
+        && upsample_next
+        && let Some(y) = conv.forward_frozen_upsampled(x)
+    {
+        return (y, true);
+    }
+    let y = conv.forward(x);
+    (if last { y } else { leaky_relu(&y) }, false)
+}
+
 /// A weight-normalised 2D convolution with an untied bias; `padding = kernel / 2`.
 #[derive(Debug)]
 pub struct WnConv2d {
@@ -216,6 +231,19 @@ impl Module for ResBlock {
         let h = leaky_relu(&self.conv_a.forward(x));
         leaky_relu(&self.conv_b.forward(&h)) + self.skip.forward(x)
     }
+}
+
+/// Sets every untied bias (the 3-D variables) of `vs` to normal noise of deviation `std`: a
+/// network fresh from `new` has zero biases, which would hide a bias added wrongly.
+#[cfg(test)]
+pub(crate) fn randomise_untied_biases(vs: &nn::VarStore, std: f64) {
+    tch::no_grad(|| {
+        for (_, v) in vs.variables() {
+            if v.dim() == 3 {
+                let _ = v.shallow_clone().normal_(0.0, std);
+            }
+        }
+    });
 }
 
 /// Number of scalar parameters in a var store.

@@ -28,7 +28,7 @@ use tch::Tensor;
 use tch::nn::{self, Module};
 
 use crate::joint_encoder::JointEncoder;
-use crate::layers::{Freeze, WnConv2d, leaky_relu, like};
+use crate::layers::{Freeze, WnConv2d, decoder_layer, leaky_relu, like};
 use crate::teacher::{LAMBDA_B, LAMBDA_S, resize};
 
 /// Lighting feature channels: diffuse 3 + specular 9.
@@ -211,19 +211,7 @@ pub fn decode(layers: &[WnConv2d], upsample_before: &[usize], mut x: Tensor) -> 
         if upsample_before.contains(&i) && !upsampled {
             x = resize(&x, 2.0);
         }
-        upsampled = false;
-        let last = i + 1 == layers.len();
-        if !last
-            && upsample_before.contains(&(i + 1))
-            && let Some(y) = conv.forward_frozen_upsampled(&x)
-        {
-            (x, upsampled) = (y, true);
-            continue;
-        }
-        x = conv.forward(&x);
-        if !last {
-            x = leaky_relu(&x);
-        }
+        (x, upsampled) = decoder_layer(conv, &x, i + 1 == layers.len(), upsample_before.contains(&(i + 1)));
     }
     x
 }
@@ -296,13 +284,7 @@ mod tests {
         tch::manual_seed(13);
         let vs = VarStore::new(Device::Cpu);
         let mut net = Student::new(&vs.root(), 4, 8, 32, true, Decoder::Fast);
-        tch::no_grad(|| {
-            for (_, v) in vs.variables() {
-                if v.dim() == 3 {
-                    let _ = v.shallow_clone().normal_(0.0, 0.5); // nonzero untied biases
-                }
-            }
-        });
+        crate::layers::randomise_untied_biases(&vs, 0.5);
         assert_eq!(net.upsample_before, vec![2, 4], "two ×2 stages at slab / UV = 4");
         let x = Tensor::randn([2, 76, 8, 8], (Kind::Float, Device::Cpu));
         for kind in [Kind::Float, Kind::BFloat16] {

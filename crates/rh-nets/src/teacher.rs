@@ -12,7 +12,7 @@ use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 use crate::joint_encoder::JointEncoder;
-use crate::layers::{Freeze, WnConv2d, leaky_relu, like};
+use crate::layers::{Freeze, WnConv2d, decoder_layer, leaky_relu, like};
 
 /// Colour scale and bias of the teacher output (0–255 scale).
 pub const LAMBDA_S: f64 = 25.0;
@@ -135,19 +135,7 @@ impl UNet {
                 let up = if upsampled { x } else { resize(&x, 2.0) };
                 x = Tensor::cat(&[dense_gradient(up), skips[LEVELS - 1 - i].shallow_clone()], 1);
             }
-            let last = i + 1 == self.decoder.len();
-            upsampled = false;
-            if one_pass
-                && !last
-                && let Some(y) = conv.forward_frozen_upsampled(&x)
-            {
-                (x, upsampled) = (y, true);
-                continue;
-            }
-            x = conv.forward(&x);
-            if !last {
-                x = leaky_relu(&x);
-            }
+            (x, upsampled) = decoder_layer(conv, &x, i + 1 == self.decoder.len(), one_pass);
         }
         x
     }
@@ -207,13 +195,7 @@ mod tests {
         tch::manual_seed(14);
         let vs = VarStore::new(Device::Cpu);
         let mut net = OlatTeacher::new(&vs.root(), 2, 16);
-        tch::no_grad(|| {
-            for (_, v) in vs.variables() {
-                if v.dim() == 3 {
-                    let _ = v.shallow_clone().normal_(0.0, 0.5); // nonzero untied biases
-                }
-            }
-        });
+        crate::layers::randomise_untied_biases(&vs, 0.5);
         let x = Tensor::randn([2, 14, 16, 16], (Kind::Float, Device::Cpu));
         let theta = Tensor::randn([2, 25], (Kind::Float, Device::Cpu)) * 0.3;
         for kind in [Kind::Float, Kind::BFloat16] {
