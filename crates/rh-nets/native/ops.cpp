@@ -85,14 +85,12 @@ inline float bf16_to_float(std::uint16_t b) {
   return f;
 }
 
-// c10::BFloat16's rounding: to nearest, ties to even; NaN to a quiet NaN. Written with masks
-// instead of a branch or a select, which GCC does not vectorise.
+// c10::BFloat16's rounding: to nearest, ties to even; NaN to a quiet NaN.
 inline std::uint16_t float_to_bf16(float f) {
   std::uint32_t u;
   std::memcpy(&u, &f, sizeof u);
-  const std::uint32_t rounded = (u + (((u >> 16) & 1U) + UINT32_C(0x7FFF))) >> 16;
-  const std::uint32_t nan = 0U - static_cast<std::uint32_t>((u & UINT32_C(0x7FFFFFFF)) > UINT32_C(0x7F800000));
-  return static_cast<std::uint16_t>((rounded & ~nan) | (UINT32_C(0x7FC0) & nan));
+  if (f != f) return UINT16_C(0x7FC0);
+  return static_cast<std::uint16_t>((u + (((u >> 16) & 1U) + UINT32_C(0x7FFF))) >> 16);
 }
 
 enum class Layout { Nchw, ChannelsLast, Other };
@@ -295,7 +293,8 @@ extern "C" int rh_untied_bias_add(const void* y, const void* bias, void** out, c
 
 namespace {
 
-// Bit casts for the activation's mask.
+// Bit casts, and c10::BFloat16's rounding written with masks instead of branches or selects,
+// which GCC does not vectorise: to nearest, ties to even; NaN to a quiet NaN.
 inline std::uint32_t bits_of(float f) {
   std::uint32_t u;
   std::memcpy(&u, &f, sizeof u);
@@ -308,9 +307,25 @@ inline float float_of(std::uint32_t u) {
   return f;
 }
 
+inline std::uint16_t float_to_bf16_masked(float f) {
+  const std::uint32_t u = bits_of(f);
+  const std::uint32_t rounded = (u + (((u >> 16) & 1U) + UINT32_C(0x7FFF))) >> 16;
+  const std::uint32_t nan = 0U - static_cast<std::uint32_t>((u & UINT32_C(0x7FFFFFFF)) > UINT32_C(0x7F800000));
+  return static_cast<std::uint16_t>((rounded & ~nan) | (UINT32_C(0x7FC0) & nan));
+}
+
+template <bool Bf16>
+inline Elem<Bf16> store_masked(float v) {
+  if constexpr (Bf16) {
+    return float_to_bf16_masked(v);
+  } else {
+    return v;
+  }
+}
+
 template <bool Bf16>
 inline float round_to(float v) {
-  return load<Bf16>(store<Bf16>(v));
+  return load<Bf16>(store_masked<Bf16>(v));
 }
 
 // ATen's LeakyReLU: `x` where `x > 0`, else `x · slope` (chosen by a mask, so that it vectorises).
@@ -361,7 +376,7 @@ __attribute__((target_clones("arch=x86-64-v4", "avx2", "default"))) void widen_r
     const float* b = v + taps[o].i1 * c;
     Elem<Bf16>* dst = out + o * c;
     const float wa = taps[o].l0, wb = taps[o].l1;
-    for (std::int64_t ch = 0; ch < c; ++ch) dst[ch] = store<Bf16>(wa * a[ch] + wb * b[ch]);
+    for (std::int64_t ch = 0; ch < c; ++ch) dst[ch] = store_masked<Bf16>(wa * a[ch] + wb * b[ch]);
   }
 }
 
