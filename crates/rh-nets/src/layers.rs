@@ -32,6 +32,13 @@ pub fn leaky_relu_reference(x: &Tensor) -> Tensor {
     x.maximum(&(x * LEAKY_SLOPE))
 }
 
+/// Bilinear resampling by `factor` (align_corners = false).
+pub fn resize(x: &Tensor, factor: f64) -> Tensor {
+    let s = x.size();
+    let (h, w) = ((s[2] as f64 * factor).round() as i64, (s[3] as f64 * factor).round() as i64);
+    x.upsample_bilinear2d([h, w], false, None, None)
+}
+
 /// One layer of a decoder: `conv`, then its LeakyReLU unless it is the `last` layer; where a
 /// bilinear ×2 comes next (`upsample_next`, never after the last) and the layer is frozen for `x`,
 /// the bias, the activation and that ×2 in one pass ([`WnConv2d::forward_frozen_upsampled`]).
@@ -158,7 +165,7 @@ impl WnConv2d {
         let y = x.conv2d::<Tensor>(&f.weight, None, [1, 1], [p, p], [1, 1], 1);
         Some(
             crate::native::bias_leaky_upsample(&y, &f.bias, LEAKY_SLOPE)
-                .unwrap_or_else(|_| crate::teacher::resize(&leaky_relu(&(y + &f.bias)), 2.0)),
+                .unwrap_or_else(|_| resize(&leaky_relu(&(y + &f.bias)), 2.0)),
         )
     }
 
@@ -436,7 +443,7 @@ mod tests {
 
     /// Bias, LeakyReLU and the bilinear ×2 from ATen's three operators.
     fn composed_bias_leaky_upsample(y: &Tensor, b: &Tensor) -> Tensor {
-        crate::teacher::resize(&leaky_relu(&(y + b)), 2.0)
+        resize(&leaky_relu(&(y + b)), 2.0)
     }
 
     #[test]

@@ -24,12 +24,7 @@ pub const DECODER_WIDTH: i64 = 128;
 /// Encoder/decoder levels; the bottleneck is at `slab / 2^(LEVELS-1)`.
 pub const LEVELS: usize = 4;
 
-/// Bilinear resampling by `factor` (align_corners = false).
-pub fn resize(x: &Tensor, factor: f64) -> Tensor {
-    let s = x.size();
-    let (h, w) = ((s[2] as f64 * factor).round() as i64, (s[3] as f64 * factor).round() as i64);
-    x.upsample_bilinear2d([h, w], false, None, None)
-}
+pub use crate::layers::resize;
 
 /// `x` itself (the same values and, through autograd, the same gradient), but its gradient
 /// arrives as a dense tensor. Concatenation hands each input a channel slice of the output's
