@@ -7,9 +7,8 @@
 
 use std::time::Instant;
 
-use rh_nets::layers::{Freeze, LEAKY_SLOPE, channels_last, leaky_relu};
+use rh_nets::layers::{Freeze, LEAKY_SLOPE, channels_last, leaky_relu, resize};
 use rh_nets::student::{Decoder, decode, decode_composed};
-use rh_nets::teacher::resize;
 use rh_nets::{OlatTeacher, Student};
 use tch::{Device, Kind, Tensor, nn};
 

@@ -36,9 +36,9 @@ use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 use crate::joint_encoder::{JOINT_FEATURES, JointEncoder};
+use crate::layers::resize;
 use crate::layers::{Freeze, WnConv2d, leaky_relu};
 use crate::student::{Decoder, decode, decoder};
-use crate::teacher::resize;
 
 /// Widths of the environment encoder's convolutions.
 pub const ENV_WIDTHS: [i64; 3] = [32, 64, 64];

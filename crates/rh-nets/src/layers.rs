@@ -161,8 +161,7 @@ impl WnConv2d {
     /// ([`crate::native::bias_leaky_upsample`]). `None` where no frozen weight serves `x`.
     pub fn forward_frozen_upsampled(&self, x: &Tensor) -> Option<Tensor> {
         let f = self.frozen_for(x)?;
-        let p = self.kernel / 2;
-        let y = x.conv2d::<Tensor>(&f.weight, None, [1, 1], [p, p], [1, 1], 1);
+        let y = self.convolve_frozen(f, x);
         Some(
             crate::native::bias_leaky_upsample(&y, &f.bias, LEAKY_SLOPE)
                 .unwrap_or_else(|_| resize(&leaky_relu(&(y + &f.bias)), 2.0)),
@@ -177,6 +176,12 @@ impl WnConv2d {
     /// Whether a frozen weight serves `x` (see the module doc).
     pub fn is_frozen_for(&self, x: &Tensor) -> bool {
         self.frozen_for(x).is_some()
+    }
+
+    /// The convolution with frozen weight `f`, without its bias.
+    fn convolve_frozen(&self, f: &Frozen, x: &Tensor) -> Tensor {
+        let p = self.kernel / 2;
+        x.conv2d::<Tensor>(&f.weight, None, [1, 1], [p, p], [1, 1], 1)
     }
 
     fn frozen_for(&self, x: &Tensor) -> Option<&Frozen> {
@@ -198,10 +203,7 @@ impl Freeze for WnConv2d {
 impl Module for WnConv2d {
     fn forward(&self, x: &Tensor) -> Tensor {
         match self.frozen_for(x) {
-            Some(f) => {
-                let p = self.kernel / 2;
-                x.conv2d::<Tensor>(&f.weight, None, [1, 1], [p, p], [1, 1], 1) + &f.bias
-            }
+            Some(f) => self.convolve_frozen(f, x) + &f.bias,
             _ => self.forward_training(x),
         }
     }

@@ -28,8 +28,8 @@ use tch::Tensor;
 use tch::nn::{self, Module};
 
 use crate::joint_encoder::JointEncoder;
-use crate::layers::{Freeze, WnConv2d, decoder_layer, leaky_relu, like};
-use crate::teacher::{LAMBDA_B, LAMBDA_S, resize};
+use crate::layers::{Freeze, WnConv2d, decoder_layer, leaky_relu, like, resize};
+use crate::teacher::{LAMBDA_B, LAMBDA_S};
 
 /// Lighting feature channels: diffuse 3 + specular 9.
 pub const LIGHT_FEATURES: i64 = 12;

@@ -12,7 +12,7 @@ use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 use crate::joint_encoder::JointEncoder;
-use crate::layers::{Freeze, WnConv2d, decoder_layer, leaky_relu, like};
+use crate::layers::{Freeze, WnConv2d, decoder_layer, leaky_relu, like, resize};
 
 /// Colour scale and bias of the teacher output (0–255 scale).
 pub const LAMBDA_S: f64 = 25.0;
@@ -23,8 +23,6 @@ pub const ENCODER_WIDTH: i64 = 64;
 pub const DECODER_WIDTH: i64 = 128;
 /// Encoder/decoder levels; the bottleneck is at `slab / 2^(LEVELS-1)`.
 pub const LEVELS: usize = 4;
-
-pub use crate::layers::resize;
 
 /// `x` itself (the same values and, through autograd, the same gradient), but its gradient
 /// arrives as a dense tensor. Concatenation hands each input a channel slice of the output's
