@@ -79,13 +79,12 @@ impl TriMesh {
         // of the cost) in parallel, then summed into the vertices in triangle order on one
         // thread: the same additions in the same order as the serial loop, so the same bits.
         const CHUNK: usize = 1024;
-        let corners: Vec<Option<[Vec3; 3]>> = self
-            .triangles
-            .par_chunks(CHUNK)
-            .flat_map_iter(|chunk| {
-                chunk.iter().map(|t| corner_normals([0, 1, 2].map(|k| self.positions[t[k] as usize])))
-            })
-            .collect();
+        let mut corners: Vec<Option<[Vec3; 3]>> = vec![None; self.triangles.len()];
+        corners.par_chunks_mut(CHUNK).zip(self.triangles.par_chunks(CHUNK)).for_each(|(out, tris)| {
+            for (o, t) in out.iter_mut().zip(tris) {
+                *o = corner_normals([0, 1, 2].map(|k| self.positions[t[k] as usize]));
+            }
+        });
         let mut n = vec![Vec3::ZERO; self.positions.len()];
         for (t, c) in self.triangles.iter().zip(&corners) {
             let Some(c) = c else { continue };
@@ -230,11 +229,11 @@ fn corner_normals(p: [Vec3; 3]) -> Option<[Vec3; 3]> {
         return None;
     }
     let face = face.normalize();
-    Some([0, 1, 2].map(|k| {
-        let e1 = (p[(k + 1) % 3] - p[k]).normalize_or_zero();
-        let e2 = (p[(k + 2) % 3] - p[k]).normalize_or_zero();
-        face * e1.dot(e2).clamp(-1.0, 1.0).acos()
-    }))
+    // The unit edge k → k + 1; the edge k → k + 2 is minus edge k + 2 → k. Negation is exact in
+    // every step (the difference, its normalisation, the dot product), so each corner's cosine
+    // has the bits of normalising both of its edges afresh.
+    let u = [0, 1, 2].map(|k| (p[(k + 1) % 3] - p[k]).normalize_or_zero());
+    Some([0, 1, 2].map(|k| face * (-u[k].dot(u[(k + 2) % 3])).clamp(-1.0, 1.0).acos()))
 }
 
 #[cfg(test)]
