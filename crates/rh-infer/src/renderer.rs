@@ -20,8 +20,8 @@ use rh_core::{Camera, RgbImage};
 use rh_light::{DirectionalLight, EnvMap, Light};
 use rh_nets::Runtime;
 use rh_nets::plan::TensorPlan;
-use rh_volume::RenderPlan;
 use rh_volume::march::Marcher;
+use rh_volume::{DirectMarch, RenderPlan};
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{EnvConfig, TrainConfig};
@@ -38,18 +38,25 @@ pub fn tensor_plan(plan: &RenderPlan, device: Device) -> TensorPlan {
     TensorPlan::from_csr(&plan.row_ptr, &plan.voxel, &plan.weight, &plan.alpha, plan.width, plan.height, device)
 }
 
-/// A camera's render plan, ready to apply where the slab is: on the CPU the plan's own sparse
-/// product ([`RenderPlan::apply`]; rendering a trained model needs no gradient, and converting the
-/// plan to index tensors and applying it as a gather and `index_add` cost more than the product
-/// itself), on another device a [`TensorPlan`].
-pub enum FramePlan {
+/// A camera's ray march, ready for the slab wherever it is: on the CPU with one ray per pixel,
+/// the march straight through the slab ([`DirectMarch`]: one slab per frame needs no plan
+/// written out, and the march reads the decoder's channels-last slab as it is); on the CPU with
+/// supersampled silhouettes, the plan's own sparse product ([`RenderPlan::apply`]; rendering a
+/// trained model needs no gradient, and converting the plan to index tensors and applying it as
+/// a gather and `index_add` cost more than the product itself); on another device a
+/// [`TensorPlan`].
+pub enum FramePlan<'m, 'g> {
+    Direct(DirectMarch<'m, 'g>),
     Cpu(RenderPlan),
     Device(TensorPlan),
 }
 
-impl FramePlan {
-    /// The plan of `camera` for `grid` on `device`, marched by `marcher` (of that grid).
-    pub fn new(marcher: &Marcher, camera: &Camera, min_weight: f32, rays: u32, device: Device) -> FramePlan {
+impl<'m, 'g> FramePlan<'m, 'g> {
+    /// The march of `camera` for `grid` on `device`, by `marcher` (of that grid).
+    pub fn new(marcher: &'m Marcher<'g>, camera: &Camera, min_weight: f32, rays: u32, device: Device) -> Self {
+        if device == Device::Cpu && rays <= 1 {
+            return FramePlan::Direct(DirectMarch::new(marcher, camera));
+        }
         let plan = RenderPlan::build_silhouette(marcher, camera, min_weight, rays);
         match device {
             Device::Cpu => FramePlan::Cpu(plan),
@@ -67,12 +74,24 @@ impl FramePlan {
                 let flat = slab.detach().to_kind(Kind::Float).contiguous().view(-1);
                 let values = Vec::<f32>::try_from(&flat).map_err(InferError::from)?;
                 let img = plan.apply(&values)?;
-                let (w, h) = (plan.width as i64, plan.height as i64);
-                let planar: Vec<f32> = (0..3).flat_map(|c| img.data.iter().map(move |p| p[c])).collect();
-                Ok((Tensor::from_slice(&planar).view([1, 3, h, w]), Tensor::from_slice(&plan.alpha).view([1, h, w])))
+                Ok(image_tensors(&img, &plan.alpha))
+            }
+            FramePlan::Direct(march) => {
+                // `[1, H, W', 3S]`: no copy when the slab is channels-last already.
+                let hwc = slab.detach().to_kind(Kind::Float).permute([0, 2, 3, 1]).contiguous().view(-1);
+                let values = Vec::<f32>::try_from(&hwc).map_err(InferError::from)?;
+                let (img, alpha) = march.render(&values, Vec3::ZERO)?;
+                Ok(image_tensors(&img, &alpha))
             }
         }
     }
+}
+
+/// `[1, 3, H, W]` and `[1, H, W]` tensors of an image and its alpha.
+fn image_tensors(img: &RgbImage, alpha: &[f32]) -> (Tensor, Tensor) {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let planar: Vec<f32> = (0..3).flat_map(|c| img.data.iter().map(move |p| p[c])).collect();
+    (Tensor::from_slice(&planar).view([1, 3, h, w]), Tensor::from_slice(alpha).view([1, h, w]))
 }
 
 /// What to light a frame with.
@@ -266,6 +285,39 @@ mod tests {
         let cpu = FramePlan::Cpu(plan);
         for slab in [slab.shallow_clone(), rh_nets::layers::channels_last(&slab)] {
             let (got, alpha) = cpu.render(&slab).unwrap();
+            assert_eq!(got.size(), want.size());
+            let diff = (&got - &want).abs().max().double_value(&[]);
+            assert!(diff < 1e-3, "images differ by {diff} (0–255 scale)");
+            assert!(alpha.equal(&want_alpha));
+        }
+    }
+
+    /// With one ray per pixel a CPU frame marches the slab directly: the one-ray tensor plan's
+    /// image (to rounding) and alpha (bit for bit), for slabs in either memory layout and in bf16.
+    #[test]
+    fn the_direct_march_renders_what_the_tensor_plan_renders() {
+        let model = HandModel::load("procedural", Side::Right).unwrap();
+        let mesh = model.pose(&random_pose(4), &RootTransform::default());
+        let grid = PrimitiveGrid::build(&[&mesh], 16, 4, &GridConfig::default()).unwrap();
+        let marcher = Marcher::new(&grid);
+        let camera =
+            rh_core::Framing::fit(Vec3::new(-0.2, 0.3, 1.0).normalize(), 0.6, Vec3::Y, &mesh.positions, 0.08, 1.0)
+                .and_then(|f| f.camera(40, 48))
+                .unwrap();
+        let direct = FramePlan::new(&marcher, &camera, DEFAULT_MIN_WEIGHT, 1, Device::Cpu);
+        assert!(matches!(direct, FramePlan::Direct(_)));
+        assert!(matches!(FramePlan::new(&marcher, &camera, DEFAULT_MIN_WEIGHT, 2, Device::Cpu), FramePlan::Cpu(_)));
+        let plan = RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT);
+        assert!(plan.alpha.iter().filter(|a| **a > 0.99).count() > 100, "the hand covers the image");
+        let tensor = FramePlan::Device(tensor_plan(&plan, Device::Cpu));
+        let l = grid.layout;
+        tch::manual_seed(12);
+        let slab =
+            Tensor::rand([1, 3 * l.s as i64, l.height() as i64, l.width() as i64], (Kind::Float, Device::Cpu)) * 255.0;
+        let bf16 = rh_nets::layers::channels_last(&slab.to_kind(Kind::BFloat16));
+        for slab in [slab.shallow_clone(), rh_nets::layers::channels_last(&slab), bf16] {
+            let (want, want_alpha) = tensor.render(&slab.to_kind(Kind::Float)).unwrap();
+            let (got, alpha) = direct.render(&slab).unwrap();
             assert_eq!(got.size(), want.size());
             let diff = (&got - &want).abs().max().double_value(&[]);
             assert!(diff < 1e-3, "images differ by {diff} (0–255 scale)");

@@ -20,9 +20,10 @@ pub struct InferTimes {
     pub features: Duration,
     /// The network: U-Net over all lights, the student's texture decoder, DRAM's decoder.
     pub network: Duration,
-    /// Building the render plan.
+    /// Setting the ray march up before the slab exists: building the render plan, or a direct
+    /// march's per-pixel candidate boxes.
     pub plan: Duration,
-    /// Applying the plan (the ray march proper).
+    /// The ray march through the slab: applying the plan, or the direct march.
     pub march: Duration,
 }
 

@@ -2,7 +2,9 @@
 //! as the student's frame builds it), on posed procedural hands framed as the capture frames them,
 //! with 2 rayon threads; median of repeated builds per pose, and the plan's size; also the
 //! marcher's set-up (box BVH and the cells that may hold density), which a frame pays too, and
-//! the build on one thread (the ratio is how well the build's jobs share two threads).
+//! the build on one thread (the ratio is how well the build's jobs share two threads). Then the
+//! one-ray frame's two ways from geometry to image, alternating in one process: the plan's build
+//! and product, and the direct march through the slab (its set-up and the march).
 //! `cargo bench -p rh-volume --bench plan`.
 
 mod common;
@@ -13,9 +15,10 @@ use rh_core::Framing;
 use rh_hand::{HandModel, RootTransform, Side, random_pose};
 use rh_volume::march::Marcher;
 use rh_volume::plan::DEFAULT_MIN_WEIGHT;
-use rh_volume::{GridConfig, PrimitiveGrid, RenderPlan};
+use rh_volume::{DirectMarch, GridConfig, PrimitiveGrid, RenderPlan};
 
 fn main() {
+    rh_core::alloc::keep_freed_memory();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("a 2-thread pool");
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("a 1-thread pool");
     let p = rh_core::preset::Preset::cpu();
@@ -24,6 +27,7 @@ fn main() {
     println!("| pose | camera | build ms | marcher set-up ms | entries | pixels with entries | 1-thread build ms |");
     println!("| --- | --- | ---: | ---: | ---: | ---: | ---: |");
     let mut all = Vec::new();
+    let mut scenes = Vec::new();
     for seed in 0..4u64 {
         let mesh = model.pose(&random_pose(seed), &RootTransform::default());
         let grid = PrimitiveGrid::build(&[&mesh], p.w, p.s, &GridConfig::default()).expect("a primitive grid");
@@ -49,7 +53,35 @@ fn main() {
             plan.nnz()
         );
         all.push(build_ms);
+        scenes.push((grid, camera));
     }
     all.sort_by(f64::total_cmp);
     println!("median over poses: {:.2} ms", (all[1] + all[2]) / 2.0);
+    println!();
+    println!("one slab to one image (2 threads), the two ways alternating, 5 rounds of 9 each; medians");
+    println!("| pose | plan build + apply ms | direct march ms | ratio |");
+    println!("| --- | ---: | ---: | ---: |");
+    let layout = scenes[0].0.layout;
+    let planar: Vec<f32> = (0..layout.rgb_len()).map(|i| ((i * 7919) % 1000) as f32 / 4.0).collect();
+    let mut hwc = vec![0.0; planar.len()];
+    for v in 0..layout.voxels() {
+        for c in 0..3 {
+            hwc[layout.channels_last_rgb_index(v, c)] = planar[layout.rgb_index(v, c)];
+        }
+    }
+    for (seed, (grid, camera)) in scenes.iter().enumerate() {
+        let marcher = Marcher::new(grid);
+        let (mut plan_ms, mut direct_ms) = (Vec::new(), Vec::new());
+        for _ in 0..5 {
+            plan_ms.push(median_ms(1, 9, || {
+                pool.install(|| RenderPlan::build(&marcher, camera, DEFAULT_MIN_WEIGHT).apply(&planar))
+            }));
+            direct_ms
+                .push(median_ms(1, 9, || pool.install(|| DirectMarch::new(&marcher, camera).render(&hwc, Vec3::ZERO))));
+        }
+        plan_ms.sort_by(f64::total_cmp);
+        direct_ms.sort_by(f64::total_cmp);
+        let (a, b) = (plan_ms[2], direct_ms[2]);
+        println!("| {seed} | {a:.2} | {b:.2} | {:.2} |", b / a);
+    }
 }

@@ -1,7 +1,8 @@
 //! rh-volume: the geometry half of RelightableHands. A mixture of volumetric primitives on the
 //! posed mesh's UV atlas ([`PrimitiveGrid`]; built once per hand at its bind pose and re-placed on
 //! every posed mesh by [`HandTemplate`], or built exactly from a posed mesh as the reference), a BVH over their boxes, the MVP ray marcher
-//! written out as a sparse linear [`RenderPlan`] (`image = W · slab`, opacity frozen), deep shadow
+//! written out as a sparse linear [`RenderPlan`] (`image = W · slab`, opacity frozen) or marched
+//! straight through one lit slab ([`DirectMarch`]), deep shadow
 //! maps ([`DeepShadow`]), per-voxel teacher features and the student's UV features.
 //!
 //! Plain Rust data only (no tensors): slabs and features are `Vec<f32>` in the layout documented
@@ -10,6 +11,7 @@
 pub mod bake;
 pub mod bvh;
 pub mod coverage;
+pub mod direct;
 pub mod error;
 pub mod export;
 pub mod features;
@@ -25,6 +27,7 @@ pub mod template;
 pub mod uvfeatures;
 pub mod uvmap;
 
+pub use direct::DirectMarch;
 pub use error::{Result, VolumeError};
 pub use grid::{GridConfig, PrimitiveGrid, SurfaceParts};
 pub use plan::RenderPlan;

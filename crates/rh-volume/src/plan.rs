@@ -28,7 +28,7 @@ use crate::{Result, SlabLayout, VolumeError};
 /// pixel's list holds every box its rays cross; the march's exact box test drops the others.
 /// This replaces the box BVH's traversal per ray (about a quarter of the build), and each box's
 /// local camera origin is computed once instead of once per ray.
-struct PixelBins {
+pub(crate) struct PixelBins {
     width: usize,
     /// `width·height + 1` offsets into `prims`.
     start: Vec<u32>,
@@ -50,7 +50,7 @@ impl PixelBins {
     /// `None` when a box reaches the camera plane or behind it, a corner is not finite, or the
     /// lists would average more than [`MAX_CANDIDATES`] boxes per pixel (the build then
     /// traverses the BVH per ray).
-    fn new(marcher: &Marcher, camera: &Camera) -> Option<PixelBins> {
+    pub(crate) fn new(marcher: &Marcher, camera: &Camera) -> Option<PixelBins> {
         let grid = marcher.grid;
         let (w, h) = (camera.width as usize, camera.height as usize);
         let origin = camera.origin();
@@ -109,7 +109,7 @@ impl PixelBins {
     }
 
     /// The candidate boxes of pixel `(x, y)` with their local rays for the world direction `dir`.
-    fn candidates(&self, x: usize, y: usize, dir: Vec3) -> impl Iterator<Item = (u32, Vec3, Vec3)> + '_ {
+    pub(crate) fn candidates(&self, x: usize, y: usize, dir: Vec3) -> impl Iterator<Item = (u32, Vec3, Vec3)> + '_ {
         let p = y * self.width + x;
         self.prims[self.start[p] as usize..self.start[p + 1] as usize].iter().map(move |&k| {
             let (o, rt, half) = self.local[k as usize];

@@ -81,6 +81,13 @@ impl SlabLayout {
     pub fn rgb_index(&self, v: usize, c: usize) -> usize {
         self.component_index(v, c, 3)
     }
+    /// Index into a channels-last RGB slab `[H][W][3S]` (channel `z·3 + c`), the memory order
+    /// of a channels-last `[1, 3S, H, W]` tensor.
+    pub fn channels_last_rgb_index(&self, v: usize, c: usize) -> usize {
+        let hw = self.height() * self.width();
+        let (z, yx) = (v / hw, v % hw);
+        yx * 3 * self.s + z * 3 + c
+    }
 }
 
 #[cfg(test)]
@@ -111,6 +118,15 @@ mod tests {
                 rgb[k] = true;
             }
         }
+        let mut hwc = vec![false; l.rgb_len()];
+        for v in 0..l.voxels() {
+            for c in 0..3 {
+                let k = l.channels_last_rgb_index(v, c);
+                assert!(!hwc[k]);
+                hwc[k] = true;
+            }
+        }
+        assert_eq!(l.channels_last_rgb_index(l.height() * l.width() + 5, 2), 5 * 3 * l.s + 3 + 2);
         assert_eq!(l.primitive_coords(l.primitive_index(1, 2, 0)), (1, 2, 0));
     }
 }

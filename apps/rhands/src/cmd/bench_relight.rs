@@ -7,8 +7,10 @@
 //! Every method's frame is the one inference path: posing (LBS) and placing the primitives
 //! ([`HandsFrame::new`]), then [`Renderer::render`], whose [`InferTimes`] split the rest into
 //! stages (student: joint encoder, texel points + mesh BVH, visibility ray tracing for the map's
-//! `rows × cols` lights, UV feature assembly, texture decoding, render plan build, plan apply;
-//! teacher and DRAM likewise, with the teacher's deep shadows). The total is the wall time around
+//! `rows × cols` lights, UV feature assembly, texture decoding, the ray march's set-up and the
+//! march through the slab: on the CPU with one ray per pixel the direct march, its pixel bins
+//! then the march, otherwise the render plan's build then its product; teacher and DRAM
+//! likewise, with the teacher's deep shadows). The total is the wall time around
 //! the whole frame, not the sum of the parts. The teacher (128 OLATs × U-Net at `cpu`) and DRAM
 //! render under the same map on the same frames; the speedup is teacher ÷ student total,
 //! measured in the same run.
@@ -105,8 +107,8 @@ const STAGES: [(&str, Option<&str>, &str); 10] = [
     ("shadows_ms", None, "deep shadow maps"),
     ("features_ms", Some("uv_features_ms"), "UV feature assembly"),
     ("network_ms", Some("decoder_ms"), "texture decoding (student CNN)"),
-    ("plan_ms", Some("plan_ms"), "ray march: render plan build"),
-    ("march_ms", Some("march_ms"), "ray march: plan apply"),
+    ("plan_ms", Some("plan_ms"), "ray march: set-up (render plan build; direct march: its pixel bins)"),
+    ("march_ms", Some("march_ms"), "ray march: through the slab (plan apply; direct march: the march)"),
 ];
 
 /// The student's stages: (index into [`STAGES`], JSON key, label).
