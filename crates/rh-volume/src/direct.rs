@@ -80,22 +80,10 @@ impl<'m, 'g> DirectMarch<'m, 'g> {
                         let ray = camera.ray(x as f32 + 0.5, y as f32 + 0.5);
                         let mut c = Vec3::ZERO;
                         let visit = |st: &Step| {
-                            if st.contrib <= 0.0 || st.alpha <= 0.0 {
-                                return;
-                            }
-                            for ps in st.samples {
-                                if ps.alpha <= 0.0 {
-                                    continue;
-                                }
-                                let share = st.contrib * ps.alpha / st.alpha;
-                                let b = self.base[ps.k as usize];
-                                for (corner, wt) in ps.corners.iter().zip(ps.weights) {
-                                    if wt > 0.0 {
-                                        let o = b + self.local[*corner as usize] as usize;
-                                        c += (share * wt) * Vec3::new(slab_hwc[o], slab_hwc[o + 1], slab_hwc[o + 2]);
-                                    }
-                                }
-                            }
+                            st.for_each_corner(1.0, |k, corner, weight| {
+                                let o = self.base[k as usize] + self.local[corner as usize] as usize;
+                                c += weight * Vec3::new(slab_hwc[o], slab_hwc[o + 1], slab_hwc[o + 2]);
+                            })
                         };
                         let a = match &self.bins {
                             Some(b) => self.marcher.march_candidates(

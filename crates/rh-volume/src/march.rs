@@ -161,6 +161,31 @@ pub struct Step<'a> {
     pub contrib: f32,
 }
 
+impl Step<'_> {
+    /// Calls `f(k, corner, weight)` for every trilinear corner of nonzero weight of every sample
+    /// with density: primitive `k`, the corner's local voxel index `(iz·S + iy)·S + ix`, and
+    /// `scale · (A' − A) · (α_p / α) · w_corner`, the share of the step's compositing weight that
+    /// the corner's colour gets (what a render plan sums per voxel, and what a direct march
+    /// multiplies the corner's colour by).
+    #[inline]
+    pub fn for_each_corner(&self, scale: f32, mut f: impl FnMut(u32, u32, f32)) {
+        if self.contrib <= 0.0 || self.alpha <= 0.0 {
+            return;
+        }
+        for ps in self.samples {
+            if ps.alpha <= 0.0 {
+                continue;
+            }
+            let share = scale * self.contrib * ps.alpha / self.alpha;
+            for (c, wt) in ps.corners.iter().zip(ps.weights) {
+                if wt > 0.0 {
+                    f(ps.k, *c, share * wt);
+                }
+            }
+        }
+    }
+}
+
 /// A primitive grid with its box BVH, ready to march.
 pub struct Marcher<'g> {
     pub grid: &'g PrimitiveGrid,

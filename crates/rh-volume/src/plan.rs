@@ -258,25 +258,13 @@ impl RenderPlan {
                     for &(ox, oy) in &offsets {
                         let ray = camera.ray(x as f32 + ox, y as f32 + oy);
                         let visit = |st: &Step| {
-                            if st.contrib <= 0.0 || st.alpha <= 0.0 {
-                                return;
-                            }
-                            for ps in st.samples {
-                                if ps.alpha <= 0.0 {
-                                    continue;
+                            st.for_each_corner(inv, |k, c, weight| {
+                                let v = base[k as usize] + local_offset[c as usize] as usize;
+                                if sums[v] == 0.0 {
+                                    touched.push(v as u32);
                                 }
-                                let share = inv * st.contrib * ps.alpha / st.alpha;
-                                let b = base[ps.k as usize];
-                                for (c, wt) in ps.corners.iter().zip(ps.weights) {
-                                    if wt > 0.0 {
-                                        let v = b + local_offset[*c as usize] as usize;
-                                        if sums[v] == 0.0 {
-                                            touched.push(v as u32);
-                                        }
-                                        sums[v] += share * wt;
-                                    }
-                                }
-                            }
+                                sums[v] += weight;
+                            })
                         };
                         a += inv
                             * match &bins {
