@@ -78,7 +78,13 @@ pub(super) fn bench_section(doc: &mut Doc, bench: Option<&Path>) -> Result<()> {
     let twin = obj.remove("twin");
     let mut groups = Vec::new();
     bench_walk("", "", &obj, &mut groups);
-    doc.para("Median wall time per stage of one frame, in milliseconds, on the machine below.");
+    doc.para(
+        "Median wall time per stage of one frame, in milliseconds, on the machine below. `plan` is the ray \
+         march's set-up and `march` the march through the network's slab: for a frame on the CPU with one \
+         ray per pixel (the student, DRAM) the direct march's per-pixel candidate boxes and then the march \
+         itself; otherwise (the teacher's supersampled silhouettes, other devices) the render plan's build \
+         and then its product.",
+    );
     let top = groups.remove(0);
     if !top.other.is_empty() {
         doc.blocks.push(Block::Bullets(top.other.iter().map(|(k, v)| format!("{k}: {v}")).collect()));
