@@ -1,5 +1,5 @@
-//! The one-ray-per-pixel march straight through a lit slab: the image a one-ray [`RenderPlan`]
-//! gives, without writing the plan out.
+//! The one-ray-per-pixel march straight through a lit slab: the image a one-ray
+//! [`RenderPlan`](crate::RenderPlan) gives, without writing the plan out.
 //!
 //! A plan pays for being a matrix: every sample's trilinear weights are summed per voxel in a
 //! slab-sized array, each pixel's voxels are sorted and copied into the CSR arrays, and applying
@@ -23,7 +23,8 @@ use crate::plan::PixelBins;
 use crate::{Result, SlabLayout, VolumeError};
 
 /// A camera's march over a grid, set up before the slab exists: the pixels' candidate boxes
-/// ([`RenderPlan::build`]'s), and where each primitive's voxels sit in a channels-last slab.
+/// ([`RenderPlan::build`](crate::RenderPlan::build)'s), and where each primitive's voxels sit
+/// in a channels-last slab.
 pub struct DirectMarch<'m, 'g> {
     marcher: &'m Marcher<'g>,
     camera: Camera,
