@@ -63,12 +63,7 @@ fn main() {
     println!("| --- | ---: | ---: | ---: |");
     let layout = scenes[0].0.layout;
     let planar: Vec<f32> = (0..layout.rgb_len()).map(|i| ((i * 7919) % 1000) as f32 / 4.0).collect();
-    let mut hwc = vec![0.0; planar.len()];
-    for v in 0..layout.voxels() {
-        for c in 0..3 {
-            hwc[layout.channels_last_rgb_index(v, c)] = planar[layout.rgb_index(v, c)];
-        }
-    }
+    let hwc = layout.rgb_channels_last(&planar);
     for (seed, (grid, camera)) in scenes.iter().enumerate() {
         let marcher = Marcher::new(grid);
         let (mut plan_ms, mut direct_ms) = (Vec::new(), Vec::new());

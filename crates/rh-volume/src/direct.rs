@@ -114,17 +114,6 @@ mod tests {
     use crate::{GridConfig, PrimitiveGrid, RenderPlan};
     use rh_hand::{HandModel, RootTransform, Side, random_pose};
 
-    /// `[S][3][H][W]` → `[H][W][3S]`.
-    fn channels_last(layout: SlabLayout, planar: &[f32]) -> Vec<f32> {
-        let mut out = vec![0.0; planar.len()];
-        for v in 0..layout.voxels() {
-            for c in 0..3 {
-                out[layout.channels_last_rgb_index(v, c)] = planar[layout.rgb_index(v, c)];
-            }
-        }
-        out
-    }
-
     /// The direct march renders the one-ray plan's image (to rounding and the plan's dropped
     /// weights) and its alpha bit for bit: framed from two sides, and from a camera among the boxes
     /// (where both trace the box BVH per ray).
@@ -143,7 +132,7 @@ mod tests {
         let inside = Camera::look_at(bounds.center(), bounds.center() + Vec3::X, Vec3::Y, 90.0, 32, 32).unwrap();
         let layout = grid.layout;
         let planar: Vec<f32> = (0..layout.rgb_len()).map(|i| ((i * 7919) % 1000) as f32 / 4.0).collect();
-        let hwc = channels_last(layout, &planar);
+        let hwc = layout.rgb_channels_last(&planar);
         let bg = Vec3::new(10.0, 20.0, 30.0);
         for (name, camera) in
             [("front", framed(Vec3::Z)), ("side", framed(Vec3::new(1.0, 0.3, 0.4))), ("inside", inside)]

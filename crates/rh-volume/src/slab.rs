@@ -88,6 +88,16 @@ impl SlabLayout {
         let (z, yx) = (v / hw, v % hw);
         yx * 3 * self.s + z * 3 + c
     }
+    /// An RGB slab `[S][3][H][W]` rewritten channels-last, `[H][W][3S]`.
+    pub fn rgb_channels_last(&self, planar: &[f32]) -> Vec<f32> {
+        let mut out = vec![0.0; planar.len()];
+        for v in 0..self.voxels() {
+            for c in 0..3 {
+                out[self.channels_last_rgb_index(v, c)] = planar[self.rgb_index(v, c)];
+            }
+        }
+        out
+    }
 }
 
 #[cfg(test)]
