@@ -196,6 +196,24 @@ pub struct TrainConfig {
     /// Environment-map training (student and DRAM only; absent for teacher and GGX runs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub env: Option<EnvConfig>,
+    /// How a teacher's cast shadows reach the image ([`Visibility`]). Absent in runs written
+    /// before it existed: the paper's volumetric shadow.
+    #[serde(default)]
+    pub visibility: Visibility,
+}
+
+/// How the teacher shadows a light (`docs/ARCHITECTURE.md`, "The teacher").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Visibility {
+    /// The paper's form: a learned per-voxel shadow σ(shadow logit) on the voxel colour, sharp
+    /// only to the slab's resolution.
+    #[default]
+    Volumetric,
+    /// Two voxel colours, a directly lit one and a scattered one; the directly lit image is
+    /// multiplied per pixel by the light's visibility traced against the posed meshes
+    /// (`rh_volume::pixel_shadow`), so cast shadows are as sharp as the image.
+    Traced,
 }
 
 /// The environment-map part of a student or DRAM run (`[env]` in `config.toml`).
@@ -334,6 +352,7 @@ impl TrainConfig {
             explode_patience: default_explode_patience(),
             capture: None,
             env,
+            visibility: if method == Method::Teacher { Visibility::Traced } else { Visibility::Volumetric },
         })
     }
 
@@ -433,6 +452,9 @@ impl TrainConfig {
         }
         if self.explode_patience == 0 {
             return bad("explode_patience", "must be ≥ 1");
+        }
+        if self.visibility == Visibility::Traced && self.method != Method::Teacher {
+            return bad("visibility", "only a teacher run traces its visibility (\"traced\"); use \"volumetric\"");
         }
         match (&self.env, self.method.is_env()) {
             (None, true) => return bad("env", "a student or DRAM run needs an [env] section"),

@@ -5,6 +5,7 @@
 use glam::Quat;
 use rh_core::{TriMesh, TriangleBvh};
 use rh_hand::{HandModel, Pose, RootTransform, Side};
+use rh_volume::pixel_shadow::{DEFAULT_SUBSAMPLES, PixelHits};
 use rh_volume::uvfeatures::TexelAnchors;
 use rh_volume::{GridConfig, HandTemplate, PrimitiveGrid, SurfaceParts};
 use std::sync::Arc;
@@ -62,6 +63,15 @@ pub fn surface_parts(model: &HandModel) -> SurfaceParts {
 }
 
 impl HandsFrame {
+    /// The first hits of `camera`'s stratified pixel rays on the posed meshes, for a traced
+    /// teacher's pixel visibility (`rh_volume::pixel_shadow`).
+    pub fn pixel_hits(&self, camera: &rh_core::Camera) -> Result<PixelHits> {
+        let corners: Vec<[glam::Vec3; 3]> =
+            self.meshes.iter().flat_map(|m| (0..m.triangles.len()).map(|i| m.corners(i))).collect();
+        PixelHits::trace(&self.mesh_bvh, &corners, camera, DEFAULT_SUBSAMPLES)
+            .map_err(|e| InferError::invalid("pixel visibility", e.to_string()))
+    }
+
     /// From posed meshes, each hand's θ (25 values), root and primitive template (built by
     /// [`hand_template`] at the sizes of `cfg`).
     pub fn new(

@@ -20,7 +20,7 @@ pub mod renderer;
 pub mod run;
 pub mod times;
 
-pub use config::{AdamWConfig, Decoder, EnvConfig, Method, TrainConfig};
+pub use config::{AdamWConfig, Decoder, EnvConfig, Method, TrainConfig, Visibility};
 pub use error::{InferError, Result};
 pub use frame::HandsFrame;
 pub use loaded::{LoadedRun, load_run};

@@ -22,7 +22,7 @@ use rh_nets::plan::TensorPlan;
 use rh_nets::{Dram, Freeze, OlatTeacher, Runtime, Student};
 use tch::{Kind, Tensor, nn};
 
-use crate::config::{Method, TrainConfig};
+use crate::config::{Method, TrainConfig, Visibility};
 use crate::error::{InferError, Result};
 
 /// One of the four models with its variables.
@@ -39,6 +39,9 @@ impl Model {
         let (s, slab) = (cfg.s as i64, cfg.slab() as i64);
         let env = cfg.env.clone().unwrap_or_default();
         match cfg.method {
+            Method::Teacher if cfg.visibility == Visibility::Traced => {
+                Model::Teacher(Box::new(OlatTeacher::traced(&vs.root(), s, slab)))
+            }
             Method::Teacher => Model::Teacher(Box::new(OlatTeacher::new(&vs.root(), s, slab))),
             Method::Ggx => Model::Ggx(Box::new(GgxBaseline::new(&vs.root(), s, slab))),
             Method::Student => {
@@ -119,7 +122,7 @@ impl Model {
         let (c, shadow) = match self {
             Model::Teacher(t) => {
                 let raw = t.forward_raw(&x, &th);
-                let shadow = want_shadow.then(|| t.split(&raw).0.sigmoid());
+                let shadow = (want_shadow && !t.traced).then(|| t.split(&raw).0.sigmoid());
                 (t.colour(&raw, transmittance), shadow)
             }
             Model::Ggx(g) => {
@@ -161,6 +164,42 @@ impl Model {
     pub fn is_olat(&self) -> bool {
         matches!(self, Model::Teacher(_) | Model::Ggx(_))
     }
+
+    /// Whether the model learns a shadow σ(shadow logit) that the warm-up supervises (the
+    /// volumetric teacher and GGX).
+    pub fn has_shadow_branch(&self) -> bool {
+        match self {
+            Model::Teacher(t) => !t.traced,
+            Model::Ggx(_) => true,
+            _ => false,
+        }
+    }
+
+    /// Whether the colour is a directly lit and a scattered half whose images the traced pixel
+    /// visibility combines ([`render_traced`]): a traced teacher.
+    pub fn is_traced(&self) -> bool {
+        matches!(self, Model::Teacher(t) if t.traced)
+    }
+}
+
+/// A colour `[B, k·3S, H, W']` (k = 1, or 2 for a traced model's two halves) times the light
+/// factor `[B or 1, 3S or 1, H or 1, W' or 1]`, which applies to each half alike.
+pub fn lit(colour: &Tensor, factor: &Tensor) -> Tensor {
+    let (c, f) = (colour.size()[1], factor.size()[1]);
+    if f == 1 || c == f { colour * factor } else { colour * factor.repeat([1, c / f, 1, 1]) }
+}
+
+/// The directly lit and the scattered half `[B, 3S, H, W']` of a traced model's slabs.
+pub fn traced_halves(lit: &Tensor) -> (Tensor, Tensor) {
+    let c = lit.size()[1] / 2;
+    (lit.narrow(1, 0, c), lit.narrow(1, c, c))
+}
+
+/// The image `[B, 3, H, W]` of a traced model's lit slabs `[B, 6S, H, W']` through a plan with
+/// each slab's pixel visibility `[B, 1, H, W]`: `V · render(direct) + render(scattered)`.
+pub fn render_traced(lit: &Tensor, plan: &TensorPlan, visibility: &Tensor) -> Tensor {
+    let (direct, scattered) = traced_halves(lit);
+    render_slabs(&direct, plan) * visibility + render_slabs(&scattered, plan)
 }
 
 /// `[B, C, H, hands·W]` → `[B·hands, C, H, W]` (input b, hand h at `b·hands + h`; hand h =

@@ -7,18 +7,20 @@
 
 use std::time::{Duration, Instant};
 
+use rh_core::TriangleBvh;
 use rh_light::Light;
 use rh_nets::Runtime;
 use rh_nets::plan::TensorPlan;
 use rh_volume::DeepShadow;
 use rh_volume::march::Marcher;
+use rh_volume::pixel_shadow::PixelHits;
 use rh_volume::shadow::ShadowPoints;
 use tch::{Kind, Tensor};
 
 use crate::error::{InferError, Result};
 use crate::frame::HandsFrame;
 use crate::light::light_entry;
-use crate::model::{Model, render_slabs};
+use crate::model::{Model, lit, render_slabs, render_traced, traced_halves};
 use crate::times::InferTimes;
 
 /// Bound on the memory of the lights prepared ahead of their network passes (deep shadow and
@@ -28,9 +30,21 @@ const LIGHT_GROUP_BYTES: usize = 256 << 20;
 /// T and falloff of its features.
 const LIGHT_ENTRY_FLOATS: usize = 7;
 
+/// What a traced teacher's OLAT sum needs besides the views' features: each view's pixel hits
+/// and how a directly lit slab `[1, 3S, H, W']` of view `v` renders (`[1, 3, H, W]`).
+pub struct TracedViews<'a> {
+    pub hits: &'a [PixelHits],
+    pub render: &'a dyn Fn(usize, &Tensor) -> Result<Tensor>,
+}
+
 /// Σ over `lights` of a teacher's or GGX's OLAT colour × light factor, `[1, 3S, H, W']` per
 /// entry of `views` (view-direction features of each camera), on the 0–255 scale. `chunk`
 /// lights are one network batch; deep shadows at `shadow_resolution` rays per side.
+///
+/// A traced teacher (`traced` given) sums only its scattered colours into the slab; its directly
+/// lit colour is rendered light by light, multiplied by that light's pixel visibility and summed
+/// into the image that comes with the slab (`None` otherwise). The view's image is the slab's
+/// render plus that image.
 #[allow(clippy::too_many_arguments)]
 pub fn olat_sum(
     model: &Model,
@@ -41,15 +55,44 @@ pub fn olat_sum(
     shadow_resolution: usize,
     chunk: usize,
     times: &mut InferTimes,
-) -> Result<Vec<Tensor>> {
+    traced: Option<&TracedViews>,
+) -> Result<Vec<(Tensor, Option<Tensor>)>> {
     let l = frame.grid.layout;
     let shape = [1, 3 * l.s as i64, l.height() as i64, l.width() as i64];
     let mut sums: Vec<Tensor> = views.iter().map(|_| Tensor::zeros(shape, (Kind::Float, rt.device))).collect();
-    for_each_olat_chunk(model, rt, frame, views, lights, shadow_resolution, chunk, times, |v, lit| {
-        sums[v] += lit.sum_dim_intlist([0i64].as_slice(), true, Kind::Float);
+    let mut images: Vec<Option<Tensor>> = views.iter().map(|_| None).collect();
+    let (mut vis_time, mut march) = (Duration::ZERO, Duration::ZERO);
+    for_each_olat_chunk(model, rt, frame, views, lights, shadow_resolution, chunk, times, |v, chunk_lights, lit| {
+        let Some(tr) = traced.filter(|_| model.is_traced()) else {
+            sums[v] += lit.sum_dim_intlist([0i64].as_slice(), true, Kind::Float);
+            return Ok(());
+        };
+        let (direct, scattered) = traced_halves(&lit);
+        sums[v] += scattered.sum_dim_intlist([0i64].as_slice(), true, Kind::Float);
+        let hits = tr.hits.get(v).ok_or_else(|| InferError::invalid("pixel visibility", "no hits for a view"))?;
+        for (b, light) in chunk_lights.iter().enumerate() {
+            let t0 = Instant::now();
+            let vis = visibility_tensor(hits, &frame.mesh_bvh, std::slice::from_ref(light), rt.device);
+            vis_time += t0.elapsed();
+            let t0 = Instant::now();
+            let img = (tr.render)(v, &direct.narrow(0, b as i64, 1))? * vis;
+            images[v] = Some(match images[v].take() {
+                Some(sum) => sum + img,
+                None => img,
+            });
+            march += t0.elapsed();
+        }
         Ok(())
     })?;
-    Ok(sums)
+    times.visibility += vis_time;
+    times.march += march;
+    Ok(sums.into_iter().zip(images).collect())
+}
+
+/// Each of `lights`' pixel visibility from a camera's hits, `[L, 1, H, W]`.
+pub fn visibility_tensor(hits: &PixelHits, bvh: &TriangleBvh, lights: &[Light], device: tch::Device) -> Tensor {
+    let v: Vec<f32> = lights.iter().flat_map(|l| hits.visibility(bvh, l)).collect();
+    Tensor::from_slice(&v).view([lights.len() as i64, 1, hits.height as i64, hits.width as i64]).to_device(device)
 }
 
 /// Each light's OLAT image through each view's plan: per entry of `views`, `[L, 3, H, W]` on the
@@ -65,22 +108,42 @@ pub fn olat_images(
     shadow_resolution: usize,
     chunk: usize,
     times: &mut InferTimes,
+    hits: Option<&[PixelHits]>,
 ) -> Result<Vec<Tensor>> {
     let feats: Vec<Tensor> = views.iter().map(|(v, _)| v.shallow_clone()).collect();
     let mut parts: Vec<Vec<Tensor>> = views.iter().map(|_| Vec::new()).collect();
-    let mut march = Duration::ZERO;
-    for_each_olat_chunk(model, rt, frame, &feats, lights, shadow_resolution, chunk, times, |v, lit| {
-        let t0 = Instant::now();
-        parts[v].push(tch::no_grad(|| render_slabs(&lit, &views[v].1)));
-        march += t0.elapsed();
+    let (mut vis_time, mut march) = (Duration::ZERO, Duration::ZERO);
+    for_each_olat_chunk(model, rt, frame, &feats, lights, shadow_resolution, chunk, times, |v, chunk_lights, lit| {
+        let plan = &views[v].1;
+        let img = match hits.filter(|_| model.is_traced()) {
+            Some(hits) => {
+                let t0 = Instant::now();
+                let h = hits.get(v).ok_or_else(|| InferError::invalid("pixel visibility", "no hits for a view"))?;
+                let vis = visibility_tensor(h, &frame.mesh_bvh, chunk_lights, rt.device);
+                vis_time += t0.elapsed();
+                let t0 = Instant::now();
+                let img = tch::no_grad(|| render_traced(&lit, plan, &vis));
+                march += t0.elapsed();
+                img
+            }
+            None => {
+                let t0 = Instant::now();
+                let img = tch::no_grad(|| render_slabs(&lit, plan));
+                march += t0.elapsed();
+                img
+            }
+        };
+        parts[v].push(img);
         Ok(())
     })?;
+    times.visibility += vis_time;
     times.march += march;
     Ok(parts.iter().map(|p| Tensor::cat(p, 0)).collect())
 }
 
-/// Runs the teacher or GGX over `lights` in chunks of `chunk` and calls `each(view, lit)` with
-/// each chunk's colour × light factor `[B, 3S, H, W']` (0–255 scale) for every entry of `views`.
+/// Runs the teacher or GGX over `lights` in chunks of `chunk` and calls `each(view, lights, lit)`
+/// with each chunk's lights and colour × light factor `[B, 3S, H, W']` (0–255 scale; a traced
+/// teacher's two halves `[B, 6S, H, W']`) for every entry of `views`.
 #[allow(clippy::too_many_arguments)]
 fn for_each_olat_chunk(
     model: &Model,
@@ -91,7 +154,7 @@ fn for_each_olat_chunk(
     shadow_resolution: usize,
     chunk: usize,
     times: &mut InferTimes,
-    mut each: impl FnMut(usize, Tensor) -> Result<()>,
+    mut each: impl FnMut(usize, &[Light], Tensor) -> Result<()>,
 ) -> Result<()> {
     if !model.is_olat() {
         return Err(InferError::invalid("model", "only the teacher and GGX relight one light at a time"));
@@ -109,6 +172,7 @@ fn for_each_olat_chunk(
     let per_light = LIGHT_ENTRY_FLOATS * 4 * grid.layout.voxels();
     let group = (LIGHT_GROUP_BYTES / per_light.max(1)).max(1).div_ceil(chunk) * chunk;
     for group_lights in lights.chunks(group) {
+        let mut chunk_lights = group_lights.chunks(chunk);
         let t0 = Instant::now();
         let shadows = group_lights
             .iter()
@@ -124,6 +188,7 @@ fn for_each_olat_chunk(
         drop(shadows);
         times.features += t0.elapsed();
         for part in entries.chunks(chunk) {
+            let part_lights = chunk_lights.next().unwrap_or(&[]);
             let t0 = Instant::now();
             let dirs = Tensor::cat(&part.iter().map(|e| e.light_dirs.shallow_clone()).collect::<Vec<_>>(), 0);
             let occl = Tensor::cat(&part.iter().map(|e| e.occlusion.shallow_clone()).collect::<Vec<_>>(), 0);
@@ -136,7 +201,7 @@ fn for_each_olat_chunk(
                     Tensor::cat(&[dirs.shallow_clone(), v.expand([b, -1, -1, -1], false), occl.shallow_clone()], 1);
                 let colour = tch::no_grad(|| model.colour(rt, &features, &frame.theta, None));
                 times.network += t0.elapsed();
-                each(vi, colour * &factor)?;
+                each(vi, part_lights, lit(&colour, &factor))?;
             }
         }
     }

@@ -30,7 +30,7 @@ use crate::error::{InferError, Result};
 use crate::frame::HandsFrame;
 use crate::light::view_dirs;
 use crate::model::{Model, render_slab};
-use crate::olat::olat_sum;
+use crate::olat::{TracedViews, olat_sum};
 use crate::times::{InferTimes, sync};
 
 /// `plan` as a tensor plan on `device`.
@@ -150,6 +150,8 @@ impl Renderer<'_> {
             .collect();
         times.plan += t0.elapsed();
         let env = self.env_config()?;
+        // A traced teacher's directly lit image of each camera, rendered light by light.
+        let mut extra: Vec<Option<Tensor>> = Vec::new();
         let slabs: Vec<Tensor> = if self.model.is_olat() {
             let lights: Vec<Light> = match lighting {
                 Lighting::Lights(l) => l.to_vec(),
@@ -173,7 +175,22 @@ impl Renderer<'_> {
                 Lighting::Env(_) => (env.shadow_resolution, env.light_chunk),
                 Lighting::Lights(_) => (self.cfg.shadow_resolution, env.light_chunk),
             };
-            olat_sum(self.model, self.rt, frame, &views, &lights, res, chunk, times)?
+            if self.model.is_traced() {
+                let t0 = Instant::now();
+                let hits = cameras.iter().map(|c| frame.pixel_hits(c)).collect::<Result<Vec<_>>>()?;
+                times.visibility += t0.elapsed();
+                let render = |v: usize, slab: &Tensor| -> Result<Tensor> { Ok(plans[v].render(slab)?.0) };
+                let traced = TracedViews { hits: &hits, render: &render };
+                let sums = olat_sum(self.model, self.rt, frame, &views, &lights, res, chunk, times, Some(&traced))?;
+                let (slabs, direct): (Vec<_>, Vec<_>) = sums.into_iter().unzip();
+                extra = direct;
+                slabs
+            } else {
+                olat_sum(self.model, self.rt, frame, &views, &lights, res, chunk, times, None)?
+                    .into_iter()
+                    .map(|(slab, _)| slab)
+                    .collect()
+            }
         } else {
             let Lighting::Env(map) = lighting else {
                 return Err(InferError::invalid(
@@ -187,8 +204,13 @@ impl Renderer<'_> {
         let images = slabs
             .iter()
             .zip(&plans)
-            .map(|(slab, plan)| {
+            .enumerate()
+            .map(|(v, (slab, plan))| {
                 let (img, alpha) = plan.render(slab)?;
+                let img = match extra.get(v) {
+                    Some(Some(direct)) => img + direct,
+                    _ => img,
+                };
                 sync(&img);
                 sync(&alpha);
                 Ok((img, alpha))

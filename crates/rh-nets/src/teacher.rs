@@ -7,6 +7,11 @@
 //! (128, 128, 128, 4S) output channels, bilinear ×2 and skip connections. Output per depth slice
 //! `z`: channel `4z` is the shadow logit and `4z+1..4z+3` the raw RGB `T`; the OLAT voxel colour is
 //! `C = σ(shadow) · ReLU(λs·T + λb) · intensity` with λs = 25, λb = 100 on a 0–255 linear scale.
+//!
+//! The **traced** teacher ([`OlatTeacher::traced`]) has no shadow branch: per slice `6z..6z+2`
+//! is the raw RGB of the directly lit colour `ReLU(λs·T + λb)` and `6z+3..6z+5` that of the
+//! scattered colour `ReLU(λs·T + λb_scatter)`; the renderer multiplies the directly lit image by
+//! each pixel's traced visibility and adds the scattered image (`rh_volume::pixel_shadow`).
 
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
@@ -17,6 +22,9 @@ use crate::layers::{Freeze, WnConv2d, decoder_layer, leaky_relu, like, resize};
 /// Colour scale and bias of the teacher output (0–255 scale).
 pub const LAMBDA_S: f64 = 25.0;
 pub const LAMBDA_B: f64 = 100.0;
+/// Bias of the traced teacher's scattered colour: light that reaches a voxel through the skin
+/// starts at a quarter of the directly lit colour's.
+pub const LAMBDA_B_SCATTER: f64 = 25.0;
 
 /// Encoder and decoder widths from the supplementary material.
 pub const ENCODER_WIDTH: i64 = 64;
@@ -45,7 +53,7 @@ pub struct UNet {
     pub slab: i64,
 }
 
-/// The teacher network: a U-Net from 7S feature channels to 4S outputs.
+/// The teacher network: a U-Net from 7S feature channels to 4S outputs (6S when traced).
 #[derive(Debug)]
 pub struct OlatTeacher {
     pub unet: UNet,
@@ -53,6 +61,8 @@ pub struct OlatTeacher {
     pub s: i64,
     /// Slab side `wS`.
     pub slab: i64,
+    /// Directly lit and scattered colours for a traced visibility, instead of a learned shadow.
+    pub traced: bool,
 }
 
 impl Freeze for UNet {
@@ -136,7 +146,12 @@ impl UNet {
 
 impl OlatTeacher {
     pub fn new(path: &nn::Path, s: i64, slab: i64) -> OlatTeacher {
-        OlatTeacher { unet: UNet::new(path, 7 * s, 4 * s, slab), s, slab }
+        OlatTeacher { unet: UNet::new(path, 7 * s, 4 * s, slab), s, slab, traced: false }
+    }
+
+    /// The traced teacher: 6S outputs, the directly lit and the scattered colour of each voxel.
+    pub fn traced(path: &nn::Path, s: i64, slab: i64) -> OlatTeacher {
+        OlatTeacher { unet: UNet::new(path, 7 * s, 6 * s, slab), s, slab, traced: true }
     }
 
     /// Raw network output `[B, 4S, wS, wS]` (shadow logit and raw RGB per slice).
@@ -157,7 +172,18 @@ impl OlatTeacher {
     /// OLAT voxel colour `[B, 3S, H, W]` on the 0–255 scale for a unit-intensity light.
     /// `transmittance` (`[B, S, H, W]`, the physical deep-shadow T) replaces σ(shadow) when given
     /// (the warm-up of the first steps).
+    ///
+    /// The traced teacher ignores `transmittance` and gives `[B, 6S, H, W]`: the directly lit
+    /// colour's 3S channels (slice-major), then the scattered colour's.
     pub fn colour(&self, raw: &Tensor, transmittance: Option<&Tensor>) -> Tensor {
+        if self.traced {
+            let sz = raw.size();
+            let r = raw.view([sz[0], self.s, 6, sz[2], sz[3]]);
+            let part = |from: i64, bias: f64| {
+                (r.narrow(2, from, 3) * LAMBDA_S + bias).relu().reshape([sz[0], 3 * self.s, sz[2], sz[3]])
+            };
+            return Tensor::cat(&[part(0, LAMBDA_B), part(3, LAMBDA_B_SCATTER)], 1);
+        }
         let (shadow, rgb) = self.split(raw);
         let vis = match transmittance {
             Some(t) => t.to_kind(rgb.kind()),
@@ -282,5 +308,35 @@ mod tests {
         let tr = Tensor::from_slice(&[1.0f32, 0.0]).view([1, 2, 1, 1]);
         let c = t.colour(&raw, Some(&tr)).view([-1]);
         assert!((c.double_value(&[2]) - 125.0).abs() < 1e-3 && c.double_value(&[4]).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_traced_colour_follows_its_formula() {
+        let vs = VarStore::new(Device::Cpu);
+        let t = OlatTeacher::traced(&vs.root(), 2, 8);
+        let raw = t.unet.forward(&zero_features(1, 2, 8), &Tensor::zeros([1, 25], (Kind::Float, Device::Cpu)));
+        assert_eq!(raw.size(), vec![1, 12, 8, 8]);
+        // Slice 0: direct (-5, 0, 1), scattered (0, 2, -2); slice 1: direct (0.2, 0.4, -1), scattered
+        // (1, -1, 0).
+        let v = [-5.0f32, 0.0, 1.0, 0.0, 2.0, -2.0, 0.2, 0.4, -1.0, 1.0, -1.0, 0.0];
+        let c = t.colour(&Tensor::from_slice(&v).view([1, 12, 1, 1]), None).view([-1]);
+        let f = |x: f32, b: f64| (25.0 * x as f64 + b).max(0.0);
+        let want = [
+            f(-5.0, 100.0),
+            f(0.0, 100.0),
+            f(1.0, 100.0),
+            f(0.2, 100.0),
+            f(0.4, 100.0),
+            f(-1.0, 100.0),
+            f(0.0, 25.0),
+            f(2.0, 25.0),
+            f(-2.0, 25.0),
+            f(1.0, 25.0),
+            f(-1.0, 25.0),
+            f(0.0, 25.0),
+        ];
+        for (i, w) in want.iter().enumerate() {
+            assert!((c.double_value(&[i as i64]) - w).abs() < 1e-3, "{i}: {} against {w}", c.double_value(&[i as i64]));
+        }
     }
 }

@@ -251,9 +251,13 @@ impl EnvSource {
         for ((seq, frame), cams) in groups {
             let hands = source.hands_frame(seq, frame, &teacher.cfg)?;
             let mut views = Vec::new();
+            let mut hits = Vec::new();
             for &cam in &cams {
                 let (plan, v, _) = source.view_parts(seq, frame, cam)?;
                 views.push((v, plan));
+                if teacher.model.is_traced() {
+                    hits.push(hands.pixel_hits(source.capture.camera(seq, frame, cam))?);
+                }
             }
             let images = olat_images(
                 &teacher.model,
@@ -264,6 +268,7 @@ impl EnvSource {
                 self.cfg.shadow_resolution,
                 self.cfg.light_chunk,
                 &mut times,
+                teacher.model.is_traced().then_some(hits.as_slice()),
             )?;
             for (img, &cam) in images.iter().zip(&cams) {
                 let v: Vec<f32> = Vec::try_from(img.to_kind(Kind::Float).to_device(tch::Device::Cpu).flatten(0, -1))
@@ -424,6 +429,7 @@ impl EnvSource {
             plan,
             target,
             mask,
+            visibility: None,
         })
     }
 }

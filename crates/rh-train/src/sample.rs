@@ -43,9 +43,11 @@ use rh_volume::shadow::ShadowPoints;
 use rh_volume::{DeepShadow, HandTemplate, PrimitiveGrid, RenderPlan};
 use tch::{Device, Tensor};
 
+use rh_core::bvh::TriangleBvh;
 use rh_infer::light::{LightEntry, light_entry, to_tensor, view_dirs};
-use rh_infer::model::render_slab;
+use rh_infer::model::{lit, render_slab, render_traced};
 use rh_infer::{HandsFrame, TrainConfig};
+use rh_volume::pixel_shadow::{DEFAULT_SUBSAMPLES, PixelHits};
 
 use crate::error::{Result, TrainError};
 
@@ -83,6 +85,9 @@ pub struct Sample {
     pub target: Tensor,
     /// Coverage > 0.5, `[1, 1, H, W]`.
     pub mask: Tensor,
+    /// A traced teacher's pixel visibility of the light, `[1, 1, H, W]` (`None` for the other
+    /// models).
+    pub visibility: Option<Tensor>,
 }
 
 /// Time spent building samples, by stage.
@@ -103,12 +108,16 @@ struct FrameEntry {
     theta: Tensor,
     /// The deep shadows' lookup geometry of the grid, built with the frame's first shadow.
     shadow_points: std::cell::OnceCell<ShadowPoints>,
+    /// For a traced visibility: the posed meshes' BVH and its triangles' corners.
+    meshes: Option<(TriangleBvh, Vec<[glam::Vec3; 3]>)>,
 }
 
 struct ViewEntry {
     plan: Rc<TensorPlan>,
     view_dirs: Tensor,
     mask: Tensor,
+    /// For a traced visibility: the camera's pixel hits on the meshes.
+    hits: Option<Rc<PixelHits>>,
 }
 
 /// Samples of one capture, at one scale, with the cache.
@@ -118,6 +127,8 @@ pub struct SampleSource {
     min_weight: f32,
     /// Render-plan rays per pixel side ([`TrainConfig::plan_rays`]).
     plan_rays: u32,
+    /// Whether samples carry the traced pixel visibility of their light (a traced teacher).
+    traced: bool,
     device: Device,
     models: HashMap<Side, HandModel>,
     /// Each model's primitives at its bind pose ([`crate::infer::hand_template`]).
@@ -126,6 +137,7 @@ pub struct SampleSource {
     views: HashMap<(usize, usize, usize), Rc<ViewEntry>>,
     lights: HashMap<(usize, usize, usize), Rc<LightEntry>>,
     targets: HashMap<SampleKey, Tensor>,
+    visibilities: HashMap<SampleKey, Tensor>,
     budget: usize,
     used: usize,
     shadow_pool: rayon::ThreadPool,
@@ -165,6 +177,7 @@ impl SampleSource {
         let mut source =
             SampleSource::new(capture, cfg.w, cfg.s, shadow_resolution, cfg.min_weight, budget_bytes, device)?;
         source.plan_rays = cfg.plan_rays.max(1);
+        source.traced = cfg.method == rh_infer::Method::Teacher && cfg.visibility == rh_infer::Visibility::Traced;
         Ok(source)
     }
 
@@ -202,6 +215,7 @@ impl SampleSource {
             shadow_resolution,
             min_weight,
             plan_rays: 1,
+            traced: false,
             device,
             models,
             templates,
@@ -209,6 +223,7 @@ impl SampleSource {
             views: HashMap::new(),
             lights: HashMap::new(),
             targets: HashMap::new(),
+            visibilities: HashMap::new(),
             budget: budget_bytes,
             used: 0,
             shadow_pool,
@@ -312,11 +327,19 @@ impl SampleSource {
         let meshes = self.meshes(seq, frame)?;
         let refs: Vec<&TriMesh> = meshes.iter().collect();
         let sides: Vec<Side> = entry.hands.iter().map(|h| h.side).collect();
-        let grid = HandTemplate::place(&self.templates(&sides)?, &refs)?;
+        let templates = self.templates(&sides)?;
+        let grid = HandTemplate::place(&templates, &refs)?;
+        let meshes = if self.traced {
+            let corners = meshes.iter().flat_map(|m| (0..m.triangles.len()).map(|i| m.corners(i))).collect();
+            Some((HandTemplate::mesh_bvh(&templates, &refs)?, corners))
+        } else {
+            None
+        };
         let f = Rc::new(FrameEntry {
             grid,
             theta: to_tensor(&theta, &[hands, POSE_DIM as i64], self.device),
             shadow_points: std::cell::OnceCell::new(),
+            meshes,
         });
         self.frames.insert((seq, frame), f.clone());
         self.times.grid += t0.elapsed();
@@ -344,14 +367,21 @@ impl SampleSource {
         let t0 = Instant::now();
         let mask = mask_tensor(&self.capture.read_mask(seq, frame, cam)?, self.device);
         self.times.images += t0.elapsed();
-        let entry = Rc::new(ViewEntry { plan: Rc::new(tplan), view_dirs, mask });
+        let t0 = Instant::now();
+        let hits = match &f.meshes {
+            Some((bvh, corners)) => Some(Rc::new(PixelHits::trace(bvh, corners, &camera, DEFAULT_SUBSAMPLES)?)),
+            None => None,
+        };
+        self.times.shadow += t0.elapsed();
+        let entry = Rc::new(ViewEntry { plan: Rc::new(tplan), view_dirs, mask, hits });
         let p = &entry.plan;
         let n = bytes(&p.pixel)
             + bytes(&p.voxel)
             + bytes(&p.weight)
             + bytes(&p.alpha)
             + bytes(&entry.view_dirs)
-            + bytes(&entry.mask);
+            + bytes(&entry.mask)
+            + entry.hits.as_ref().map_or(0, |h| h.bytes());
         if self.fits(n) {
             self.views.insert((seq, frame, cam), entry.clone());
         }
@@ -412,6 +442,31 @@ impl SampleSource {
         Ok((t, false))
     }
 
+    /// The traced pixel visibility `[1, 1, H, W]` of a sample's light from its camera.
+    fn visibility(&mut self, key: SampleKey, hits: &PixelHits) -> Result<(Tensor, bool)> {
+        if let Some(t) = self.visibilities.get(&key) {
+            return Ok((t.shallow_clone(), true));
+        }
+        let f = self.frame(key.seq, key.frame)?;
+        let Some((bvh, _)) = &f.meshes else {
+            return Err(TrainError::invalid("visibility", "the frame was built without its meshes' tree"));
+        };
+        let pl = *self
+            .capture
+            .rig
+            .lights
+            .get(key.light)
+            .ok_or_else(|| TrainError::invalid("light", format!("{} out of range", key.light)))?;
+        let t0 = Instant::now();
+        let v = hits.visibility(bvh, &Light::Point(pl));
+        let t = to_tensor(&v, &[1, 1, hits.height as i64, hits.width as i64], self.device);
+        self.times.shadow += t0.elapsed();
+        if self.fits(bytes(&t)) {
+            self.visibilities.insert(key, t.shallow_clone());
+        }
+        Ok((t, false))
+    }
+
     /// The sample of `key` (computed, or assembled from the cache).
     pub fn get(&mut self, key: SampleKey) -> Result<Sample> {
         let f = self.frame(key.seq, key.frame)?;
@@ -428,8 +483,15 @@ impl SampleSource {
                 ),
             ));
         }
+        let (visibility, hit_s) = match &view.hits {
+            Some(h) => {
+                let (v, hit) = self.visibility(key, h)?;
+                (Some(v), hit)
+            }
+            None => (None, true),
+        };
         self.times.served += 1;
-        if hit_v && hit_l && hit_t {
+        if hit_v && hit_l && hit_t && hit_s {
             self.times.hits += 1;
         }
         let features = Tensor::cat(&[&light.light_dirs, &view.view_dirs, &light.occlusion], 1);
@@ -443,6 +505,7 @@ impl SampleSource {
             plan,
             target,
             mask,
+            visibility,
         })
     }
 
@@ -505,7 +568,12 @@ impl std::ops::Deref for PrimitiveGridRef {
 }
 
 /// Voxel colour `[1, 3S, H, W']` × the sample's light factor through its plan: `[1, 3, H, W]` on
-/// the 0–255 scale.
+/// the 0–255 scale. A traced teacher's two halves `[1, 6S, H, W']` render as `V · direct +
+/// scattered` with the sample's pixel visibility `V`.
 pub fn render(colour: &Tensor, sample: &Sample) -> Tensor {
-    render_slab(&(colour * &sample.light_factor), &sample.plan)
+    let lit = lit(colour, &sample.light_factor);
+    match &sample.visibility {
+        Some(v) => render_traced(&lit, &sample.plan, v),
+        _ => render_slab(&lit, &sample.plan),
+    }
 }

@@ -322,7 +322,7 @@ impl Trainer {
         let sample = self.sample(key)?;
         let t1 = Instant::now();
         let warmup = self.step < self.cfg.warmup_steps;
-        let supervise = warmup && self.cfg.lambda_shadow > 0.0 && self.model.is_olat();
+        let supervise = warmup && self.cfg.lambda_shadow > 0.0 && self.model.has_shadow_branch();
         let (colour, pred, shadow) = self.predict_with_shadow(&sample, warmup, supervise);
         let (mut total, l2, ssim, neg) = losses(&self.cfg, &pred, &colour, &sample);
         if let Some(vis) = shadow {

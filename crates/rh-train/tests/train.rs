@@ -78,6 +78,8 @@ fn warmup_fits_the_learned_shadow_to_the_transmittance() {
             let dir = run_dir(&format!("shadow-{}-{lambda}", method.name()));
             let mut cfg = config(method, 40);
             (cfg.warmup_steps, cfg.lambda_shadow) = (40, lambda);
+            // The traced teacher has no shadow branch; the volumetric one learns σ(shadow).
+            cfg.visibility = rh_infer::Visibility::Volumetric;
             let mut t = Trainer::new(cfg, capture(), &dir).unwrap();
             t.keys = vec![t.keys[0], t.keys[14], t.keys[28]];
             let samples: Vec<_> = t.keys.clone().into_iter().map(|k| t.sample(k).unwrap()).collect();
@@ -218,7 +220,9 @@ fn missing_and_corrupt_capture_files_are_named() {
 #[test]
 fn render_matches_the_plain_plan_and_gradients_reach_the_teacher() {
     let dir = run_dir("render");
-    let mut t = Trainer::new(config(Method::Teacher, 1), capture(), &dir).unwrap();
+    let mut cfg = config(Method::Teacher, 1);
+    cfg.visibility = rh_infer::Visibility::Volumetric;
+    let mut t = Trainer::new(cfg, capture(), &dir).unwrap();
     let keys = SampleSource::keys(&t.source.capture, Split::Test);
     assert_eq!(keys.len(), 3 * 2, "3 sequences × 1 held-out frame × 2 cameras × 1 held-out light");
     let key = t.keys[5];
@@ -291,6 +295,80 @@ fn render_matches_the_plain_plan_and_gradients_reach_the_teacher() {
     std::fs::remove_dir_all(dir).ok();
 }
 
+/// A traced teacher's training render is `V · plan(direct) + plan(scattered)` with the plain
+/// plan and the per-ray pixel visibility; the renderer's image of the same light (the inference
+/// path, light by light) is the same image; and the render's gradient with respect to the
+/// colour matches central differences.
+#[test]
+fn the_traced_teacher_renders_its_halves_with_the_pixel_visibility() {
+    use rh_infer::{InferTimes, Lighting, Renderer};
+    let dir = run_dir("traced");
+    let mut t = Trainer::new(config(Method::Teacher, 1), capture(), &dir).unwrap();
+    assert!(t.model.is_traced());
+    let key = t.keys[5];
+    let sample = t.source.get(key).unwrap();
+    let vis = sample.visibility.as_ref().expect("a traced sample carries its pixel visibility").shallow_clone();
+    let (colour, pred) = t.predict(&sample, false);
+    assert_eq!(colour.size(), vec![1, 6 * 4, 32, 32]);
+    let camera = *t.source.capture.camera(key.seq, key.frame, key.cam);
+    let light = Light::Point(t.source.capture.rig.lights[key.light]);
+    let frame = t.source.hands_frame(key.seq, key.frame, &t.cfg).unwrap();
+    let hits = frame.pixel_hits(&camera).unwrap();
+    let want_v = hits.visibility_reference(&frame.mesh_bvh, &light);
+    let got_v: Vec<f32> = Vec::try_from(vis.flatten(0, -1)).unwrap();
+    let differ = want_v.iter().zip(&got_v).filter(|(a, b)| (*a - *b).abs() > 1e-6).count();
+    assert!(differ <= 2, "{differ} pixels' visibility differs from the per-ray reference");
+    assert!(got_v.iter().any(|v| *v < 1.0), "the light misses some of the hand");
+
+    let grid = t.source.grid(key.seq, key.frame).unwrap();
+    let plan = RenderPlan::build_silhouette(&Marcher::new(&grid), &camera, t.cfg.min_weight, t.cfg.plan_rays);
+    let lit = rh_infer::model::lit(&colour, &sample.light_factor).detach();
+    let (direct, scattered) = rh_infer::model::traced_halves(&lit);
+    let flat = |x: &tch::Tensor| Vec::<f32>::try_from(x.contiguous().flatten(0, -1)).unwrap();
+    let (d, s) = (plan.apply(&flat(&direct)).unwrap(), plan.apply(&flat(&scattered)).unwrap());
+    let peak = d.data.iter().map(|p| p.max_element()).fold(0.0f32, f32::max);
+    assert!(peak > 1.0, "the hand is in view");
+    for i in 0..d.data.len() {
+        let (y, x) = ((i / 32) as i64, (i % 32) as i64);
+        for c in 0..3 {
+            let want = want_v[i] * d.data[i][c] + s.data[i][c];
+            let g = pred.double_value(&[0, c as i64, y, x]) as f32;
+            assert!((g - want).abs() <= 1e-3 * peak, "pixel {i} channel {c}: {g} vs {want}");
+        }
+    }
+
+    // The renderer's OLAT image of the same light.
+    let r = Renderer { model: &t.model, rt: &t.rt, cfg: &t.cfg };
+    let (img, _) = r.render(&frame, &camera, &Lighting::Lights(&[light]), &mut InferTimes::default()).unwrap();
+    let diff = (&img - pred.detach()).abs().max().double_value(&[]);
+    assert!(diff <= 2e-3 * peak as f64, "renderer vs training render: {diff} (peak {peak})");
+
+    // The gradient of Σ w·render with respect to the colour, against central differences.
+    let leaf = colour.detach().copy().set_requires_grad(true);
+    let w = (tch::Tensor::arange(3 * 32 * 32, (Kind::Float, tch::Device::Cpu)).view([1, 3, 32, 32]) * 0.71).sin();
+    let objective = |c: &tch::Tensor| (rh_train::sample::render(c, &sample) * &w).sum(Kind::Double);
+    objective(&leaf).backward();
+    let grad = leaf.grad().flatten(0, -1);
+    let half = 3 * 4 * 32 * 32;
+    // The largest gradients of each half (directly lit, scattered).
+    for (from, len) in [(0i64, half), (half, half)] {
+        let g = grad.narrow(0, from, len).abs();
+        let i = from + g.argmax(0, false).int64_value(&[]);
+        let h = 0.5;
+        let base = colour.detach().flatten(0, -1);
+        let at = |delta: f64| {
+            let c = base.copy();
+            let _ = c.get(i).fill_(base.double_value(&[i]) + delta);
+            tch::no_grad(|| objective(&c.view([1, 6 * 4, 32, 32]))).double_value(&[])
+        };
+        let fd = (at(h) - at(-h)) / (2.0 * h);
+        let an = grad.double_value(&[i]);
+        assert!(an.abs() > 1e-6, "entry {i} has a gradient");
+        assert!((fd - an).abs() <= 1e-3 * an.abs().max(1e-3), "entry {i}: analytic {an}, central difference {fd}");
+    }
+    std::fs::remove_dir_all(dir).ok();
+}
+
 /// A two-hand sample: side-by-side slabs, each hand run through the network with its own θ, equal
 /// to running the network on each hand alone; the render covers both hands.
 #[test]
@@ -313,7 +391,8 @@ fn two_hand_samples_run_each_hand_through_the_network() {
             .collect();
         (both, halves)
     });
-    assert_eq!(both.size(), vec![1, 3 * s, slab, 2 * slab]);
+    assert!(t.model.is_traced(), "the preset's teacher traces its visibility");
+    assert_eq!(both.size(), vec![1, 6 * s, slab, 2 * slab]);
     for (h, half) in halves.iter().enumerate() {
         let d = (both.narrow(3, h as i64 * slab, slab) - half).abs().max().double_value(&[]);
         assert!(d < 1e-3, "hand {h}: batched and single colours differ by {d}");

@@ -17,6 +17,7 @@ pub mod export;
 pub mod features;
 pub mod grid;
 pub mod march;
+pub mod pixel_shadow;
 pub mod plan;
 pub mod primitive;
 pub mod reference;
