@@ -2,8 +2,8 @@
 //! "Evaluation protocol").
 //!
 //! For every trained run (its latest checkpoint) and every test sample (held-out frames × all
-//! cameras × held-out lights of every sequence): render with the learned shadow (no
-//! warm-up), convert to linear radiance (value / 255), tone-map prediction and ground truth with
+//! cameras × held-out lights of every sequence): render with the run's own visibility (the
+//! learned shadow, no warm-up; a traced teacher's pixel visibility), convert to linear radiance (value / 255), tone-map prediction and ground truth with
 //! `rh_core::tonemap` at exposure 1 (`srgb(clamp(radiance, 0, 1))`), and compute with
 //! `rh_core::metrics` the MSE and SSIM (11×11 Gaussian, σ = 1.5, data range 1) within the mask
 //! (coverage > 0.5: MSE over masked pixels, SSIM over window centres in the mask). Per method
@@ -251,7 +251,8 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
     }
     let images = out.join("images");
     let mut report = EvalReport {
-        protocol: "held-out frames × all cameras × held-out lights; prediction with the learned shadow; \
+        protocol: "held-out frames × all cameras × held-out lights; prediction with each run's own \
+                   visibility (learned shadow; traced teacher: traced pixel visibility); \
                    linear radiance = value/255, tone map rh_core::tonemap (srgb(clamp(x, 0, 1))), exposure 1; \
                    MSE and SSIM (rh_core::metrics: 11×11 Gaussian σ 1.5, K1 0.01, K2 0.03, data range 1) \
                    within the mask coverage > 0.5; mean over images; MSE × 10³"

@@ -196,13 +196,14 @@ pub struct TrainConfig {
     /// Environment-map training (student and DRAM only; absent for teacher and GGX runs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub env: Option<EnvConfig>,
-    /// How a teacher's cast shadows reach the image ([`Visibility`]). Absent in runs written
-    /// before it existed: the paper's volumetric shadow.
+    /// How a teacher's or GGX's cast shadows reach the image ([`Visibility`]; the student and
+    /// DRAM: `volumetric`, they have their own). Absent in runs written before it existed: the
+    /// paper's volumetric shadow.
     #[serde(default)]
     pub visibility: Visibility,
 }
 
-/// How the teacher shadows a light (`docs/ARCHITECTURE.md`, "The teacher").
+/// How the teacher and GGX shadow a light (`docs/ARCHITECTURE.md`, "The teacher").
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Visibility {
@@ -210,9 +211,10 @@ pub enum Visibility {
     /// only to the slab's resolution.
     #[default]
     Volumetric,
-    /// Two voxel colours, a directly lit one and a scattered one; the directly lit image is
-    /// multiplied per pixel by the light's visibility traced against the posed meshes
-    /// (`rh_volume::pixel_shadow`), so cast shadows are as sharp as the image.
+    /// Two voxel colours, a directly lit one and a scattered one (GGX: its shading, and nothing
+    /// scattered); the directly lit image is multiplied per pixel by the light's visibility
+    /// traced against the posed meshes (`rh_volume::pixel_shadow`), so cast shadows are as sharp
+    /// as the image.
     Traced,
 }
 
@@ -352,7 +354,7 @@ impl TrainConfig {
             explode_patience: default_explode_patience(),
             capture: None,
             env,
-            visibility: if method == Method::Teacher { Visibility::Traced } else { Visibility::Volumetric },
+            visibility: if method.is_env() { Visibility::Volumetric } else { Visibility::Traced },
         })
     }
 
@@ -453,8 +455,11 @@ impl TrainConfig {
         if self.explode_patience == 0 {
             return bad("explode_patience", "must be ≥ 1");
         }
-        if self.visibility == Visibility::Traced && self.method != Method::Teacher {
-            return bad("visibility", "only a teacher run traces its visibility (\"traced\"); use \"volumetric\"");
+        if self.visibility == Visibility::Traced && self.method.is_env() {
+            return bad(
+                "visibility",
+                "only teacher and GGX runs trace their visibility (\"traced\"); use \"volumetric\"",
+            );
         }
         match (&self.env, self.method.is_env()) {
             (None, true) => return bad("env", "a student or DRAM run needs an [env] section"),
@@ -626,6 +631,19 @@ mod tests {
         let old: String = text.lines().filter(|l| !l.starts_with("lambda_shadow")).map(|l| format!("{l}\n")).collect();
         std::fs::write(&p, &old).unwrap();
         assert_eq!(TrainConfig::load(&p).unwrap().lambda_shadow, 0.0);
+        // GGX and the teacher trace their visibility; a run written before `visibility` existed
+        // has the paper's volumetric shadow; a student cannot trace.
+        assert_eq!(c.visibility, Visibility::Traced);
+        assert_eq!(TrainConfig::preset(Method::Teacher, "cpu").unwrap().visibility, Visibility::Traced);
+        assert_eq!(TrainConfig::preset(Method::Student, "cpu").unwrap().visibility, Visibility::Volumetric);
+        let old: String = text.lines().filter(|l| !l.starts_with("visibility")).map(|l| format!("{l}\n")).collect();
+        std::fs::write(&p, &old).unwrap();
+        assert_eq!(TrainConfig::load(&p).unwrap().visibility, Visibility::Volumetric);
+        std::fs::write(&p, text.replace("visibility = \"traced\"", "visibility = \"sharp\"")).unwrap();
+        assert!(TrainConfig::load(&p).unwrap_err().to_string().contains("visibility"));
+        let mut st = TrainConfig::preset(Method::Student, "tiny").unwrap();
+        st.visibility = Visibility::Traced;
+        assert!(st.validate(&p).unwrap_err().to_string().contains("visibility"));
         for bad in ["plan_rays = 0", "plan_rays = 9"] {
             std::fs::write(&p, text.replace("plan_rays = 2", bad)).unwrap();
             let e = TrainConfig::load(&p).unwrap_err().to_string();

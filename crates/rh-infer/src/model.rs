@@ -43,6 +43,9 @@ impl Model {
                 Model::Teacher(Box::new(OlatTeacher::traced(&vs.root(), s, slab)))
             }
             Method::Teacher => Model::Teacher(Box::new(OlatTeacher::new(&vs.root(), s, slab))),
+            Method::Ggx if cfg.visibility == Visibility::Traced => {
+                Model::Ggx(Box::new(GgxBaseline::traced(&vs.root(), s, slab)))
+            }
             Method::Ggx => Model::Ggx(Box::new(GgxBaseline::new(&vs.root(), s, slab))),
             Method::Student => {
                 Model::Student(Box::new(Student::new(&vs.root(), s, env.uv as i64, slab, env.transfer, env.decoder)))
@@ -94,7 +97,11 @@ impl Model {
     pub fn is_frozen(&self, rt: &Runtime) -> bool {
         let first = match self {
             Model::Teacher(t) => t.unet.encoder.first(),
-            Model::Ggx(g) => g.shadow.encoder.first(),
+            Model::Ggx(g) => match &g.shadow {
+                Some(u) => u.encoder.first(),
+                // Nothing to prepare: the material map is used as it is.
+                None => return true,
+            },
             Model::Student(s) => s.layers.first(),
             Model::Dram(d) => d.env_convs.first(),
         };
@@ -125,8 +132,13 @@ impl Model {
                 let shadow = (want_shadow && !t.traced).then(|| t.split(&raw).0.sigmoid());
                 (t.colour(&raw, transmittance), shadow)
             }
+            Model::Ggx(g) if g.shadow.is_none() => {
+                // Lit by the traced visibility only; nothing scatters.
+                let c = g.colour(&x, &th, Some(&g.visibility(&x, &th)));
+                (Tensor::cat(&[c.shallow_clone(), c.zeros_like()], 1), None)
+            }
             Model::Ggx(g) => {
-                let shadow = want_shadow.then(|| g.shadow.forward(&x, &th).sigmoid());
+                let shadow = want_shadow.then(|| g.visibility(&x, &th));
                 // Without a replacement the colour's own σ(shadow) is this one: run it once.
                 let vis = transmittance.or(shadow.as_ref());
                 (g.colour(&x, &th, vis), shadow)
@@ -170,15 +182,19 @@ impl Model {
     pub fn has_shadow_branch(&self) -> bool {
         match self {
             Model::Teacher(t) => !t.traced,
-            Model::Ggx(_) => true,
+            Model::Ggx(g) => g.shadow.is_some(),
             _ => false,
         }
     }
 
     /// Whether the colour is a directly lit and a scattered half whose images the traced pixel
-    /// visibility combines ([`render_traced`]): a traced teacher.
+    /// visibility combines ([`render_traced`]): a traced teacher or GGX.
     pub fn is_traced(&self) -> bool {
-        matches!(self, Model::Teacher(t) if t.traced)
+        match self {
+            Model::Teacher(t) => t.traced,
+            Model::Ggx(g) => g.shadow.is_none(),
+            _ => false,
+        }
     }
 }
 
@@ -262,7 +278,9 @@ mod tests {
             };
             let theta = Tensor::randn([1, 25], (Kind::Float, Device::Cpu)) * 0.3;
             let before = tch::no_grad(|| model.colour(&rt, &features, &theta, None));
-            assert!(!model.is_frozen(&rt));
+            // The traced GGX has no network: nothing to prepare, frozen from the start.
+            let nothing_to_freeze = matches!(&model, Model::Ggx(g) if g.shadow.is_none());
+            assert_eq!(model.is_frozen(&rt), nothing_to_freeze, "{method:?}");
             model.freeze(&rt);
             assert!(model.is_frozen(&rt), "{method:?}");
             let after = tch::no_grad(|| model.colour(&rt, &features, &theta, None));

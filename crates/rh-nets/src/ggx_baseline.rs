@@ -14,6 +14,10 @@
 //! reflectance at normal incidence `F0 = 0.08·σ(·)` (dielectrics; skin ≈ 0.028), and a normal
 //! `normalize((0, 0, 1) + 0.5·tanh(·))` in the primitive's local frame (the frame of the light
 //! and view features, whose +z is the surface normal where the primitive sits).
+//!
+//! The **traced** GGX ([`GgxBaseline::traced`]) has no shadow U-Net: its colour is the shading
+//! alone, and the renderer multiplies its image by the light's pixel visibility traced against
+//! the posed meshes, as for the traced teacher (it scatters nothing: its second half is zero).
 
 use std::f64::consts::PI;
 
@@ -51,7 +55,8 @@ pub struct Material {
 
 #[derive(Debug)]
 pub struct GgxBaseline {
-    pub shadow: UNet,
+    /// The shadow U-Net (`None` for the traced GGX, whose shadows are traced per pixel).
+    pub shadow: Option<UNet>,
     /// The material map `[8S, slab, slab]` (see the module doc), stored ÷ [`MAP_GAIN`].
     pub material: Tensor,
     pub s: i64,
@@ -60,7 +65,9 @@ pub struct GgxBaseline {
 
 impl Freeze for GgxBaseline {
     fn freeze(&mut self, kind: Kind) {
-        self.shadow.freeze(kind);
+        if let Some(u) = self.shadow.as_mut() {
+            u.freeze(kind);
+        }
     }
 }
 
@@ -68,9 +75,26 @@ impl GgxBaseline {
     /// The shadow U-Net under `path / "shadow"` and the material map `path / "material_map"`
     /// (zeros: albedo ½, roughness ½, F0 0.04, the primitive's normal).
     pub fn new(path: &nn::Path, s: i64, slab: i64) -> GgxBaseline {
-        let shadow = UNet::new(&(path / "shadow"), 7 * s, s, slab);
+        let shadow = Some(UNet::new(&(path / "shadow"), 7 * s, s, slab));
         let material = path.zeros("material_map", &[MATERIAL_CHANNELS * s, slab, slab]);
         GgxBaseline { shadow, material, s, slab }
+    }
+
+    /// The traced GGX: the material map alone, shadowed by the traced pixel visibility.
+    pub fn traced(path: &nn::Path, s: i64, slab: i64) -> GgxBaseline {
+        let material = path.zeros("material_map", &[MATERIAL_CHANNELS * s, slab, slab]);
+        GgxBaseline { shadow: None, material, s, slab }
+    }
+
+    /// σ(shadow logit) `[B, S, H, W]`, or ones for the traced GGX.
+    pub fn visibility(&self, features: &Tensor, theta: &Tensor) -> Tensor {
+        match &self.shadow {
+            Some(u) => u.forward(features, theta).sigmoid(),
+            None => {
+                let sz = features.size();
+                Tensor::ones([sz[0], self.s, sz[2], sz[3]], (features.kind(), features.device()))
+            }
+        }
     }
 
     /// The material in `kind`.
@@ -114,7 +138,7 @@ impl GgxBaseline {
         let shaded = ggx::shade(&m.normal, &l, &v, &m.alpha, &m.f0, &(m.albedo / 255.0), 1) * (255.0 * PI);
         let vis = match transmittance {
             Some(t) => t.to_kind(features.kind()),
-            None => self.shadow.forward(features, theta).sigmoid(),
+            None => self.visibility(features, theta),
         };
         (shaded * vis.unsqueeze(1)).transpose(1, 2).reshape([b, 3 * s, h, w])
     }

@@ -34,7 +34,7 @@
 //!   losses are the teacher's, on the same 0–255 scale.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::rc::Rc;
 use std::time::Instant;
 
@@ -199,6 +199,23 @@ impl EnvSource {
         self.dir.join("distill.json")
     }
 
+    /// Waits for, then holds, an exclusive lock on `.<basis folder>.lock` beside the bases'
+    /// folder (which [`EnvSource::prepare`] may delete and rebuild) until the file is dropped.
+    fn claim(&self) -> Result<std::fs::File> {
+        let parent = self.dir.parent().unwrap_or(Path::new("."));
+        std::fs::create_dir_all(parent).map_err(|source| TrainError::Io { path: parent.to_path_buf(), source })?;
+        let name = self.dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let path = parent.join(format!(".{name}.lock"));
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|source| TrainError::Io { path: path.clone(), source })?;
+        file.lock().map_err(|source| TrainError::Io { path, source })?;
+        Ok(file)
+    }
+
     /// Renders the bases of `keys` that are not on disk yet (see the module doc), calling
     /// `progress(n)` per finished (frame, camera).
     pub fn prepare(&mut self, source: &mut SampleSource, keys: &[SampleKey], progress: &dyn Fn(u64)) -> Result<()> {
@@ -221,6 +238,9 @@ impl EnvSource {
             shadow_resolution: self.cfg.shadow_resolution,
             shape: [(self.cfg.rows * self.cfg.cols) as usize, 3, c.height as usize, c.width as usize],
         };
+        // Runs of one teacher share its bases (a student and a DRAM trained at once): one at a
+        // time checks, clears and renders them, and the next finds them done.
+        let _claim = self.claim()?;
         let mpath = self.manifest_path();
         let same = std::fs::read_to_string(&mpath)
             .ok()

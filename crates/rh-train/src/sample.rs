@@ -177,7 +177,7 @@ impl SampleSource {
         let mut source =
             SampleSource::new(capture, cfg.w, cfg.s, shadow_resolution, cfg.min_weight, budget_bytes, device)?;
         source.plan_rays = cfg.plan_rays.max(1);
-        source.traced = cfg.method == rh_infer::Method::Teacher && cfg.visibility == rh_infer::Visibility::Traced;
+        source.traced = !cfg.method.is_env() && cfg.visibility == rh_infer::Visibility::Traced;
         Ok(source)
     }
 

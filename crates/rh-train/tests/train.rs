@@ -125,7 +125,8 @@ fn divergence_rolls_back_to_the_last_good_checkpoint_then_stops() {
     let before = std::fs::read(good.join("weights.safetensors")).unwrap();
     // A NaN in one weight makes the next loss NaN: step() refuses the update and names the
     // last good checkpoint, which stays intact.
-    let (_, w) = t.opt.params.iter().find(|(n, _)| n.ends_with(".v")).unwrap();
+    // (The traced GGX's only weights are its material map.)
+    let (_, w) = t.opt.params.iter().find(|(n, _)| n.ends_with(".v") || n.ends_with("material_map")).unwrap();
     tch::no_grad(|| {
         let _ = w.shallow_clone().fill_(f64::NAN);
     });
