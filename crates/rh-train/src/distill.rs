@@ -276,7 +276,9 @@ impl EnvSource {
                 let (plan, v, _) = source.view_parts(seq, frame, cam)?;
                 views.push((v, plan));
                 if teacher.model.is_traced() {
+                    let t0 = Instant::now();
                     hits.push(hands.pixel_hits(source.capture.camera(seq, frame, cam))?);
+                    times.visibility += t0.elapsed();
                 }
             }
             let images = olat_images(

@@ -534,10 +534,12 @@ impl Trainer {
     pub fn describe_distillation_times(&self) -> Option<String> {
         let p = &self.env.as_ref()?.prepare_times;
         Some(format!(
-            "teacher renders: deep shadows {:.1} s, light features {:.1} s, U-Net {:.1} s, images {:.1} s",
+            "teacher renders: deep shadows {:.1} s, light features {:.1} s, U-Net {:.1} s, pixel visibility {:.1} s, \
+             images {:.1} s",
             p.shadows.as_secs_f64(),
             p.features.as_secs_f64(),
             p.network.as_secs_f64(),
+            p.visibility.as_secs_f64(),
             p.march.as_secs_f64()
         ))
     }

@@ -1,5 +1,5 @@
 //! The PyTorch twin of `rhands bench relight` (`docs/ARCHITECTURE.md`, "PyTorch twin"): the
-//! student decoder and the U-Net of the teacher and GGX, run by rhands and by the pinned torch
+//! student decoder and the U-Net of the teacher (the traced teacher's, 6S outputs), run by rhands and by the pinned torch
 //! wheel's own Python on the same weights, inputs, precision, layouts and thread count, in the
 //! same benchmark run, with a square GEMM of the same precision as the practical peak.
 //!
@@ -96,13 +96,14 @@ pub fn decoder_flops(s: &Student, input: &[i64]) -> f64 {
     flops
 }
 
-/// A U-Net at the teacher's sizes (`s`, `slab`) twice over: one frozen for inference and one with
-/// the same weights left unfrozen for the training step.
+/// A U-Net at the teacher's sizes (`s`, `slab`; 6S outputs, the default traced teacher's) twice
+/// over: one frozen for inference and one with the same weights left unfrozen for the training
+/// step.
 fn unets(s: i64, slab: i64, rt: &Runtime) -> Result<(nn::VarStore, UNet, nn::VarStore, UNet)> {
     let train_vs = nn::VarStore::new(rt.device);
-    let train = UNet::new(&train_vs.root(), 7 * s, 4 * s, slab);
+    let train = UNet::new(&train_vs.root(), 7 * s, 6 * s, slab);
     let mut frozen_vs = nn::VarStore::new(rt.device);
-    let mut frozen = UNet::new(&frozen_vs.root(), 7 * s, 4 * s, slab);
+    let mut frozen = UNet::new(&frozen_vs.root(), 7 * s, 6 * s, slab);
     frozen_vs.copy(&train_vs)?;
     frozen.freeze(rt.kind);
     Ok((frozen_vs, frozen, train_vs, train))
