@@ -329,10 +329,10 @@ fn the_traced_teacher_renders_its_halves_with_the_pixel_visibility() {
     let (d, s) = (plan.apply(&flat(&direct)).unwrap(), plan.apply(&flat(&scattered)).unwrap());
     let peak = d.data.iter().map(|p| p.max_element()).fold(0.0f32, f32::max);
     assert!(peak > 1.0, "the hand is in view");
-    for i in 0..d.data.len() {
+    for (i, ((dp, sp), v)) in d.data.iter().zip(&s.data).zip(&want_v).enumerate() {
         let (y, x) = ((i / 32) as i64, (i % 32) as i64);
         for c in 0..3 {
-            let want = want_v[i] * d.data[i][c] + s.data[i][c];
+            let want = v * dp[c] + sp[c];
             let g = pred.double_value(&[0, c as i64, y, x]) as f32;
             assert!((g - want).abs() <= 1e-3 * peak, "pixel {i} channel {c}: {g} vs {want}");
         }

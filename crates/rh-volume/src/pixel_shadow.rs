@@ -207,7 +207,7 @@ mod tests {
             assert!(differ <= 4, "{differ} pixels differ");
             let covered: Vec<f32> =
                 hits.start.windows(2).zip(&fast).filter(|(r, _)| r[1] > r[0]).map(|(_, v)| *v).collect();
-            assert!(covered.iter().any(|v| *v == 0.0) && covered.iter().any(|v| *v == 1.0), "lit and shadowed");
+            assert!(covered.contains(&0.0) && covered.contains(&1.0), "lit and shadowed");
         }
     }
 
