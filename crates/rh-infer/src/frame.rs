@@ -66,9 +66,7 @@ impl HandsFrame {
     /// The first hits of `camera`'s stratified pixel rays on the posed meshes, for a traced
     /// teacher's pixel visibility (`rh_volume::pixel_shadow`).
     pub fn pixel_hits(&self, camera: &rh_core::Camera) -> Result<PixelHits> {
-        let corners: Vec<[glam::Vec3; 3]> =
-            self.meshes.iter().flat_map(|m| (0..m.triangles.len()).map(|i| m.corners(i))).collect();
-        PixelHits::trace(&self.mesh_bvh, &corners, camera, DEFAULT_SUBSAMPLES)
+        PixelHits::trace(&self.mesh_bvh, camera, DEFAULT_SUBSAMPLES)
             .map_err(|e| InferError::invalid("pixel visibility", e.to_string()))
     }
 

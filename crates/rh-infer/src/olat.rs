@@ -44,7 +44,8 @@ pub struct TracedViews<'a> {
 /// A traced teacher (`traced` given) sums only its scattered colours into the slab; its directly
 /// lit colour is rendered light by light, multiplied by that light's pixel visibility and summed
 /// into the image that comes with the slab (`None` otherwise). The view's image is the slab's
-/// render plus that image.
+/// render plus that image. `traced` must be given exactly for a traced model, with one view's
+/// hits per entry of `views`.
 #[allow(clippy::too_many_arguments)]
 pub fn olat_sum(
     model: &Model,
@@ -57,19 +58,20 @@ pub fn olat_sum(
     times: &mut InferTimes,
     traced: Option<&TracedViews>,
 ) -> Result<Vec<(Tensor, Option<Tensor>)>> {
+    check_hits(model, traced.map(|t| t.hits.len()), views.len())?;
     let l = frame.grid.layout;
     let shape = [1, 3 * l.s as i64, l.height() as i64, l.width() as i64];
     let mut sums: Vec<Tensor> = views.iter().map(|_| Tensor::zeros(shape, (Kind::Float, rt.device))).collect();
     let mut images: Vec<Option<Tensor>> = views.iter().map(|_| None).collect();
     let (mut vis_time, mut march) = (Duration::ZERO, Duration::ZERO);
     for_each_olat_chunk(model, rt, frame, views, lights, shadow_resolution, chunk, times, |v, chunk_lights, lit| {
-        let Some(tr) = traced.filter(|_| model.is_traced()) else {
+        let Some(tr) = traced else {
             sums[v] += lit.sum_dim_intlist([0i64].as_slice(), true, Kind::Float);
             return Ok(());
         };
         let (direct, scattered) = traced_halves(&lit);
         sums[v] += scattered.sum_dim_intlist([0i64].as_slice(), true, Kind::Float);
-        let hits = tr.hits.get(v).ok_or_else(|| InferError::invalid("pixel visibility", "no hits for a view"))?;
+        let hits = &tr.hits[v];
         for (b, light) in chunk_lights.iter().enumerate() {
             let t0 = Instant::now();
             let vis = visibility_tensor(hits, &frame.mesh_bvh, std::slice::from_ref(light), rt.device);
@@ -89,6 +91,17 @@ pub fn olat_sum(
     Ok(sums.into_iter().zip(images).collect())
 }
 
+/// That a traced model gets one view's pixel hits per view (`hits`: how many it got) and any
+/// other model none.
+fn check_hits(model: &Model, hits: Option<usize>, views: usize) -> Result<()> {
+    match (model.is_traced(), hits) {
+        (true, Some(n)) if n == views => Ok(()),
+        (false, None) => Ok(()),
+        (true, _) => Err(InferError::invalid("pixel visibility", "a traced model needs each view's pixel hits")),
+        (false, Some(_)) => Err(InferError::invalid("pixel visibility", "only a traced model takes pixel hits")),
+    }
+}
+
 /// Each of `lights`' pixel visibility from a camera's hits, `[L, 1, H, W]`.
 pub fn visibility_tensor(hits: &PixelHits, bvh: &TriangleBvh, lights: &[Light], device: tch::Device) -> Tensor {
     let v: Vec<f32> = lights.iter().flat_map(|l| hits.visibility(bvh, l)).collect();
@@ -97,7 +110,8 @@ pub fn visibility_tensor(hits: &PixelHits, bvh: &TriangleBvh, lights: &[Light], 
 
 /// Each light's OLAT image through each view's plan: per entry of `views`, `[L, 3, H, W]` on the
 /// 0–255 scale (light `i` of `lights` at index `i`), the basis of the distillation set
-/// (the training crate's distillation basis).
+/// (the training crate's distillation basis). A traced model takes each view's pixel hits in
+/// `hits` (and only a traced model).
 #[allow(clippy::too_many_arguments)]
 pub fn olat_images(
     model: &Model,
@@ -110,16 +124,16 @@ pub fn olat_images(
     times: &mut InferTimes,
     hits: Option<&[PixelHits]>,
 ) -> Result<Vec<Tensor>> {
+    check_hits(model, hits.map(<[PixelHits]>::len), views.len())?;
     let feats: Vec<Tensor> = views.iter().map(|(v, _)| v.shallow_clone()).collect();
     let mut parts: Vec<Vec<Tensor>> = views.iter().map(|_| Vec::new()).collect();
     let (mut vis_time, mut march) = (Duration::ZERO, Duration::ZERO);
     for_each_olat_chunk(model, rt, frame, &feats, lights, shadow_resolution, chunk, times, |v, chunk_lights, lit| {
         let plan = &views[v].1;
-        let img = match hits.filter(|_| model.is_traced()) {
+        let img = match hits {
             Some(hits) => {
                 let t0 = Instant::now();
-                let h = hits.get(v).ok_or_else(|| InferError::invalid("pixel visibility", "no hits for a view"))?;
-                let vis = visibility_tensor(h, &frame.mesh_bvh, chunk_lights, rt.device);
+                let vis = visibility_tensor(&hits[v], &frame.mesh_bvh, chunk_lights, rt.device);
                 vis_time += t0.elapsed();
                 let t0 = Instant::now();
                 let img = tch::no_grad(|| render_traced(&lit, plan, &vis));

@@ -108,8 +108,8 @@ struct FrameEntry {
     theta: Tensor,
     /// The deep shadows' lookup geometry of the grid, built with the frame's first shadow.
     shadow_points: std::cell::OnceCell<ShadowPoints>,
-    /// For a traced visibility: the posed meshes' BVH and its triangles' corners.
-    meshes: Option<(TriangleBvh, Vec<[glam::Vec3; 3]>)>,
+    /// For a traced visibility: the posed meshes' BVH.
+    mesh_bvh: Option<TriangleBvh>,
 }
 
 struct ViewEntry {
@@ -329,17 +329,12 @@ impl SampleSource {
         let sides: Vec<Side> = entry.hands.iter().map(|h| h.side).collect();
         let templates = self.templates(&sides)?;
         let grid = HandTemplate::place(&templates, &refs)?;
-        let meshes = if self.traced {
-            let corners = meshes.iter().flat_map(|m| (0..m.triangles.len()).map(|i| m.corners(i))).collect();
-            Some((HandTemplate::mesh_bvh(&templates, &refs)?, corners))
-        } else {
-            None
-        };
+        let mesh_bvh = if self.traced { Some(HandTemplate::mesh_bvh(&templates, &refs)?) } else { None };
         let f = Rc::new(FrameEntry {
             grid,
             theta: to_tensor(&theta, &[hands, POSE_DIM as i64], self.device),
             shadow_points: std::cell::OnceCell::new(),
-            meshes,
+            mesh_bvh,
         });
         self.frames.insert((seq, frame), f.clone());
         self.times.grid += t0.elapsed();
@@ -368,8 +363,8 @@ impl SampleSource {
         let mask = mask_tensor(&self.capture.read_mask(seq, frame, cam)?, self.device);
         self.times.images += t0.elapsed();
         let t0 = Instant::now();
-        let hits = match &f.meshes {
-            Some((bvh, corners)) => Some(Rc::new(PixelHits::trace(bvh, corners, &camera, DEFAULT_SUBSAMPLES)?)),
+        let hits = match &f.mesh_bvh {
+            Some(bvh) => Some(Rc::new(PixelHits::trace(bvh, &camera, DEFAULT_SUBSAMPLES)?)),
             None => None,
         };
         self.times.shadow += t0.elapsed();
@@ -448,7 +443,7 @@ impl SampleSource {
             return Ok((t.shallow_clone(), true));
         }
         let f = self.frame(key.seq, key.frame)?;
-        let Some((bvh, _)) = &f.meshes else {
+        let Some(bvh) = &f.mesh_bvh else {
             return Err(TrainError::invalid("visibility", "the frame was built without its meshes' tree"));
         };
         let pl = *self

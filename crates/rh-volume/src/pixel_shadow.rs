@@ -41,17 +41,10 @@ pub struct PixelHits {
 }
 
 impl PixelHits {
-    /// Traces `sub × sub` rays per pixel of `camera` against `bvh`, whose triangle `i` has
-    /// corners `corners[i]`.
-    pub fn trace(bvh: &TriangleBvh, corners: &[[Vec3; 3]], camera: &Camera, sub: u32) -> Result<PixelHits> {
+    /// Traces `sub × sub` rays per pixel of `camera` against `bvh`.
+    pub fn trace(bvh: &TriangleBvh, camera: &Camera, sub: u32) -> Result<PixelHits> {
         if sub == 0 {
             return Err(VolumeError::invalid("pixel visibility", "needs at least one ray per pixel side"));
-        }
-        if bvh.triangle_count() != corners.len() {
-            return Err(VolumeError::invalid(
-                "pixel visibility",
-                format!("{} triangle corners for a tree of {} triangles", corners.len(), bvh.triangle_count()),
-            ));
         }
         let (w, h) = (camera.width, camera.height);
         let offsets: Vec<Vec2> = (0..sub * sub)
@@ -64,9 +57,8 @@ impl PixelHits {
                 for x in 0..w {
                     for o in &offsets {
                         let ray = camera.ray(x as f32 + o.x, y as f32 + o.y);
-                        let Some(hit) = bvh.intersect(&ray, 0.0, f32::INFINITY) else { continue };
-                        let [a, b, c] = corners[hit.triangle as usize];
-                        let mut n = (b - a).cross(c - a).normalize_or(Vec3::Z);
+                        let Some((hit, n)) = bvh.intersect_with_normal(&ray, 0.0, f32::INFINITY) else { continue };
+                        let mut n = n.normalize_or(Vec3::Z);
                         if n.dot(ray.dir) > 0.0 {
                             n = -n;
                         }
@@ -174,16 +166,15 @@ mod tests {
     use rh_hand::{HandModel, RootTransform, Side, random_pose};
     use rh_light::{DirectionalLight, PointLight};
 
-    fn scene(seed: u64) -> (TriMesh, TriangleBvh, Vec<[Vec3; 3]>, Camera) {
+    fn scene(seed: u64) -> (TriMesh, TriangleBvh, Camera) {
         let model = HandModel::load("procedural", Side::Right).unwrap();
         let mesh = model.pose(&random_pose(seed), &RootTransform::default());
-        let corners: Vec<[Vec3; 3]> = (0..mesh.triangles.len()).map(|i| mesh.corners(i)).collect();
         let bvh = TriangleBvh::new(&mesh);
         let camera =
             rh_core::Framing::fit(Vec3::new(0.3, 0.4, 1.0).normalize(), 0.6, Vec3::Y, &mesh.positions, 0.08, 1.0)
                 .and_then(|f| f.camera(48, 40))
                 .unwrap();
-        (mesh, bvh, corners, camera)
+        (mesh, bvh, camera)
     }
 
     /// The ray stream gives the plain per-ray visibility (to a few grazing rays), for a
@@ -191,8 +182,8 @@ mod tests {
     /// pixels are present.
     #[test]
     fn the_streamed_visibility_is_the_per_ray_one() {
-        let (mesh, bvh, corners, camera) = scene(5);
-        let hits = PixelHits::trace(&bvh, &corners, &camera, 3).unwrap();
+        let (mesh, bvh, camera) = scene(5);
+        let hits = PixelHits::trace(&bvh, &camera, 3).unwrap();
         assert!(hits.hit_count() > 40 * 48 * 9 / 8, "the hand fills the image: {}", hits.hit_count());
         let centre = mesh.positions.iter().copied().sum::<Vec3>() / mesh.positions.len() as f32;
         let lights = [
@@ -216,8 +207,8 @@ mod tests {
     /// without a hit read 1.
     #[test]
     fn visibility_follows_the_geometry() {
-        let (_, bvh, corners, camera) = scene(6);
-        let hits = PixelHits::trace(&bvh, &corners, &camera, 2).unwrap();
+        let (_, bvh, camera) = scene(6);
+        let hits = PixelHits::trace(&bvh, &camera, 2).unwrap();
         let toward_camera = (camera.origin() - bvh.bounds().min.lerp(bvh.bounds().max, 0.5)).normalize();
         let front = Light::Directional(DirectionalLight::new(toward_camera, Vec3::ONE).unwrap());
         let back = Light::Directional(DirectionalLight::new(-toward_camera, Vec3::ONE).unwrap());
@@ -231,7 +222,6 @@ mod tests {
         assert!(lit_front > 0.9, "front {lit_front}");
         assert!(lit_back < 0.1, "back {lit_back}");
         assert!((0..n).filter(|&p| !covered(p)).all(|p| vf[p] == 1.0 && vb[p] == 1.0));
-        assert!(PixelHits::trace(&bvh, &corners, &camera, 0).is_err());
-        assert!(PixelHits::trace(&bvh, &corners[1..], &camera, 1).is_err());
+        assert!(PixelHits::trace(&bvh, &camera, 0).is_err());
     }
 }

@@ -353,6 +353,15 @@ impl TriangleBvh {
         })
     }
 
+    /// [`TriangleBvh::intersect`] and the hit triangle's geometric normal `(p1 − p0) × (p2 − p0)`
+    /// (corners in mesh order; not normalised), from the edges the tree keeps.
+    pub fn intersect_with_normal(&self, ray: &Ray, t_min: f32, t_max: f32) -> Option<(Hit, Vec3)> {
+        self.traverse::<false>(ray, t_min, t_max).map(|(t, i, b1, b2)| {
+            let tri = &self.tris[i as usize];
+            (Hit { t, triangle: self.ids[i as usize], b1, b2 }, tri.e1.cross(tri.e2))
+        })
+    }
+
     /// Whether anything is hit with `t_min < t < t_max` (any hit; shadow rays).
     pub fn occluded(&self, ray: &Ray, t_min: f32, t_max: f32) -> bool {
         self.traverse::<true>(ray, t_min, t_max).is_some()
@@ -649,6 +658,14 @@ mod tests {
                 (a, b) => panic!("ray {k}: bvh {a:?} vs brute force {b:?}"),
             }
             assert_eq!(bvh.occluded(&ray, 1e-4, f32::INFINITY), b.is_some(), "ray {k}");
+            // The hit with its normal is the same hit, and the normal is its triangle's.
+            let with_normal = bvh.intersect_with_normal(&ray, 1e-4, f32::INFINITY);
+            assert_eq!(with_normal.map(|h| h.0), a, "ray {k}");
+            if let Some((h, n)) = with_normal {
+                let [p0, p1, p2] = mesh.corners(h.triangle as usize);
+                let want = (p1 - p0).cross(p2 - p0);
+                assert!((n - want).length() <= 1e-5 * want.length().max(1e-6), "ray {k}: {n} vs {want}");
+            }
         }
         hits
     }
