@@ -38,24 +38,33 @@ pub fn tensor_plan(plan: &RenderPlan, device: Device) -> TensorPlan {
     TensorPlan::from_csr(&plan.row_ptr, &plan.voxel, &plan.weight, &plan.alpha, plan.width, plan.height, device)
 }
 
-/// A camera's ray march, ready for the slab wherever it is: on the CPU with one ray per pixel,
-/// the march straight through the slab ([`DirectMarch`]: one slab per frame needs no plan
-/// written out, and the march reads the decoder's channels-last slab as it is); on the CPU with
-/// supersampled silhouettes, the plan's own sparse product ([`RenderPlan::apply`]; rendering a
-/// trained model needs no gradient, and converting the plan to index tensors and applying it as
-/// a gather and `index_add` cost more than the product itself); on another device a
-/// [`TensorPlan`].
+/// A camera's ray march, ready for the slab wherever it is: on the CPU, for one slab per camera
+/// or one ray per pixel, the march straight through the slab ([`DirectMarch`], with its
+/// `rays × rays` rays at the silhouette: one slab per frame needs no plan written out, and the
+/// march reads the decoder's channels-last slab as it is); on the CPU for many slabs per camera
+/// (a traced model's light-by-light images) with supersampled silhouettes, the plan, built once
+/// and applied by its own sparse product ([`RenderPlan::apply`]; rendering a trained model needs
+/// no gradient, and converting the plan to index tensors and applying it as a gather and
+/// `index_add` cost more than the product itself); on another device a [`TensorPlan`].
 pub enum FramePlan<'m, 'g> {
-    Direct(DirectMarch<'m, 'g>),
+    Direct(DirectMarch<'m, 'g>, u32),
     Cpu(RenderPlan),
     Device(TensorPlan),
 }
 
 impl<'m, 'g> FramePlan<'m, 'g> {
-    /// The march of `camera` for `grid` on `device`, by `marcher` (of that grid).
-    pub fn new(marcher: &'m Marcher<'g>, camera: &Camera, min_weight: f32, rays: u32, device: Device) -> Self {
-        if device == Device::Cpu && rays <= 1 {
-            return FramePlan::Direct(DirectMarch::new(marcher, camera));
+    /// The march of `camera` for `grid` on `device`, by `marcher` (of that grid); `one_slab`:
+    /// the camera renders a single slab (not one per light).
+    pub fn new(
+        marcher: &'m Marcher<'g>,
+        camera: &Camera,
+        min_weight: f32,
+        rays: u32,
+        device: Device,
+        one_slab: bool,
+    ) -> Self {
+        if device == Device::Cpu && (rays <= 1 || one_slab) {
+            return FramePlan::Direct(DirectMarch::new(marcher, camera), rays);
         }
         let plan = RenderPlan::build_silhouette(marcher, camera, min_weight, rays);
         match device {
@@ -76,11 +85,11 @@ impl<'m, 'g> FramePlan<'m, 'g> {
                 let img = plan.apply(&values)?;
                 Ok(image_tensors(&img, &plan.alpha))
             }
-            FramePlan::Direct(march) => {
+            FramePlan::Direct(march, rays) => {
                 // `[1, H, W', 3S]`: no copy when the slab is channels-last already.
                 let hwc = slab.detach().to_kind(Kind::Float).permute([0, 2, 3, 1]).contiguous().view(-1);
                 let values = Vec::<f32>::try_from(&hwc).map_err(InferError::from)?;
-                let (img, alpha) = march.render(&values, Vec3::ZERO)?;
+                let (img, alpha) = march.render_silhouette(&values, Vec3::ZERO, *rays)?;
                 Ok(image_tensors(&img, &alpha))
             }
         }
@@ -146,7 +155,16 @@ impl Renderer<'_> {
         let marcher = Marcher::new(&frame.grid);
         let plans: Vec<FramePlan> = cameras
             .iter()
-            .map(|camera| FramePlan::new(&marcher, camera, self.cfg.min_weight, self.cfg.plan_rays, device))
+            .map(|camera| {
+                FramePlan::new(
+                    &marcher,
+                    camera,
+                    self.cfg.min_weight,
+                    self.cfg.plan_rays,
+                    device,
+                    !self.model.is_traced(),
+                )
+            })
             .collect();
         times.plan += t0.elapsed();
         let env = self.env_config()?;
@@ -314,8 +332,10 @@ mod tests {
         }
     }
 
-    /// With one ray per pixel a CPU frame marches the slab directly: the one-ray tensor plan's
-    /// image (to rounding) and alpha (bit for bit), for slabs in either memory layout and in bf16.
+    /// A CPU frame that renders one slab marches it directly: the tensor plan's image (to
+    /// rounding) and alpha (bit for bit), with one ray per pixel and with 2 × 2 rays at the
+    /// silhouette, for slabs in either memory layout and in bf16; many slabs per camera with
+    /// supersampled silhouettes get the plan.
     #[test]
     fn the_direct_march_renders_what_the_tensor_plan_renders() {
         let model = HandModel::load("procedural", Side::Right).unwrap();
@@ -326,24 +346,28 @@ mod tests {
             rh_core::Framing::fit(Vec3::new(-0.2, 0.3, 1.0).normalize(), 0.6, Vec3::Y, &mesh.positions, 0.08, 1.0)
                 .and_then(|f| f.camera(40, 48))
                 .unwrap();
-        let direct = FramePlan::new(&marcher, &camera, DEFAULT_MIN_WEIGHT, 1, Device::Cpu);
-        assert!(matches!(direct, FramePlan::Direct(_)));
-        assert!(matches!(FramePlan::new(&marcher, &camera, DEFAULT_MIN_WEIGHT, 2, Device::Cpu), FramePlan::Cpu(_)));
-        let plan = RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT);
-        assert!(plan.alpha.iter().filter(|a| **a > 0.99).count() > 100, "the hand covers the image");
-        let tensor = FramePlan::Device(tensor_plan(&plan, Device::Cpu));
+        let new = |rays, one_slab| FramePlan::new(&marcher, &camera, DEFAULT_MIN_WEIGHT, rays, Device::Cpu, one_slab);
+        assert!(matches!(new(1, false), FramePlan::Direct(_, 1)));
+        assert!(matches!(new(2, false), FramePlan::Cpu(_)));
         let l = grid.layout;
         tch::manual_seed(12);
         let slab =
             Tensor::rand([1, 3 * l.s as i64, l.height() as i64, l.width() as i64], (Kind::Float, Device::Cpu)) * 255.0;
         let bf16 = rh_nets::layers::channels_last(&slab.to_kind(Kind::BFloat16));
-        for slab in [slab.shallow_clone(), rh_nets::layers::channels_last(&slab), bf16] {
-            let (want, want_alpha) = tensor.render(&slab.to_kind(Kind::Float)).unwrap();
-            let (got, alpha) = direct.render(&slab).unwrap();
-            assert_eq!(got.size(), want.size());
-            let diff = (&got - &want).abs().max().double_value(&[]);
-            assert!(diff < 1e-3, "images differ by {diff} (0–255 scale)");
-            assert!(alpha.equal(&want_alpha));
+        for rays in [1, 2] {
+            let direct = new(rays, true);
+            assert!(matches!(direct, FramePlan::Direct(_, r) if r == rays));
+            let plan = RenderPlan::build_silhouette(&marcher, &camera, DEFAULT_MIN_WEIGHT, rays);
+            assert!(plan.alpha.iter().filter(|a| **a > 0.99).count() > 100, "the hand covers the image");
+            let tensor = FramePlan::Device(tensor_plan(&plan, Device::Cpu));
+            for slab in [slab.shallow_clone(), rh_nets::layers::channels_last(&slab), bf16.shallow_clone()] {
+                let (want, want_alpha) = tensor.render(&slab.to_kind(Kind::Float)).unwrap();
+                let (got, alpha) = direct.render(&slab).unwrap();
+                assert_eq!(got.size(), want.size());
+                let diff = (&got - &want).abs().max().double_value(&[]);
+                assert!(diff < 1e-3, "{rays}²: images differ by {diff} (0–255 scale)");
+                assert!(alpha.equal(&want_alpha), "{rays}²: alpha");
+            }
         }
     }
 }

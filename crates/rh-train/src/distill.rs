@@ -22,7 +22,8 @@
 //!   resolution), written once, atomically, as raw little-endian IEEE half floats `[L, 3, H, W]`
 //!   (0–255 scale) under `TEACHER/distill/<set>/<seq>/<frame>_<cam>.f16` ([`distill_dir`]: shared
 //!   by the student and DRAM runs of a teacher with the same settings) with `distill.json` naming
-//!   the teacher run, its checkpoint step, the light grid and the shape; a rerun (or `--resume`)
+//!   the teacher run, its checkpoint step, the light grid, the plans' silhouette rays (the bases
+//!   are rendered through the student's or DRAM's own plans) and the shape; a rerun (or `--resume`)
 //!   reuses every file whose manifest matches and regenerates the set when the teacher changed.
 //! - **Targets**: `Σ_l E_l ⊙ basis_l` divided by the draw's `Ē / π` (the normalisation of
 //!   [`crate::envset`]): the hand under the map scaled to unit mean irradiance, on the 0–255
@@ -61,15 +62,25 @@ pub struct Manifest {
     pub rows: u32,
     pub cols: u32,
     pub shadow_resolution: usize,
+    /// Rays per pixel side at the silhouette of the plans the bases are rendered through (the
+    /// student's or DRAM's `plan_rays`; absent in sets written before it existed: 1).
+    #[serde(default = "one_ray")]
+    pub plan_rays: u32,
     /// Shape of every basis file: lights, 3, image height, width.
     pub shape: [usize; 4],
 }
 
-/// Where the distillation basis of `cfg` lives: `TEACHER/distill/basis_<rows>x<cols>_s<shadow>`,
-/// shared by every student and DRAM run of the teacher with the same light grid (a run with more
-/// cameras per frame adds files).
-pub fn distill_dir(cfg: &EnvConfig) -> PathBuf {
-    cfg.teacher.join("distill").join(format!("basis_{}x{}_s{}", cfg.rows, cfg.cols, cfg.shadow_resolution))
+fn one_ray() -> u32 {
+    1
+}
+
+/// Where the distillation basis of `cfg` rendered through plans of `plan_rays` rays per pixel
+/// side at the silhouette lives: `TEACHER/distill/basis_<rows>x<cols>_s<shadow>` for one ray,
+/// with `_rays<n>` appended for more, shared by every student and DRAM run of the teacher with the
+/// same light grid and plans (a run with more cameras per frame adds files).
+pub fn distill_dir(cfg: &EnvConfig, plan_rays: u32) -> PathBuf {
+    let rays = if plan_rays > 1 { format!("_rays{plan_rays}") } else { String::new() };
+    cfg.teacher.join("distill").join(format!("basis_{}x{}_s{}{rays}", cfg.rows, cfg.cols, cfg.shadow_resolution))
 }
 
 /// Distillation samples of one student or DRAM run.
@@ -79,6 +90,8 @@ pub struct EnvSource {
     pub envs: EnvSet,
     pub draws: Vec<EnvDraw>,
     pub dir: PathBuf,
+    /// The run's `plan_rays`: the bases are rendered through its plans.
+    plan_rays: u32,
     lights: Vec<Vec<DirectionalLight>>,
     /// The grid's lights at unit irradiance ([`basis_lights`]).
     basis: Vec<DirectionalLight>,
@@ -117,7 +130,7 @@ pub struct GetTimes {
 
 impl EnvSource {
     /// The source of a run with `cfg` (draws seeded by `seed`).
-    pub fn new(cfg: &EnvConfig, method: Method, seed: u64) -> Result<EnvSource> {
+    pub fn new(cfg: &EnvConfig, method: Method, seed: u64, plan_rays: u32) -> Result<EnvSource> {
         let mut envs = EnvSet::open(&cfg.envmaps)?;
         let cell = 360.0 / cfg.cols as f32;
         let mut draws: Vec<EnvDraw> = envs
@@ -149,7 +162,8 @@ impl EnvSource {
             method,
             envs,
             draws,
-            dir: distill_dir(cfg),
+            dir: distill_dir(cfg, plan_rays),
+            plan_rays,
             lights,
             basis,
             weights,
@@ -236,6 +250,7 @@ impl EnvSource {
             rows: self.cfg.rows,
             cols: self.cfg.cols,
             shadow_resolution: self.cfg.shadow_resolution,
+            plan_rays: self.plan_rays,
             shape: [(self.cfg.rows * self.cfg.cols) as usize, 3, c.height as usize, c.width as usize],
         };
         // Runs of one teacher share its bases (a student and a DRAM trained at once): one at a
@@ -511,4 +526,33 @@ pub fn basis_match(basis: &[DirectionalLight], lights: &[DirectionalLight]) -> s
             Ok(j)
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One-ray plans keep the basis folder and manifest of the sets written before the plans'
+    /// rays were recorded; a run with supersampled silhouettes gets a folder of its own.
+    #[test]
+    fn bases_of_other_plans_live_apart() {
+        let cfg = EnvConfig { teacher: PathBuf::from("T"), ..EnvConfig::default() };
+        let (one, two) = (distill_dir(&cfg, 1), distill_dir(&cfg, 2));
+        assert_eq!(
+            one,
+            Path::new("T/distill").join(format!("basis_{}x{}_s{}", cfg.rows, cfg.cols, cfg.shadow_resolution))
+        );
+        assert_eq!(
+            two.file_name().unwrap().to_string_lossy(),
+            format!("{}_rays2", one.file_name().unwrap().to_string_lossy())
+        );
+        let old = r#"{"teacher": "T", "teacher_step": 5, "rows": 8, "cols": 16, "shadow_resolution": 64,
+                      "shape": [128, 3, 128, 128]}"#;
+        let m: Manifest = serde_json::from_str(old).unwrap();
+        assert_eq!(m.plan_rays, 1);
+        let back: Manifest =
+            serde_json::from_str(&serde_json::to_string(&Manifest { plan_rays: 2, ..m.clone() }).unwrap()).unwrap();
+        assert_eq!(back.plan_rays, 2);
+        assert_ne!(back, m);
+    }
 }

@@ -191,7 +191,7 @@ impl Trainer {
         }
         let rt = Runtime::resolve(cfg.precision);
         let env = match &cfg.env {
-            Some(e) => Some(EnvSource::new(e, cfg.method, cfg.seed)?),
+            Some(e) => Some(EnvSource::new(e, cfg.method, cfg.seed, cfg.plan_rays.max(1))?),
             None => None,
         };
         let keys = match &env {

@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use rh_core::{Camera, RgbImage};
 
 use crate::march::{Marcher, Scratch, Step};
-use crate::plan::PixelBins;
+use crate::plan::{PixelBins, away_from_silhouette};
 use crate::{Result, SlabLayout, VolumeError};
 
 /// A camera's march over a grid, set up before the slab exists: the pixels' candidate boxes
@@ -57,8 +57,17 @@ impl<'m, 'g> DirectMarch<'m, 'g> {
     }
 
     /// The image over `background` and the alpha per pixel (row-major) of a channels-last RGB slab
-    /// `[H][W][3S]`.
+    /// `[H][W][3S]`: one ray per pixel centre, the one-ray plan's image.
     pub fn render(&self, slab_hwc: &[f32], background: Vec3) -> Result<(RgbImage, Vec<f32>)> {
+        self.render_silhouette(slab_hwc, background, 1)
+    }
+
+    /// [`DirectMarch::render`] with `rays × rays` rays (the centres of a regular grid of sub-pixel
+    /// strata, averaged) at the pixels near the silhouette, the criterion of
+    /// [`RenderPlan::build_silhouette`](crate::RenderPlan::build_silhouette) on the centre rays'
+    /// alphas, and the centre ray elsewhere: that plan's image (to rounding) and alpha. `rays`
+    /// ≤ 1 is one ray everywhere.
+    pub fn render_silhouette(&self, slab_hwc: &[f32], background: Vec3, rays: u32) -> Result<(RgbImage, Vec<f32>)> {
         let layout = self.layout();
         if slab_hwc.len() != layout.rgb_len() {
             return Err(VolumeError::mismatch(format!(
@@ -72,37 +81,54 @@ impl<'m, 'g> DirectMarch<'m, 'g> {
         thread_local! {
             static SCRATCH: std::cell::RefCell<Scratch> = Default::default();
         }
+        // One ray through `(x + ox, y + oy)`, its samples' weights scaled by `scale`: the colour it
+        // gathers from the slab (no background) and its opacity.
+        let ray_at = |scratch: &mut Scratch, x: usize, y: usize, ox: f32, oy: f32, scale: f32| -> (Vec3, f32) {
+            let ray = camera.ray(x as f32 + ox, y as f32 + oy);
+            let mut c = Vec3::ZERO;
+            let visit = |st: &Step| {
+                st.for_each_corner(scale, |k, corner, weight| {
+                    let o = self.base[k as usize] + self.local[corner as usize] as usize;
+                    c += weight * Vec3::new(slab_hwc[o], slab_hwc[o + 1], slab_hwc[o + 2]);
+                })
+            };
+            let a = match &self.bins {
+                Some(b) => {
+                    self.marcher.march_candidates(b.candidates(x, y, ray.dir), 0.0, f32::INFINITY, scratch, visit)
+                }
+                None => self.marcher.march(&ray, 0.0, f32::INFINITY, scratch, visit),
+            };
+            (c, a)
+        };
         // Rows in jobs of at most two, as the plan's build: the hand's rows cost far more than
         // the background's.
-        let row = |y: usize| -> Vec<(Vec3, f32)> {
-            SCRATCH.with_borrow_mut(|scratch| {
-                (0..w)
-                    .map(|x| {
-                        let ray = camera.ray(x as f32 + 0.5, y as f32 + 0.5);
-                        let mut c = Vec3::ZERO;
-                        let visit = |st: &Step| {
-                            st.for_each_corner(1.0, |k, corner, weight| {
-                                let o = self.base[k as usize] + self.local[corner as usize] as usize;
-                                c += weight * Vec3::new(slab_hwc[o], slab_hwc[o + 1], slab_hwc[o + 2]);
-                            })
-                        };
-                        let a = match &self.bins {
-                            Some(b) => self.marcher.march_candidates(
-                                b.candidates(x, y, ray.dir),
-                                0.0,
-                                f32::INFINITY,
-                                scratch,
-                                visit,
-                            ),
-                            None => self.marcher.march(&ray, 0.0, f32::INFINITY, scratch, visit),
-                        };
-                        (c + (1.0 - a) * background, a)
-                    })
-                    .collect()
-            })
+        let centre = |y: usize| -> Vec<(Vec3, f32)> {
+            SCRATCH.with_borrow_mut(|scratch| (0..w).map(|x| ray_at(scratch, x, y, 0.5, 0.5, 1.0)).collect())
         };
-        let rows: Vec<Vec<(Vec3, f32)>> = (0..h).into_par_iter().with_max_len(2).map(row).collect();
-        let (data, alpha): (Vec<Vec3>, Vec<f32>) = rows.into_iter().flatten().unzip();
+        let mut rows: Vec<Vec<(Vec3, f32)>> = (0..h).into_par_iter().with_max_len(2).map(centre).collect();
+        if rays > 1 {
+            let alpha: Vec<f32> = rows.iter().flatten().map(|&(_, a)| a).collect();
+            let keep = away_from_silhouette(&alpha, w, h);
+            let inv = 1.0 / (rays * rays) as f32;
+            let strata: Vec<(f32, f32)> = (0..rays * rays)
+                .map(|k| (((k % rays) as f32 + 0.5) / rays as f32, ((k / rays) as f32 + 0.5) / rays as f32))
+                .collect();
+            rows.par_iter_mut().with_max_len(2).enumerate().for_each(|(y, row)| {
+                SCRATCH.with_borrow_mut(|scratch| {
+                    for (x, px) in row.iter_mut().enumerate().filter(|(x, _)| !keep[y * w + x]) {
+                        let (mut c, mut a) = (Vec3::ZERO, 0.0);
+                        for &(ox, oy) in &strata {
+                            let (ci, ai) = ray_at(scratch, x, y, ox, oy, inv);
+                            c += ci;
+                            a += inv * ai;
+                        }
+                        *px = (c, a);
+                    }
+                })
+            });
+        }
+        let (data, alpha): (Vec<Vec3>, Vec<f32>) =
+            rows.into_iter().flatten().map(|(c, a)| (c + (1.0 - a) * background, a)).unzip();
         Ok((RgbImage { width: camera.width, height: camera.height, data }, alpha))
     }
 }
@@ -115,8 +141,9 @@ mod tests {
     use rh_hand::{HandModel, RootTransform, Side, random_pose};
 
     /// The direct march renders the one-ray plan's image (to rounding and the plan's dropped
-    /// weights) and its alpha bit for bit: framed from two sides, and from a camera among the boxes
-    /// (where both trace the box BVH per ray).
+    /// weights) and its alpha bit for bit, and with `n × n` rays at the silhouette the silhouette
+    /// plan's: framed from two sides, and from a camera among the boxes (where both trace the box
+    /// BVH per ray).
     #[test]
     fn the_direct_march_renders_the_one_ray_plan() {
         let model = HandModel::load("procedural", Side::Right).unwrap();
@@ -137,16 +164,23 @@ mod tests {
         for (name, camera) in
             [("front", framed(Vec3::Z)), ("side", framed(Vec3::new(1.0, 0.3, 0.4))), ("inside", inside)]
         {
-            let plan = RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT);
-            let want = plan.apply_over(&planar, bg).unwrap();
             let direct = DirectMarch::new(&marcher, &camera);
             assert_eq!(direct.bins.is_none(), name == "inside", "{name}: binned");
-            let (got, alpha) = direct.render(&hwc, bg).unwrap();
-            assert_eq!(alpha, plan.alpha, "{name}: alpha");
-            // Slab values up to 250: 10⁻³ is a relative 4·10⁻⁶.
-            assert!(got.max_abs_diff(&want) < 1e-3, "{name}: {}", got.max_abs_diff(&want));
-            assert!(plan.alpha.iter().filter(|a| **a > 0.99).count() > 50, "{name}: the hand covers the image");
-            assert!(want.data.iter().filter(|c| c.max_element() > 100.0).count() > 50, "{name}: lit pixels");
+            let one_ray = RenderPlan::build(&marcher, &camera, DEFAULT_MIN_WEIGHT);
+            for rays in [1, 2, 3] {
+                let plan = RenderPlan::build_silhouette(&marcher, &camera, DEFAULT_MIN_WEIGHT, rays);
+                let want = plan.apply_over(&planar, bg).unwrap();
+                let (got, alpha) = direct.render_silhouette(&hwc, bg, rays).unwrap();
+                assert_eq!(alpha, plan.alpha, "{name}, {rays}²: alpha");
+                // Slab values up to 250: 10⁻³ is a relative 4·10⁻⁶.
+                assert!(got.max_abs_diff(&want) < 1e-3, "{name}, {rays}²: {}", got.max_abs_diff(&want));
+                assert!(plan.alpha.iter().filter(|a| **a > 0.99).count() > 50, "{name}: the hand covers the image");
+                assert!(want.data.iter().filter(|c| c.max_element() > 100.0).count() > 50, "{name}: lit pixels");
+                // Supersampling changes the silhouette's pixels and only those.
+                let changed = alpha.iter().zip(&one_ray.alpha).filter(|(a, b)| a != b).count();
+                assert_eq!(changed > 20, rays > 1, "{name}, {rays}²: {changed} pixels changed");
+            }
+            assert_eq!(direct.render(&hwc, bg).unwrap(), direct.render_silhouette(&hwc, bg, 1).unwrap());
         }
         assert!(DirectMarch::new(&marcher, &framed(Vec3::Z)).render(&hwc[1..], bg).is_err());
     }

@@ -138,6 +138,23 @@ fn silhouette_neighbours(x: usize, y: usize, w: usize, h: usize) -> impl Iterato
         .filter(move |&(a, b)| a < w && b < h)
 }
 
+/// Per pixel of a `w × h` image of centre-ray alphas `alpha` (row-major): whether the alphas of
+/// the pixel and its 4-neighbours span at most [`SILHOUETTE_ALPHA_RANGE`], i.e. the pixel is away
+/// from the silhouette and its centre ray stands for it.
+pub(crate) fn away_from_silhouette(alpha: &[f32], w: usize, h: usize) -> Vec<bool> {
+    (0..w * h)
+        .map(|p| {
+            let (x, y) = (p % w, p / w);
+            let (mut lo, mut hi) = (alpha[p], alpha[p]);
+            for (xx, yy) in silhouette_neighbours(x, y, w, h) {
+                lo = lo.min(alpha[yy * w + xx]);
+                hi = hi.max(alpha[yy * w + xx]);
+            }
+            hi - lo <= SILHOUETTE_ALPHA_RANGE
+        })
+        .collect()
+}
+
 /// The sparse linear map from an RGB slab to an image, plus the alpha image.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RenderPlan {
@@ -187,20 +204,8 @@ impl RenderPlan {
         if rays <= 1 {
             return centre;
         }
-        let (w, h) = (camera.width as usize, camera.height as usize);
-        let a = &centre.alpha;
         // Away from the silhouette the pixel keeps its centre ray's row.
-        let keep: Vec<bool> = (0..w * h)
-            .map(|p| {
-                let (x, y) = (p % w, p / w);
-                let (mut lo, mut hi) = (a[p], a[p]);
-                for (xx, yy) in silhouette_neighbours(x, y, w, h) {
-                    lo = lo.min(a[yy * w + xx]);
-                    hi = hi.max(a[yy * w + xx]);
-                }
-                hi - lo <= SILHOUETTE_ALPHA_RANGE
-            })
-            .collect();
+        let keep = away_from_silhouette(&centre.alpha, camera.width as usize, camera.height as usize);
         RenderPlan::build_with(marcher, camera, min_weight, rays, Some((&centre, &keep)), true)
     }
 

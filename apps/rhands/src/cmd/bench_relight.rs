@@ -8,8 +8,8 @@
 //! ([`HandsFrame::new`]), then [`Renderer::render`], whose [`InferTimes`] split the rest into
 //! stages (student: joint encoder, texel points + mesh BVH, visibility ray tracing for the map's
 //! `rows × cols` lights, UV feature assembly, texture decoding, the ray march's set-up and the
-//! march through the slab: on the CPU with one ray per pixel the direct march, its pixel bins
-//! then the march, otherwise the render plan's build then its product; teacher and DRAM
+//! march through the slab: on the CPU the direct march (with its 2 × 2 rays at the silhouette),
+//! its pixel bins then the march, otherwise the render plan's build then its product; teacher and DRAM
 //! likewise, with the teacher's deep shadows). The total is the wall time around
 //! the whole frame, not the sum of the parts. The teacher (128 OLATs × U-Net at `cpu`) and DRAM
 //! render under the same map on the same frames; the speedup is teacher ÷ student total,
