@@ -64,8 +64,10 @@ impl DemoPlan {
                 // Fewer GGX steps than teacher steps, to fit the 45-minute budget: measured on
                 // subject 0, GGX at 800 steps is ~10 % worse than at 1200 (held-out MSE right
                 // 20.6 vs 18.2 ×10⁻³); with equal steps (3000 each) the teacher's MSE was
-                // 0.14–0.20 of GGX's.
-                teacher_steps: 2000,
+                // 0.14–0.20 of GGX's. The teacher has the preset's 3000 steps (the traced
+                // teacher on subject 0: 1.90 / 1.96 / 1.92 ×10⁻³ against 2.21 / 2.26 / 2.21 at
+                // 2000, for about 90 s more per subject on a 2-core AVX-512-BF16 CPU).
+                teacher_steps: 3000,
                 ggx_steps: 800,
                 student_steps: 1500,
                 // Measured on subject 0 on a 2-core AVX2 CPU: 3600 fast-decoder steps took 854 s,

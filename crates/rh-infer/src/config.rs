@@ -51,6 +51,11 @@ pub const GGX_LAMBDA_SMOOTH: f64 = 0.3;
 /// light in the sample) no longer knock the material map off after the warm-up.
 pub const GGX_GRAD_CLIP: f64 = 5.0;
 
+/// The teacher's and GGX's preset `lambda_ssim` (see the field): their L2 is on linear values
+/// and sees little of the dark shadow cores that the tone-mapped metrics weigh heavily; tripling
+/// the structural term lowered both their held-out MSE (8–11 %) and raised their SSIM.
+pub const OLAT_LAMBDA_SSIM: f64 = 3.0;
+
 /// Which model a run trains.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -174,9 +179,9 @@ pub struct TrainConfig {
     /// Render-plan rays per pixel side at silhouette pixels: one ray through every pixel centre,
     /// and `plan_rays²` rays through a regular grid of sub-pixel strata, averaged (the pixel's box
     /// filter, as the light stage's camera integrates its pixels), where the centre-ray alphas
-    /// around a pixel differ ([`rh_volume::RenderPlan::build_silhouette`]). Teacher and GGX: 2
-    /// (offline renders); student and DRAM: 1 (their real-time path rebuilds the plan every frame
-    /// and the 2 × 2 silhouette costs 5–9 ms of a 66 ms budget). Absent in runs written before it
+    /// around a pixel differ ([`rh_volume::RenderPlan::build_silhouette`]). Every preset: 2 (the
+    /// student's and DRAM's real-time frames march their 2 × 2 silhouette rays straight through
+    /// the slab, [`rh_volume::DirectMarch::render_silhouette`]). Absent in runs written before it
     /// existed: 1, one ray per pixel everywhere.
     #[serde(default = "default_plan_rays")]
     pub plan_rays: u32,
@@ -337,7 +342,7 @@ impl TrainConfig {
             beta2: adam.beta2,
             eps: adam.eps,
             weight_decay: adam.weight_decay,
-            lambda_ssim: 1.0,
+            lambda_ssim: if method.is_env() { 1.0 } else { OLAT_LAMBDA_SSIM },
             lambda_neg: 0.01,
             exposure: 1.0,
             warmup_steps: warmup,
@@ -348,7 +353,7 @@ impl TrainConfig {
             keep_checkpoints: 2,
             shadow_resolution: p.image,
             min_weight: rh_volume::plan::DEFAULT_MIN_WEIGHT,
-            plan_rays: if method.is_env() { 1 } else { 2 },
+            plan_rays: 2,
             cache_mib: 4096,
             explode_factor: 100.0,
             explode_patience: default_explode_patience(),
@@ -613,10 +618,10 @@ mod tests {
         std::fs::write(&p, text.replace("lr_decay_start = 0.7", "lr_decay_start = 1.0")).unwrap();
         let e = TrainConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("lr_decay_start"), "{e}");
-        // GGX renders 2 × 2 rays at silhouette pixels, a student one ray per pixel; a run written
-        // before `plan_rays` existed rendered one ray per pixel, and still does.
+        // GGX and the student render 2 × 2 rays at silhouette pixels; a run written before
+        // `plan_rays` existed rendered one ray per pixel, and still does.
         assert_eq!(c.plan_rays, 2);
-        assert_eq!(TrainConfig::preset(Method::Student, "cpu").unwrap().plan_rays, 1);
+        assert_eq!(TrainConfig::preset(Method::Student, "cpu").unwrap().plan_rays, 2);
         let old: String = text.lines().filter(|l| !l.starts_with("plan_rays")).map(|l| format!("{l}\n")).collect();
         std::fs::write(&p, &old).unwrap();
         assert_eq!(TrainConfig::load(&p).unwrap().plan_rays, 1);
