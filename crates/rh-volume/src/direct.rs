@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use rh_core::{Camera, RgbImage};
 
 use crate::march::{Marcher, Scratch, Step};
-use crate::plan::{PixelBins, away_from_silhouette};
+use crate::plan::{PixelBins, away_from_silhouette, strata};
 use crate::{Result, SlabLayout, VolumeError};
 
 /// A camera's march over a grid, set up before the slab exists: the pixels' candidate boxes
@@ -110,14 +110,12 @@ impl<'m, 'g> DirectMarch<'m, 'g> {
             let alpha: Vec<f32> = rows.iter().flatten().map(|&(_, a)| a).collect();
             let keep = away_from_silhouette(&alpha, w, h);
             let inv = 1.0 / (rays * rays) as f32;
-            let strata: Vec<(f32, f32)> = (0..rays * rays)
-                .map(|k| (((k % rays) as f32 + 0.5) / rays as f32, ((k / rays) as f32 + 0.5) / rays as f32))
-                .collect();
+            let offsets = strata(rays);
             rows.par_iter_mut().with_max_len(2).enumerate().for_each(|(y, row)| {
                 SCRATCH.with_borrow_mut(|scratch| {
                     for (x, px) in row.iter_mut().enumerate().filter(|(x, _)| !keep[y * w + x]) {
                         let (mut c, mut a) = (Vec3::ZERO, 0.0);
-                        for &(ox, oy) in &strata {
+                        for &(ox, oy) in &offsets {
                             let (ci, ai) = ray_at(scratch, x, y, ox, oy, inv);
                             c += ci;
                             a += inv * ai;

@@ -47,9 +47,7 @@ impl PixelHits {
             return Err(VolumeError::invalid("pixel visibility", "needs at least one ray per pixel side"));
         }
         let (w, h) = (camera.width, camera.height);
-        let offsets: Vec<Vec2> = (0..sub * sub)
-            .map(|k| Vec2::new(((k % sub) as f32 + 0.5) / sub as f32, ((k / sub) as f32 + 0.5) / sub as f32))
-            .collect();
+        let offsets: Vec<Vec2> = crate::plan::strata(sub).into_iter().map(Vec2::from).collect();
         let rows: Vec<Vec<(u32, Vec3, Vec3)>> = (0..h)
             .into_par_iter()
             .map(|y| {

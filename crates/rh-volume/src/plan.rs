@@ -138,6 +138,12 @@ fn silhouette_neighbours(x: usize, y: usize, w: usize, h: usize) -> impl Iterato
         .filter(move |&(a, b)| a < w && b < h)
 }
 
+/// The centres of a regular `n × n` grid of sub-pixel strata, row by row: the offsets `(x, y)` in
+/// `[0, 1)²` of a pixel's rays when it is sampled `n × n` times.
+pub(crate) fn strata(n: u32) -> Vec<(f32, f32)> {
+    (0..n * n).map(|k| (((k % n) as f32 + 0.5) / n as f32, ((k / n) as f32 + 0.5) / n as f32)).collect()
+}
+
 /// Per pixel of a `w × h` image of centre-ray alphas `alpha` (row-major): whether the alphas of
 /// the pixel and its 4-neighbours span at most [`SILHOUETTE_ALPHA_RANGE`], i.e. the pixel is away
 /// from the silhouette and its centre ray stands for it.
@@ -230,9 +236,7 @@ impl RenderPlan {
         let base: Vec<usize> = (0..grid.len()).map(|k| grid.slab_voxel(k, 0)).collect();
         let local_offset: Vec<u32> =
             (0..s * s * s).map(|l| ((l / (s * s)) * hw + ((l / s) % s) * ww + l % s) as u32).collect();
-        let offsets: Vec<(f32, f32)> = (0..rays * rays)
-            .map(|k| (((k % rays) as f32 + 0.5) / rays as f32, ((k / rays) as f32 + 0.5) / rays as f32))
-            .collect();
+        let offsets = strata(rays);
         let inv = 1.0 / (rays * rays) as f32;
         // Per thread, kept from build to build: the march's buffers, and a pixel's weights summed
         // per slab voxel (dense, zero between pixels) with the voxels it touched. A fresh
