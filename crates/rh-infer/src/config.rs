@@ -144,6 +144,11 @@ pub struct TrainConfig {
     /// Weight of the structural term `1 − SSIM` (on tone-mapped images, within the mask), which
     /// stands in for Goliath's VGG loss.
     pub lambda_ssim: f64,
+    /// Weight of the masked L2 between the tone-mapped render and target (0–1 values, the tone
+    /// map of the SSIM term): the error the evaluation's MSE measures, where the linear L2 sees
+    /// little of the dark shadow cores. Absent in runs written before it existed: 0.
+    #[serde(default)]
+    pub lambda_tone_l2: f64,
     /// Weight of the negative-colour penalty `mean(ReLU(−c))` on the 0–255 voxel colours.
     pub lambda_neg: f64,
     /// Exposure of the tone map used by the SSIM term (rh_core::tonemap; 1 = the evaluation's).
@@ -343,6 +348,7 @@ impl TrainConfig {
             eps: adam.eps,
             weight_decay: adam.weight_decay,
             lambda_ssim: if method.is_env() { 1.0 } else { OLAT_LAMBDA_SSIM },
+            lambda_tone_l2: 0.0,
             lambda_neg: 0.01,
             exposure: 1.0,
             warmup_steps: warmup,
@@ -442,6 +448,7 @@ impl TrainConfig {
         for (f, v) in [
             ("lr", self.lr),
             ("lambda_ssim", self.lambda_ssim),
+            ("lambda_tone_l2", self.lambda_tone_l2),
             ("lambda_neg", self.lambda_neg),
             ("lambda_shadow", self.lambda_shadow),
             ("lambda_smooth", self.lambda_smooth),
@@ -631,6 +638,13 @@ mod tests {
         let old: String = text.lines().filter(|l| !l.starts_with("grad_clip")).map(|l| format!("{l}\n")).collect();
         std::fs::write(&p, &old).unwrap();
         assert_eq!(TrainConfig::load(&p).unwrap().grad_clip, 0.0);
+        // A run written before the tone-mapped L2 existed trains without it.
+        let old: String = text.lines().filter(|l| !l.starts_with("lambda_tone_l2")).map(|l| format!("{l}\n")).collect();
+        std::fs::write(&p, &old).unwrap();
+        assert_eq!(TrainConfig::load(&p).unwrap().lambda_tone_l2, 0.0);
+        std::fs::write(&p, text.replace("lambda_tone_l2 = ", "lambda_tone_l2 = -1")).unwrap();
+        let e = TrainConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("lambda_tone_l2"), "{e}");
         // So does the warm-up's shadow supervision (absent: none).
         assert_eq!(c.lambda_shadow, 1.0);
         let old: String = text.lines().filter(|l| !l.starts_with("lambda_shadow")).map(|l| format!("{l}\n")).collect();

@@ -16,9 +16,17 @@ pub const L2_SCALE: f64 = 1.0 / 625.0;
 
 /// Masked L2 (0–255 scale) × 1/625.
 pub fn masked_l2(pred: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
+    masked_mse(pred, target, mask) * L2_SCALE
+}
+
+/// Mean squared difference over the masked pixels and the channels (on tone-mapped images: the
+/// evaluation's MSE, with a {0, 1} mask).
+/// Sums in fp32 (f64 for f64 inputs, which gradient checks use).
+pub fn masked_mse(pred: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
+    let acc = if pred.kind() == Kind::Double { Kind::Double } else { Kind::Float };
     let d = (pred - target) * mask;
-    let n = (mask.sum(Kind::Float) * pred.size()[1] as f64).clamp_min(1.0);
-    d.pow_tensor_scalar(2).sum(Kind::Float) / n * L2_SCALE
+    let n = (mask.sum(acc) * pred.size()[1] as f64).clamp_min(1.0);
+    d.pow_tensor_scalar(2).sum(acc) / n
 }
 
 /// Mean of ReLU(−c): pushes colours to stay non-negative.
@@ -145,6 +153,64 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The tone-mapped L2 is the evaluation's MSE (tone map, then the mean over the masked pixels'
+    /// channels), and its gradient through the tone map matches central differences (f64).
+    #[test]
+    fn tone_mapped_l2_is_the_evaluation_mse_and_its_gradient_checks() {
+        use crate::trainer::tone_map;
+        // Linear 0–255 values spanning the tone map's linear segment, its power branch and its clamp.
+        let linear = |k: f32| {
+            let mut img = pattern(23, 19, k);
+            img.data.iter_mut().for_each(|p| *p = *p * *p * 300.0);
+            img
+        };
+        let (a, b) = (linear(0.7), linear(0.9));
+        let mut mask = GrayImage::new(23, 19);
+        for y in 3..15 {
+            for x in 4..20 {
+                mask.set(x, y, 1.0);
+            }
+        }
+        let tm = Tensor::from_slice(&mask.data).view([1, 1, 19, 23]);
+        let exposure = 0.8;
+        let ours = masked_mse(&tone_map(&to_tensor(&a), exposure), &tone_map(&to_tensor(&b), exposure), &tm);
+        let to_unit = |img: &RgbImage| RgbImage { data: img.data.iter().map(|p| *p / 255.0).collect(), ..img.clone() };
+        let (ea, eb) = (
+            rh_core::tonemap::tonemap(&to_unit(&a), exposure as f32),
+            rh_core::tonemap::tonemap(&to_unit(&b), exposure as f32),
+        );
+        let reference = rh_core::metrics::mse(&ea, &eb, Some(&mask)).unwrap();
+        assert!((ours.double_value(&[]) - reference).abs() < 1e-6 * reference, "{ours} vs {reference}");
+        assert!(reference > 1e-3, "the images differ: {reference}");
+
+        let p = to_tensor(&a).to_kind(Kind::Double).set_requires_grad(true);
+        let t = to_tensor(&b).to_kind(Kind::Double);
+        let m = tm.to_kind(Kind::Double);
+        let f = |x: &Tensor| masked_mse(&tone_map(x, exposure), &tone_map(&t, exposure), &m);
+        f(&p).backward();
+        let grad = p.grad();
+        let x0 = p.detach();
+        let mut checked = 0;
+        for i in (0..3 * 19 * 23).step_by(37) {
+            let v = x0.view([-1]).double_value(&[i]) * exposure / 255.0;
+            // Central differences need both sides on one branch of the tone map.
+            if (v - 0.003_130_8).abs() < 1e-3 || (v - 1.0).abs() < 1e-3 {
+                continue;
+            }
+            let h = 1e-4;
+            let at = |d: f64| {
+                let bump = Tensor::zeros([3 * 19 * 23], (Kind::Double, Device::Cpu));
+                let _ = bump.get(i).fill_(d);
+                f(&(&x0 + bump.view([1, 3, 19, 23]))).double_value(&[])
+            };
+            let fd = (at(h) - at(-h)) / (2.0 * h);
+            let g = grad.view([-1]).double_value(&[i]);
+            assert!((fd - g).abs() <= 1e-6 * (1.0 + g.abs() * 1e3), "element {i}: {g} against {fd}");
+            checked += usize::from(g != 0.0);
+        }
+        assert!(checked > 5, "{checked} nonzero gradients checked");
     }
 
     #[test]

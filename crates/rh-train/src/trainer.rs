@@ -139,12 +139,18 @@ pub fn tone_map(x255: &Tensor, exposure: f64) -> Tensor {
     (&x * 12.92).where_self(&x.le(0.003_130_8), &pow)
 }
 
-/// `(total, l2, ssim, negative)` of a render against its target.
+/// `(total, l2, ssim, negative)` of a render against its target: the linear L2, the SSIM of the
+/// tone-mapped images, the negative-colour penalty; the total adds the tone-mapped images' L2
+/// where `lambda_tone_l2` asks for it.
 pub fn losses(cfg: &TrainConfig, pred: &Tensor, colour: &Tensor, sample: &Sample) -> (Tensor, Tensor, Tensor, Tensor) {
     let l2 = loss::masked_l2(pred, &sample.target, &sample.mask);
-    let ssim = loss::ssim(&tone_map(pred, cfg.exposure), &tone_map(&sample.target, cfg.exposure), Some(&sample.mask));
+    let (tm_pred, tm_target) = (tone_map(pred, cfg.exposure), tone_map(&sample.target, cfg.exposure));
+    let ssim = loss::ssim(&tm_pred, &tm_target, Some(&sample.mask));
     let neg = loss::negative_penalty(colour);
-    let total = &l2 + (-&ssim + 1.0) * cfg.lambda_ssim + &neg * cfg.lambda_neg;
+    let mut total = &l2 + (-&ssim + 1.0) * cfg.lambda_ssim + &neg * cfg.lambda_neg;
+    if cfg.lambda_tone_l2 > 0.0 {
+        total += loss::masked_mse(&tm_pred, &tm_target, &sample.mask) * cfg.lambda_tone_l2;
+    }
     (total, l2, ssim, neg)
 }
 
