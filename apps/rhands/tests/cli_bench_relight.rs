@@ -142,6 +142,14 @@ fn bench_relight_json_has_every_stage() {
     let g = ms(twin, "rhands", "gemm_gflops");
     let n = 2048f64;
     assert!((g - 2.0 * n.powi(3) / (ms(twin, "rhands", "gemm_ms") * 1e-3) / 1e9).abs() < 1e-6 * g);
+    // The decoder's rate in the frame: the same FLOPs over the first case's median decoding time.
+    let case = twin["frame_case"].as_str().unwrap();
+    let in_frame = v[case]["decoder_ms"].as_f64().unwrap();
+    assert_eq!(twin["frame_decoder_ms"].as_f64(), Some(in_frame));
+    let rate = twin["frame_decoder_gflops"].as_f64().unwrap();
+    assert!((rate - gflop / (in_frame * 1e-3)).abs() < 1e-9 * rate, "{rate} GFLOP/s in the frame");
+    let over = twin["frame_decoder_gflops_over_gemm"].as_f64().unwrap();
+    assert!((over - rate / g).abs() < 1e-9 * over, "{over}");
 }
 
 #[test]

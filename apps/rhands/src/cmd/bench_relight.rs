@@ -529,6 +529,19 @@ fn bench(a: &Args, threads: usize) -> Result<Option<Value>> {
             scene,
         });
     }
+    // The decoder's rate inside the frame (the first case's, whose first frame gave the twin its
+    // input): there it follows the joint encoder with libgomp's team awake, where the twin times
+    // each call after an idle pause (the team asleep), as PyTorch's.
+    if let Some(Value::Object(t)) = &mut twin {
+        let in_frame = ms(&cases[0].student, "decoder_ms");
+        let gflop = t.get("decoder_gflop").and_then(Value::as_f64).unwrap_or(f64::NAN);
+        let gemm = t.get("rhands").and_then(|r| r.get("gemm_gflops")).and_then(Value::as_f64).unwrap_or(f64::NAN);
+        let rate = gflop / (in_frame * 1e-3);
+        t.insert("frame_case".into(), json!(cases[0].name));
+        t.insert("frame_decoder_ms".into(), json!(in_frame));
+        t.insert("frame_decoder_gflops".into(), json!(rate));
+        t.insert("frame_decoder_gflops_over_gemm".into(), json!(rate / gemm));
+    }
     // The teacher on the first case's frames (one hand unless --hands 2).
     let teacher_summary = match &teacher {
         Some(t) => {
@@ -800,4 +813,13 @@ fn print_twin(t: &Value) {
         f(&t["decoder_gflops_over_gemm"]),
         f(&t["rhands"]["gemm_gflops"])
     );
+    if t.get("frame_decoder_ms").is_some() {
+        println!(
+            "decoder in the frame ({}, median texture decoding, libgomp's team awake): {:.2} ms, {:.0} GFLOP/s = {:.2} of the GEMM's",
+            t["frame_case"].as_str().unwrap_or("?").replace('_', " "),
+            f(&t["frame_decoder_ms"]),
+            f(&t["frame_decoder_gflops"]),
+            f(&t["frame_decoder_gflops_over_gemm"])
+        );
+    }
 }

@@ -161,6 +161,16 @@ fn twin_section(doc: &mut Doc, t: &Value) {
         f(&t["decoder_gflops"]),
         f(&t["decoder_gflops_over_gemm"])
     ));
+    if t.get("frame_decoder_ms").is_some() {
+        doc.para(&format!(
+            "In the frame ({}; the median texture decoding, after the joint encoder has woken libgomp's team, where \
+             the twin times each call after an idle pause): {} ms, {:.0} GFLOP/s, {:.2} of the GEMM's rate.",
+            t["frame_case"].as_str().unwrap_or("?").replace('_', " "),
+            fmt_ms(f(&t["frame_decoder_ms"])),
+            f(&t["frame_decoder_gflops"]),
+            f(&t["frame_decoder_gflops_over_gemm"])
+        ));
+    }
 }
 
 fn fmt_ms(v: f64) -> String {
