@@ -4,7 +4,8 @@
 //! marcher's set-up (box BVH and the cells that may hold density), which a frame pays too, and
 //! the build on one thread (the ratio is how well the build's jobs share two threads). Then the
 //! one-ray frame's two ways from geometry to image, alternating in one process: the plan's build
-//! and product, and the direct march through the slab (its set-up and the march).
+//! and product, and the direct march through the slab (its set-up and the march), with one ray
+//! per pixel and with the presets' 2 × 2 rays at the silhouette pixels.
 //! `cargo bench -p rh-volume --bench plan`.
 
 mod common;
@@ -59,24 +60,28 @@ fn main() {
     println!("median over poses: {:.2} ms", (all[1] + all[2]) / 2.0);
     println!();
     println!("one slab to one image (2 threads), the two ways alternating, 5 rounds of 9 each; medians");
-    println!("| pose | plan build + apply ms | direct march ms | ratio |");
-    println!("| --- | ---: | ---: | ---: |");
+    println!("| pose | plan build + apply ms | direct march ms | ratio | direct march, 2 × 2 silhouette rays, ms |");
+    println!("| --- | ---: | ---: | ---: | ---: |");
     let layout = scenes[0].0.layout;
     let planar: Vec<f32> = (0..layout.rgb_len()).map(|i| ((i * 7919) % 1000) as f32 / 4.0).collect();
     let hwc = layout.rgb_channels_last(&planar);
     for (seed, (grid, camera)) in scenes.iter().enumerate() {
         let marcher = Marcher::new(grid);
-        let (mut plan_ms, mut direct_ms) = (Vec::new(), Vec::new());
+        let (mut plan_ms, mut direct_ms, mut silhouette_ms) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..5 {
             plan_ms.push(median_ms(1, 9, || {
                 pool.install(|| RenderPlan::build(&marcher, camera, DEFAULT_MIN_WEIGHT).apply(&planar))
             }));
             direct_ms
                 .push(median_ms(1, 9, || pool.install(|| DirectMarch::new(&marcher, camera).render(&hwc, Vec3::ZERO))));
+            silhouette_ms.push(median_ms(1, 9, || {
+                pool.install(|| DirectMarch::new(&marcher, camera).render_silhouette(&hwc, Vec3::ZERO, 2))
+            }));
         }
         plan_ms.sort_by(f64::total_cmp);
         direct_ms.sort_by(f64::total_cmp);
-        let (a, b) = (plan_ms[2], direct_ms[2]);
-        println!("| {seed} | {a:.2} | {b:.2} | {:.2} |", b / a);
+        silhouette_ms.sort_by(f64::total_cmp);
+        let (a, b, c) = (plan_ms[2], direct_ms[2], silhouette_ms[2]);
+        println!("| {seed} | {a:.2} | {b:.2} | {:.2} | {c:.2} |", b / a);
     }
 }
