@@ -64,10 +64,13 @@ impl DemoPlan {
                 // Fewer GGX steps than teacher steps, to fit the 45-minute budget: measured on
                 // subject 0, GGX at 800 steps is ~10 % worse than at 1200 (held-out MSE right
                 // 20.6 vs 18.2 ×10⁻³); with equal steps (3000 each) the teacher's MSE was
-                // 0.14–0.20 of GGX's. The teacher has the preset's 3000 steps (the traced
-                // teacher on subject 0: 1.90 / 1.96 / 1.92 ×10⁻³ against 2.21 / 2.26 / 2.21 at
-                // 2000, for about 90 s more per subject on a 2-core AVX-512-BF16 CPU).
-                teacher_steps: 3000,
+                // 0.14–0.20 of GGX's. The teacher has the preset's 4000 steps: it underfits, and
+                // each further 1000 steps have paid (the traced teacher on subject 0 at 2000 /
+                // 3000 steps: 2.21 / 2.26 / 2.21 and 1.90 / 1.96 / 1.92 ×10⁻³; with λ_ssim 3 on
+                // subject 1 at 3000 / 4500 steps: 1.70 / 1.71 / 1.63 and 1.46 / 1.49 / 1.44),
+                // about 60 s per 500 steps and subject on a 2-core AVX-512-BF16 CPU; 4500 would
+                // leave too little of the 45 minutes on an AVX2-only CPU.
+                teacher_steps: 4000,
                 ggx_steps: 800,
                 student_steps: 1500,
                 // Measured on subject 0 on a 2-core AVX2 CPU: 3600 fast-decoder steps took 854 s,

@@ -120,7 +120,7 @@ pub const PRESETS: [Preset; 3] = [
             samples_per_pixel: 4,
             eval_samples_per_pixel: 32,
         },
-        train: TrainSizes { olat_steps: 3000, warmup_steps: 200, env_steps: 2000, checkpoint_every: 250 },
+        train: TrainSizes { olat_steps: 4000, warmup_steps: 200, env_steps: 2000, checkpoint_every: 250 },
         env: EnvSizes {
             rows: 8,
             draws: 64,
