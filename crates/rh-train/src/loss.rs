@@ -20,8 +20,8 @@ pub fn masked_l2(pred: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
 }
 
 /// Mean squared difference over the masked pixels and the channels (on tone-mapped images: the
-/// evaluation's MSE, with a {0, 1} mask).
-/// Sums in fp32 (f64 for f64 inputs, which gradient checks use).
+/// evaluation's MSE, with a {0, 1} mask), summed in fp32 (in f64 for f64 inputs, which the
+/// gradient checks use).
 pub fn masked_mse(pred: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
     let acc = if pred.kind() == Kind::Double { Kind::Double } else { Kind::Float };
     let d = (pred - target) * mask;
