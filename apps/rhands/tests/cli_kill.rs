@@ -104,6 +104,11 @@ fn a_killed_capture_resumes_byte_identical_and_a_second_writer_is_refused() {
     let (reference, killed) = (fresh_path("kill", "capture-ref"), fresh_path("kill", "capture-killed"));
     let out = run_capture(&reference);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // An unknown atlas layout is refused before anything is written.
+    let mut bad = capture_args(&killed);
+    bad.extend(["--atlas".to_string(), "ptex".to_string()]);
+    assert_clean_failure(&rhands(&bad.iter().map(String::as_str).collect::<Vec<_>>()), "--atlas");
+    assert!(!killed.exists(), "nothing written for a refused flag");
 
     let a = capture_args(&killed);
     let mut child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());

@@ -32,6 +32,7 @@ pub mod skinning;
 pub mod subdivision;
 pub mod subject;
 
+pub use atlas::AtlasKind;
 pub use error::{HandError, Result};
 pub use export::write_mesh;
 pub use model::HandModel;

@@ -11,7 +11,7 @@ use std::path::Path;
 use glam::{Affine3A, Vec3};
 use rh_core::TriMesh;
 
-use crate::atlas::AtlasLayout;
+use crate::atlas::{AtlasKind, AtlasLayout};
 use crate::error::{HandError, Result};
 use crate::gltf_import::load_gltf;
 use crate::pose::{Pose, RootTransform, Side};
@@ -68,9 +68,14 @@ impl HandModel {
         Ok(HandModel { name: name.into(), side, rig, bind, weights, skin, tips, atlas: None })
     }
 
-    /// The built-in procedural hand of a subject.
+    /// The built-in procedural hand of a subject, with the default (cell-aligned) atlas.
     pub fn procedural(params: &SubjectParams, side: Side) -> HandModel {
-        match Self::try_procedural(params, side) {
+        Self::procedural_with(params, side, AtlasKind::default())
+    }
+
+    /// The built-in procedural hand of a subject with the given atlas layout.
+    pub fn procedural_with(params: &SubjectParams, side: Side, atlas: AtlasKind) -> HandModel {
+        match Self::try_procedural(params, side, atlas) {
             Ok(m) => m,
             // The builder's cage is closed and its rig valid for every clamped parameter set;
             // an error here is a bug in this crate, not bad input.
@@ -79,8 +84,8 @@ impl HandModel {
     }
 
     /// [`HandModel::procedural`] returning the (never expected) construction error.
-    pub fn try_procedural(params: &SubjectParams, side: Side) -> Result<HandModel> {
-        let p = build_procedural(params)?;
+    pub fn try_procedural(params: &SubjectParams, side: Side, atlas: AtlasKind) -> Result<HandModel> {
+        let p = build_procedural(params, atlas)?;
         let skin = generate(&p.mesh, &p.weights, &p.rig, params.skin_tone, params.seed, SKIN_MAP_SIZE);
         let mut m = Self::from_parts(params.name.clone(), side, p.rig, p.mesh, p.weights, skin)?;
         m.atlas = Some(p.layout);
@@ -101,16 +106,23 @@ impl HandModel {
         })
     }
 
-    /// "procedural" (subject 0), "procedural:N" (preset N) or a path to a .glb/.gltf file.
+    /// "procedural" (subject 0), "procedural:N" (preset N) or a path to a .glb/.gltf file; a
+    /// procedural hand gets the default atlas.
     pub fn load(subject: &str, side: Side) -> Result<HandModel> {
+        Self::load_with(subject, side, AtlasKind::default())
+    }
+
+    /// [`HandModel::load`] with the atlas layout of a procedural hand (a glTF hand keeps its own
+    /// UVs).
+    pub fn load_with(subject: &str, side: Side, atlas: AtlasKind) -> Result<HandModel> {
         if subject == "procedural" {
-            return Ok(Self::procedural(&SubjectParams::default_subject(), side));
+            return Ok(Self::procedural_with(&SubjectParams::default_subject(), side, atlas));
         }
         if let Some(n) = subject.strip_prefix("procedural:") {
             let i: usize = n.parse().map_err(|_| {
                 HandError::invalid("subject", format!("{subject:?}: expected procedural:N with N a preset number"))
             })?;
-            return Ok(Self::procedural(&SubjectParams::preset(i), side));
+            return Ok(Self::procedural_with(&SubjectParams::preset(i), side, atlas));
         }
         let path = Path::new(subject);
         match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {

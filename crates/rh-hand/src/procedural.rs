@@ -4,7 +4,7 @@
 use glam::Vec3;
 use rh_core::TriMesh;
 
-use crate::atlas::{AtlasLayout, to_trimesh};
+use crate::atlas::{AtlasKind, AtlasLayout, to_trimesh};
 use crate::cage::build_cage;
 use crate::error::{HandError, Result};
 use crate::pose::{PINKY_ARCH, RING_ARCH, THUMB_BASE, WRIST_DEVIATION, WRIST_FLEXION, finger_base};
@@ -100,15 +100,27 @@ pub(crate) struct Procedural {
 }
 
 /// Builds the procedural hand of a subject (right hand, canonical frame).
-pub(crate) fn build_procedural(params: &SubjectParams) -> Result<Procedural> {
+pub(crate) fn build_procedural(params: &SubjectParams, atlas: AtlasKind) -> Result<Procedural> {
     let anatomy = Anatomy::new(params);
     let rig = procedural_rig(&anatomy)?;
     let cage = build_cage(&anatomy)?;
-    let layout = AtlasLayout::for_tiles(cage.quads.len());
+    let tiles = cage.quads.len();
     let mut m = cage;
     for _ in 0..SUBDIVISION_LEVELS {
         m = m.subdivide()?;
     }
+    let layout = match atlas {
+        AtlasKind::Uniform => AtlasLayout::for_tiles(tiles),
+        AtlasKind::Aligned => {
+            // Each cage face's area on the refined surface.
+            let mut areas = vec![0f32; tiles];
+            for (q, &patch) in m.quads.iter().zip(&m.patch) {
+                let [a, b, c, d] = q.map(|v| m.positions[v as usize]);
+                areas[patch as usize] += 0.5 * ((b - a).cross(c - a).length() + (c - a).cross(d - a).length());
+            }
+            AtlasLayout::aligned(&areas)
+        }
+    };
     let mesh = to_trimesh(&m, &layout, SUBDIVISION_LEVELS);
     let rows: Vec<Vec<f32>> = (0..m.positions.len()).map(|v| m.attr(v).to_vec()).collect();
     let weights = SkinWeights::from_dense(&rows, J_WRIST as u16);

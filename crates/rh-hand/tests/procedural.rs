@@ -338,7 +338,7 @@ fn extreme_and_non_finite_subject_parameters_still_give_a_valid_hand() {
     nan.scale = f32::NAN;
     nan.finger_length[2] = f32::INFINITY;
     for p in [lo, hi, nan] {
-        let m = HandModel::try_procedural(&p, Side::Left).unwrap();
+        let m = HandModel::try_procedural(&p, Side::Left, AtlasKind::default()).unwrap();
         let b = m.bind_mesh();
         assert!(b.non_manifold_edges().is_empty() && b.signed_volume() > 0.0);
         assert!(m.skin().albedo.first_non_finite().is_none());

@@ -30,7 +30,7 @@ use std::sync::Arc;
 
 use glam::Vec3;
 use rh_core::{Camera, Framing, GrayImage, RgbImage, io, metrics, tonemap};
-use rh_hand::{Frame, HandModel, SequenceKind, Side, sequence};
+use rh_hand::{AtlasKind, Frame, HandModel, SequenceKind, Side, sequence};
 use rh_light::{Light, StageRig};
 
 use crate::dataset::*;
@@ -44,6 +44,9 @@ use crate::{Result, StageError};
 pub struct CaptureConfig {
     pub preset: String,
     pub subject: String,
+    /// Atlas layout of a procedural subject (the default for new captures; recorded in
+    /// `capture.json`).
+    pub atlas: AtlasKind,
     pub width: u32,
     pub height: u32,
     pub lights: usize,
@@ -74,6 +77,7 @@ impl CaptureConfig {
         Ok(CaptureConfig {
             preset: name.into(),
             subject: "procedural".into(),
+            atlas: AtlasKind::default(),
             width: size,
             height: size,
             lights,
@@ -198,7 +202,7 @@ impl Capture {
         let mut models = HashMap::new();
         for h in &entry.hands {
             if let std::collections::hash_map::Entry::Vacant(e) = models.entry(h.side) {
-                e.insert(Arc::new(HandModel::load(&self.info.subject, h.side)?));
+                e.insert(Arc::new(self.info.hand_model(h.side)?));
             }
         }
         frame_geometry(&models, &entry.frame()?)
@@ -248,13 +252,14 @@ pub fn capture(dir: &Path, cfg: &CaptureConfig, progress: &(dyn Fn(u64) + Sync))
         eval_samples_per_pixel: Some(cfg.eval_samples_per_pixel),
         seed: cfg.seed,
         sequences: cfg.sequences.iter().map(|k| sequence_name(*k).to_string()).collect(),
+        atlas: Some(cfg.atlas.name().to_string()),
     };
     if layout.info().exists() {
         let old: CaptureInfo = read_json(&layout.info())?;
         if old != info {
             return Err(StageError::file(
                 layout.info(),
-                "holds a different capture (layout version, preset, size, subject, seed or sequences differ); use another --out",
+                "holds a different capture (layout version, preset, size, subject, atlas, seed or sequences differ); use another --out",
             ));
         }
     }
@@ -274,7 +279,7 @@ pub fn capture(dir: &Path, cfg: &CaptureConfig, progress: &(dyn Fn(u64) + Sync))
         .collect();
     for side in sides {
         if let std::collections::hash_map::Entry::Vacant(e) = models.entry(side) {
-            e.insert(Arc::new(HandModel::load(&cfg.subject, side)?));
+            e.insert(Arc::new(HandModel::load_with(&cfg.subject, side, cfg.atlas)?));
         }
     }
     let sequences: Vec<(SequenceKind, Vec<Frame>)> =

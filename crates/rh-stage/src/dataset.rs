@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 
 use glam::{Quat, Vec3};
 use rh_core::{Camera, GrayImage, RgbImage};
-use rh_hand::{Pose, RootTransform, SequenceKind, Side};
+use rh_hand::{AtlasKind, HandModel, Pose, RootTransform, SequenceKind, Side};
 use rh_light::{PointLight, StageRig};
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 
@@ -48,6 +48,26 @@ pub struct CaptureInfo {
     pub seed: u64,
     /// Sequence names, in order ("right", "left", "both").
     pub sequences: Vec<String>,
+    /// Atlas layout of a procedural subject (`rh_hand::AtlasKind::name`); captures written
+    /// before the field used the uniform layout.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub atlas: Option<String>,
+}
+
+impl CaptureInfo {
+    /// The atlas layout of the capture's procedural hand ([`CaptureInfo::atlas`]).
+    pub fn atlas_kind(&self) -> Result<AtlasKind> {
+        match &self.atlas {
+            None => Ok(AtlasKind::Uniform),
+            Some(name) => AtlasKind::from_name(name)
+                .ok_or_else(|| StageError::invalid("atlas", format!("{name:?} is not \"uniform\" or \"aligned\""))),
+        }
+    }
+
+    /// The capture subject's hand model of one side, with the capture's atlas.
+    pub fn hand_model(&self, side: Side) -> Result<HandModel> {
+        Ok(HandModel::load_with(&self.subject, side, self.atlas_kind()?)?)
+    }
 }
 
 /// The measured noise of a sequence's ground truth (`noise.json`, see [`NoiseFile`]).
@@ -286,6 +306,9 @@ impl Capture {
                 layout.info(),
                 format!("version {} (expected {OLDEST_CAPTURE_VERSION} to {CAPTURE_VERSION})", info.version),
             ));
+        }
+        if let Err(e) = info.atlas_kind() {
+            return Err(StageError::file(layout.info(), e.to_string()));
         }
         Ok(info)
     }

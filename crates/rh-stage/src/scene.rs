@@ -30,7 +30,8 @@
 //!   (`lambert {albedo}`, `ggx {alpha, f0, specular = [1,1,1], albedo = [0,0,0]}`, `skin {}` with
 //!   optional overrides `albedo`, `alpha`, `f0`, `mfp_mm`, `sss`, `point_spacing_mm`). A hand
 //!   without a material wears its subject's skin; sphere and mesh objects need one.
-//!   `hand.subject`: "procedural", "procedural:N" or a .glb/.gltf path; `hand.pose`: a pose name
+//!   `hand.subject`: "procedural", "procedural:N" or a .glb/.gltf path; `hand.atlas` (optional):
+//!   a procedural hand's atlas layout, "aligned" (default) or "uniform"; `hand.pose`: a pose name
 //!   or an array of 25 angles (radians); `hand.root` (optional, identity by default):
 //!   `rotation_deg` (XYZ Euler, R = Rz·Ry·Rx) and `translation` (metres).
 //! - `lights[]`: `point {position, intensity (W/sr)}`, `directional {direction (toward the light),
@@ -49,7 +50,7 @@ use std::sync::Arc;
 
 use glam::Vec3;
 use rh_core::{Camera, TriMesh};
-use rh_hand::{HandModel, Pose, RootTransform, Side};
+use rh_hand::{AtlasKind, HandModel, Pose, RootTransform, Side};
 use rh_light::{DirectionalLight, EnvMap, Light, PointLight};
 use serde::Deserialize;
 
@@ -114,6 +115,8 @@ struct SphereSpec {
 #[serde(deny_unknown_fields)]
 struct HandSpec {
     subject: String,
+    #[serde(default)]
+    atlas: Option<String>,
     side: Side,
     pose: serde_json::Value,
     root: Option<RootSpec>,
@@ -374,7 +377,7 @@ impl Scene {
                 format!("{} is not in 1..=4096", spec.samples_per_pixel),
             ));
         }
-        let mut models: HashMap<(String, Side), Arc<HandModel>> = HashMap::new();
+        let mut models: HashMap<(String, Side, AtlasKind), Arc<HandModel>> = HashMap::new();
         let mut objects = Vec::new();
         for (i, o) in spec.objects.iter().enumerate() {
             let field = format!("objects[{i}]");
@@ -415,11 +418,20 @@ impl Scene {
                 } else {
                     h.subject.clone()
                 };
-                let model = match models.get(&(subject.clone(), h.side)) {
+                let atlas = match &h.atlas {
+                    None => AtlasKind::default(),
+                    Some(name) => AtlasKind::from_name(name).ok_or_else(|| {
+                        StageError::invalid(
+                            format!("{field}.hand.atlas"),
+                            format!("{name:?} is not \"uniform\" or \"aligned\""),
+                        )
+                    })?,
+                };
+                let model = match models.get(&(subject.clone(), h.side, atlas)) {
                     Some(m) => m.clone(),
                     None => {
-                        let m = Arc::new(HandModel::load(&subject, h.side)?);
-                        models.insert((subject.clone(), h.side), m.clone());
+                        let m = Arc::new(HandModel::load_with(&subject, h.side, atlas)?);
+                        models.insert((subject.clone(), h.side, atlas), m.clone());
                         m
                     }
                 };

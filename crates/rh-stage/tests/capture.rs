@@ -79,6 +79,24 @@ fn tiny_capture_round_trips_and_resumes() {
     std::fs::write(cap.layout.info(), &info_text).unwrap();
     std::fs::write(cap.layout.calibration(), &cal_text).unwrap();
     Capture::open(&dir).unwrap();
+    // The atlas: a new capture records the cell-aligned layout and its hand has it; a capture
+    // written before the field has the uniform layout; an unknown layout is refused by name.
+    use rh_hand::{AtlasKind, Side};
+    assert_eq!(cap.info.atlas.as_deref(), Some("aligned"));
+    assert!(cap.info.hand_model(Side::Right).unwrap().atlas().unwrap().is_aligned());
+    let mut old_info = cap.info.clone();
+    old_info.atlas = None;
+    rh_stage::dataset::write_json(&cap.layout.info(), &old_info).unwrap();
+    let old = Capture::open(&dir).unwrap();
+    assert_eq!(old.info.atlas_kind().unwrap(), AtlasKind::Uniform);
+    assert!(!old.info.hand_model(Side::Right).unwrap().atlas().unwrap().is_aligned());
+    assert!(!std::fs::read_to_string(cap.layout.info()).unwrap().contains("atlas"));
+    old_info.atlas = Some("ptex".into());
+    rh_stage::dataset::write_json(&cap.layout.info(), &old_info).unwrap();
+    let e = Capture::open(&dir).unwrap_err().to_string();
+    assert!(e.contains("capture.json") && e.contains("atlas") && e.contains("ptex"), "{e}");
+    std::fs::write(cap.layout.info(), &info_text).unwrap();
+    Capture::open(&dir).unwrap();
     // A different configuration into the same folder is refused.
     let mut other = cfg.clone();
     other.seed = 9;

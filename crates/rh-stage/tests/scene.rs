@@ -157,6 +157,7 @@ fn bad_scene_files_give_errors_naming_the_file_and_field() {
         (good.replace("cube.obj", "missing.obj"), "missing.obj"),
         (good.replace("\"fov_x_deg\": 40", "\"fov_x_deg\": 400"), "fov_x_deg"),
         (good.replace("\"side\": \"right\"", "\"side\": \"middle\""), "unknown variant `middle`"),
+        (good.replace("\"side\": \"right\"", "\"side\": \"right\", \"atlas\": \"ptex\""), "hand.atlas"),
         ("{\"camera\": ".to_string(), "EOF"),
     ];
     for (i, (text, needle)) in cases.iter().enumerate() {

@@ -197,7 +197,7 @@ impl SampleSource {
             for f in &seq.frames {
                 for h in &f.hands {
                     if let std::collections::hash_map::Entry::Vacant(e) = models.entry(h.side) {
-                        e.insert(HandModel::load(&capture.info.subject, h.side).map_err(rh_stage::StageError::from)?);
+                        e.insert(capture.info.hand_model(h.side)?);
                     }
                 }
             }

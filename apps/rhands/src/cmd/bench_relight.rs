@@ -202,8 +202,10 @@ impl Scene {
         (w, s): (usize, usize),
     ) -> Result<Scene> {
         let sides = if kind == SequenceKind::Both { vec![Side::Right, Side::Left] } else { vec![Side::Right] };
-        let models =
-            sides.iter().map(|&s| Ok((s, HandModel::load(&capture.subject, s)?))).collect::<Result<Vec<_>>>()?;
+        let models = sides
+            .iter()
+            .map(|&s| Ok((s, HandModel::load_with(&capture.subject, s, capture.atlas)?)))
+            .collect::<Result<Vec<_>>>()?;
         let templates =
             models.iter().map(|(_, m)| Ok(rh_infer::frame::hand_template(m, w, s)?)).collect::<Result<Vec<_>>>()?;
         // Every 7th frame of the motion: distinct poses, still plausible.

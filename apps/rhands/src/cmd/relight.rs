@@ -441,14 +441,13 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
     };
     let roots = flag_roots(a.hand);
     let poses = flag_poses(a, roots.len())?;
-    let subject = match &a.subject {
-        Some(s) => s.clone(),
-        None => run
-            .cfg
-            .capture
-            .as_ref()
-            .and_then(|c| rh_stage::Capture::read_info(c).ok())
-            .map_or_else(|| "procedural".to_string(), |info| info.subject),
+    // The run's capture names its subject and atlas; `--subject` overrides the subject (with the
+    // default atlas).
+    let info = run.cfg.capture.as_ref().and_then(|c| rh_stage::Capture::read_info(c).ok());
+    let (subject, atlas) = match (&a.subject, info) {
+        (Some(s), _) => (s.clone(), rh_hand::AtlasKind::default()),
+        (None, Some(info)) => (info.subject.clone(), info.atlas_kind()?),
+        (None, None) => ("procedural".to_string(), rh_hand::AtlasKind::default()),
     };
     let subject = if subject.ends_with(".glb") || subject.ends_with(".gltf") {
         abs(Path::new(&subject))?.to_string_lossy().into_owned()
@@ -467,6 +466,7 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
             json!({
                 "hand": {
                     "subject": subject,
+                    "atlas": atlas.name(),
                     "side": side.name(),
                     "pose": pose.theta.to_vec(),
                     "root": {"rotation_deg": [0.0, 0.0, 0.0], "translation": t},

@@ -75,6 +75,10 @@ struct CaptureArgs {
     /// Seed of the poses and of the pixel jitter.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// UV atlas layout of a procedural subject: aligned (tiles aligned with the primitives' texel
+    /// grids) or uniform (the layout of captures made before the choice existed).
+    #[arg(long, default_value = "aligned")]
+    atlas: String,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -119,6 +123,8 @@ fn run_capture(a: CaptureArgs) -> Result<()> {
     let mut cfg = CaptureConfig::preset(&a.preset)?;
     cfg.subject = a.subject;
     cfg.seed = a.seed;
+    cfg.atlas = rh_hand::AtlasKind::from_name(&a.atlas)
+        .ok_or_else(|| anyhow::anyhow!("--atlas: {:?} is not aligned or uniform", a.atlas))?;
     cfg.sequences = a
         .sequences
         .iter()

@@ -54,6 +54,8 @@ pub struct Scene {
     pub extras: Vec<Loaded>,
     /// The hands' subject (as the light stage names it), for the ground truth.
     subject: String,
+    /// Its procedural hand's atlas layout.
+    atlas: rh_hand::AtlasKind,
     pub maps: Vec<(String, EnvMap)>,
     /// Display exposure of each map (see [`Rendered::exposure`]), computed once: the total
     /// irradiance does not depend on the map's rotation.
@@ -83,15 +85,15 @@ pub struct Rendered {
 /// `dram` folders beside `run`, as the demo lays its runs out, when they hold trained runs).
 pub fn load(run: &std::path::Path, with: &[PathBuf], maps: Vec<(String, EnvMap)>, size: Option<u32>) -> Result<Scene> {
     let first = rh_infer::load_run(run).with_context(|| format!("loading the run {}", run.display()))?;
-    let subject = first
-        .cfg
-        .capture
-        .as_ref()
-        .and_then(|c| rh_stage::Capture::read_info(c).ok())
-        .map_or_else(|| "procedural".to_string(), |info| info.subject);
+    let info = first.cfg.capture.as_ref().and_then(|c| rh_stage::Capture::read_info(c).ok());
+    let (subject, atlas) = match info {
+        Some(info) => (info.subject.clone(), info.atlas_kind()?),
+        None => ("procedural".to_string(), rh_hand::AtlasKind::default()),
+    };
     let mut models = HashMap::new();
     for side in [Side::Right, Side::Left] {
-        models.insert(side, Arc::new(HandModel::load(&subject, side).with_context(|| format!("subject {subject}"))?));
+        let model = HandModel::load_with(&subject, side, atlas).with_context(|| format!("subject {subject}"))?;
+        models.insert(side, Arc::new(model));
     }
     let preset = rh_core::Preset::named(&first.cfg.preset).map_err(|e| anyhow::anyhow!("{e}"))?;
     let image = size.unwrap_or(preset.image as u32);
@@ -144,7 +146,7 @@ pub fn load(run: &std::path::Path, with: &[PathBuf], maps: Vec<(String, EnvMap)>
             ))
         })
         .collect::<Result<Vec<f32>>>()?;
-    Ok(Scene { live, teacher, extras, subject, maps, exposures, models, image })
+    Ok(Scene { live, teacher, extras, subject, atlas, maps, exposures, models, image })
 }
 
 /// Hand placement of `relight`'s flag form.
@@ -210,7 +212,7 @@ fn ground_truth(scene: &Scene, posed: &Posed, light: Option<Light>, map: &EnvMap
         .hands
         .iter()
         .map(|(side, t, _)| {
-            serde_json::json!({"hand": {"subject": scene.subject, "side": side.name(), "pose": posed.pose.theta.to_vec(),
+            serde_json::json!({"hand": {"subject": scene.subject, "atlas": scene.atlas.name(), "side": side.name(), "pose": posed.pose.theta.to_vec(),
                 "root": {"rotation_deg": [0.0, 0.0, 0.0], "translation": t}}})
         })
         .collect();
