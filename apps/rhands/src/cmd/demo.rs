@@ -303,10 +303,10 @@ fn differences(plan: &DemoPlan) -> Result<String> {
 fn decoder_note(d: rh_train::Decoder) -> &'static str {
     match d {
         rh_train::Decoder::Paper => {
-            "the student and DRAM have the paper's texture decoder (this machine runs the networks in bf16); `--compare-decoders` also trains a student with the fast decoder (every width halved)."
+            "the student and DRAM have the paper's texture decoder, the default where the networks run on a GPU; `--compare-decoders` also trains a student with the fast decoder (every width halved)."
         }
         rh_train::Decoder::Fast => {
-            "this CPU has no bf16 units, so the student and DRAM have the fast texture decoder (the paper's with every width halved: 2.6 instead of 9.6 GFLOP per frame at cpu), which keeps the frame near real time here; `--compare-decoders` also trains the paper's decoder and evaluates both side by side."
+            "the student and DRAM have the fast texture decoder, the default on every CPU (the paper's with every width halved: 2.6 instead of 9.6 GFLOP per frame at cpu), which keeps the frame near real time without a GPU; `--compare-decoders` also trains the paper's decoder and evaluates both side by side."
         }
     }
 }
