@@ -107,6 +107,7 @@ pub fn evaluate_env(
     let envs = if opts.all_maps { envs.every_map_held_out() } else { envs };
     let draws = envs.draws(EnvSplit::Test, opts.draws, opts.seed ^ 0xE7A1)?;
     let loaded: Vec<LoadedRun> = runs.iter().map(|r| Ok(load_run(r)?)).collect::<Result<_>>()?;
+    crate::olat_eval::check_atlas(runs, &loaded, &capture)?;
     // What each run is called in the tables, file names and figures.
     let labels: Vec<String> = loaded.iter().map(|r| r.cfg.label()).collect();
     let mut seen = std::collections::HashSet::new();

@@ -227,6 +227,28 @@ pub fn noise_rows(noise: &rh_stage::dataset::NoiseFile) -> BTreeMap<String, BTre
     rows
 }
 
+/// Refuses a run trained on a capture whose hand atlas layout differs from the evaluated
+/// capture's: the run's primitives would sit elsewhere on the skin than where it learned them.
+pub(crate) fn check_atlas(runs: &[PathBuf], loaded: &[LoadedRun], capture: &Capture) -> Result<()> {
+    let want = capture.info.atlas_kind()?;
+    for (path, run) in runs.iter().zip(loaded) {
+        let Some(own) = run.cfg.capture.as_ref().and_then(|c| Capture::read_info(c).ok()) else { continue };
+        let have = own.atlas_kind()?;
+        if have != want {
+            return Err(TrainError::config(
+                path.join("config.toml"),
+                format!(
+                    "capture: the run was trained with the {} hand atlas, {} has the {} one",
+                    have.name(),
+                    capture.layout.dir.display(),
+                    want.name()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Evaluates `runs` on the capture in `capture_dir`, writing into `out`; `progress(n)` counts
 /// rendered images.
 pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn Fn(u64)) -> Result<EvalReport> {
@@ -236,6 +258,7 @@ pub fn evaluate(runs: &[PathBuf], capture_dir: &Path, out: &Path, progress: &dyn
         return Err(TrainError::config(capture.layout.splits(), "no test samples (held-out frames × held-out lights)"));
     }
     let loaded: Vec<LoadedRun> = runs.iter().map(|r| Ok(load_run(r)?)).collect::<Result<_>>()?;
+    check_atlas(runs, &loaded, &capture)?;
     let loaded: Vec<LoadedRun> = loaded.into_iter().filter(|r| r.model.is_olat()).collect();
     if loaded.is_empty() {
         return Err(TrainError::invalid(

@@ -18,6 +18,18 @@ fn run_dir(name: &str) -> PathBuf {
     d
 }
 
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &to.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
 fn config(method: Method, steps: u64) -> rh_train::TrainConfig {
     tiny_config(method, steps).unwrap()
 }
@@ -27,7 +39,9 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
     let mut runs = Vec::new();
     for method in [Method::Teacher, Method::Ggx] {
         let dir = run_dir(&format!("eval-{}", method.name()));
-        Trainer::new(config(method, 4), &capture(), &dir).unwrap().train(|_, _| {}).unwrap();
+        // The capture recorded as `rhands train` records it.
+        let cfg = rh_train::TrainConfig { capture: Some(capture()), ..config(method, 4) };
+        Trainer::new(cfg, &capture(), &dir).unwrap().train(|_, _| {}).unwrap();
         runs.push(dir);
     }
     let out = run_dir("eval-out");
@@ -117,6 +131,18 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
     Trainer::new(config(Method::Ggx, 4), &capture(), &empty).unwrap();
     let e = rh_eval::evaluate(std::slice::from_ref(&empty), &capture(), &out, &|_| {}).err().unwrap().to_string();
     assert!(e.contains("checkpoints") && e.contains("no checkpoint"), "{e}");
+    // A capture whose hand has another atlas layout than the run's own capture is refused, naming
+    // the run's config and both layouts.
+    let other = run_dir("eval-uniform-capture");
+    copy_dir(&capture(), &other);
+    let layout = rh_stage::dataset::Layout { dir: other.clone() };
+    let mut info = rh_stage::Capture::read_info(&other).unwrap();
+    assert_eq!(info.atlas.as_deref(), Some("aligned"));
+    info.atlas = None;
+    rh_stage::dataset::write_json(&layout.info(), &info).unwrap();
+    let e = rh_eval::evaluate(&runs[..1], &other, &out, &|_| {}).err().unwrap().to_string();
+    assert!(e.contains("config.toml") && e.contains("aligned") && e.contains("uniform"), "{e}");
+    std::fs::remove_dir_all(&other).ok();
     for d in runs.iter().chain([&out, &empty]) {
         std::fs::remove_dir_all(d).ok();
     }

@@ -84,7 +84,7 @@ pub struct Args {
     #[arg(long)]
     theta: Option<PathBuf>,
     /// Flag form: subject: procedural, procedural:N or a .glb/.gltf hand [default: the run's
-    /// capture's subject, else procedural].
+    /// capture's subject, else procedural]; the hand keeps the atlas layout of the run's capture.
     #[arg(long)]
     subject: Option<String>,
     /// Flag form: image side in pixels [default: the run preset's image size].
@@ -441,13 +441,14 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
     };
     let roots = flag_roots(a.hand);
     let poses = flag_poses(a, roots.len())?;
-    // The run's capture names its subject and atlas; `--subject` overrides the subject (with the
-    // default atlas).
+    // The run's capture names its subject and atlas layout; `--subject` overrides the subject
+    // only, since the networks were trained on primitives laid out by that atlas.
     let info = run.cfg.capture.as_ref().and_then(|c| rh_stage::Capture::read_info(c).ok());
-    let (subject, atlas) = match (&a.subject, info) {
-        (Some(s), _) => (s.clone(), rh_hand::AtlasKind::default()),
-        (None, Some(info)) => (info.subject.clone(), info.atlas_kind()?),
-        (None, None) => ("procedural".to_string(), rh_hand::AtlasKind::default()),
+    let atlas = info.as_ref().map(|i| i.atlas_kind()).transpose()?.unwrap_or_default();
+    let subject = match (&a.subject, info) {
+        (Some(s), _) => s.clone(),
+        (None, Some(info)) => info.subject,
+        (None, None) => "procedural".to_string(),
     };
     let subject = if subject.ends_with(".glb") || subject.ends_with(".gltf") {
         abs(Path::new(&subject))?.to_string_lossy().into_owned()
