@@ -18,18 +18,6 @@ fn run_dir(name: &str) -> PathBuf {
     d
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &to.join(e.file_name()));
-        } else {
-            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
-        }
-    }
-}
-
 fn config(method: Method, steps: u64) -> rh_train::TrainConfig {
     tiny_config(method, steps).unwrap()
 }
@@ -134,7 +122,7 @@ fn evaluation_writes_metrics_that_the_pngs_reproduce() {
     // A capture whose hand has another atlas layout than the run's own capture is refused, naming
     // the run's config and both layouts.
     let other = run_dir("eval-uniform-capture");
-    copy_dir(&capture(), &other);
+    rh_train::fixture::copy_dir(&capture(), &other).unwrap();
     let layout = rh_stage::dataset::Layout { dir: other.clone() };
     let mut info = rh_stage::Capture::read_info(&other).unwrap();
     assert_eq!(info.atlas.as_deref(), Some("aligned"));

@@ -12,6 +12,21 @@ use rh_nets::Precision;
 
 use crate::error::Result;
 
+/// Copies the folder tree `from` to `to` (tests edit copies of fixtures, never the cached ones).
+pub fn copy_dir(from: &Path, to: &Path) -> std::io::Result<()> {
+    std::fs::create_dir_all(to)?;
+    for e in std::fs::read_dir(from)? {
+        let e = e?;
+        let t = to.join(e.file_name());
+        if e.file_type()?.is_dir() {
+            copy_dir(&e.path(), &t)?;
+        } else {
+            std::fs::copy(e.path(), t)?;
+        }
+    }
+    Ok(())
+}
+
 /// Writes (or completes) the tiny test capture in `dir`.
 pub fn tiny_capture(dir: &Path) -> Result<()> {
     let mut cfg = rh_stage::CaptureConfig::preset("tiny")?;

@@ -19,16 +19,7 @@ use rh_volume::{DeepShadow, RenderPlan};
 use tch::Kind;
 
 fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let t = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &t);
-        } else {
-            std::fs::copy(e.path(), t).unwrap();
-        }
-    }
+    rh_train::fixture::copy_dir(from, to).unwrap();
 }
 
 /// Trains `method` for `steps` on three training samples (the first of the right-hand, left-hand
