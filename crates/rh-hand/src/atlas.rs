@@ -42,6 +42,11 @@ impl AtlasKind {
     pub fn from_name(name: &str) -> Option<AtlasKind> {
         [AtlasKind::Uniform, AtlasKind::Aligned].into_iter().find(|k| k.name() == name)
     }
+
+    /// [`AtlasKind::from_name`], or the message that says which names exist.
+    pub fn parse(name: &str) -> Result<AtlasKind, String> {
+        Self::from_name(name).ok_or_else(|| format!("{name:?} is not \"uniform\" or \"aligned\""))
+    }
 }
 
 /// Square tiles on a square grid of cells.
@@ -235,5 +240,6 @@ mod tests {
         assert_eq!(AtlasKind::from_name(AtlasKind::Uniform.name()), Some(AtlasKind::Uniform));
         assert_eq!(AtlasKind::from_name("aligned"), Some(AtlasKind::Aligned));
         assert_eq!(AtlasKind::from_name("ptex"), None);
+        assert!(AtlasKind::parse("ptex").unwrap_err().contains("\"ptex\" is not"));
     }
 }

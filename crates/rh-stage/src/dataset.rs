@@ -59,8 +59,7 @@ impl CaptureInfo {
     pub fn atlas_kind(&self) -> Result<AtlasKind> {
         match &self.atlas {
             None => Ok(AtlasKind::Uniform),
-            Some(name) => AtlasKind::from_name(name)
-                .ok_or_else(|| StageError::invalid("atlas", format!("{name:?} is not \"uniform\" or \"aligned\""))),
+            Some(name) => AtlasKind::parse(name).map_err(|e| StageError::invalid("atlas", e)),
         }
     }
 

@@ -420,12 +420,9 @@ impl Scene {
                 };
                 let atlas = match &h.atlas {
                     None => AtlasKind::default(),
-                    Some(name) => AtlasKind::from_name(name).ok_or_else(|| {
-                        StageError::invalid(
-                            format!("{field}.hand.atlas"),
-                            format!("{name:?} is not \"uniform\" or \"aligned\""),
-                        )
-                    })?,
+                    Some(name) => {
+                        AtlasKind::parse(name).map_err(|e| StageError::invalid(format!("{field}.hand.atlas"), e))?
+                    }
                 };
                 let model = match models.get(&(subject.clone(), h.side, atlas)) {
                     Some(m) => m.clone(),

@@ -4,7 +4,8 @@
 //! not divide the primitive grid (the procedural hand's uniform layout, 23 tiles per side against
 //! w = 32 at the cpu preset; any atlas with more tiles than texels, as at the tiny preset) leaves
 //! whole tile rows and columns without a primitive, i.e. rings of quads that no box centred on
-//! them reaches. The cell-aligned layout gives every tile whole texels, so there it grows nothing. After the texel-footprint sizing, every mesh vertex and triangle centroid whose
+//! them reaches. The cell-aligned layout gives every tile whole texels, so there it grows nothing.
+//! After the texel-footprint sizing, every mesh vertex and triangle centroid whose
 //! summed alpha fade over the boxes containing it is below [`MIN_COVERAGE`] is assigned to the
 //! primitive of its own hand, facing the same way (normals within 72°), that needs the least
 //! relative growth to hold it, and that box's half-sizes are raised so the point sits at `|y_i| ≤` [`TARGET_LOCAL`] (capped at

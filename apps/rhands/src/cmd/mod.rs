@@ -68,6 +68,18 @@ pub fn run_self(args: &[std::ffi::OsString], what: &str) -> anyhow::Result<Vec<u
     Ok(out.stdout)
 }
 
+/// The subject and atlas layout of a run's hand, from the capture it was trained on; the built-in
+/// procedural subject with the default layout where the run names no readable capture.
+pub(crate) fn run_hand(cfg: &rh_train::TrainConfig) -> anyhow::Result<(String, rh_hand::AtlasKind)> {
+    match cfg.capture.as_ref().and_then(|c| rh_stage::Capture::read_info(c).ok()) {
+        Some(info) => {
+            let atlas = info.atlas_kind()?;
+            Ok((info.subject, atlas))
+        }
+        None => Ok(("procedural".to_string(), rh_hand::AtlasKind::default())),
+    }
+}
+
 /// A progress bar with step/total, rate and ETA (hidden under `--quiet`).
 pub fn progress(total: u64, what: &str) -> ProgressBar {
     if quiet() {

@@ -441,15 +441,10 @@ fn flag_scene(a: &Args, run: &LoadedRun) -> Result<(Scene, String)> {
     };
     let roots = flag_roots(a.hand);
     let poses = flag_poses(a, roots.len())?;
-    // The run's capture names its subject and atlas layout; `--subject` overrides the subject
-    // only, since the networks were trained on primitives laid out by that atlas.
-    let info = run.cfg.capture.as_ref().and_then(|c| rh_stage::Capture::read_info(c).ok());
-    let atlas = info.as_ref().map(|i| i.atlas_kind()).transpose()?.unwrap_or_default();
-    let subject = match (&a.subject, info) {
-        (Some(s), _) => s.clone(),
-        (None, Some(info)) => info.subject,
-        (None, None) => "procedural".to_string(),
-    };
+    // `--subject` overrides the subject only: the networks were trained on primitives laid out
+    // by the atlas of the run's capture.
+    let (capture_subject, atlas) = super::run_hand(&run.cfg)?;
+    let subject = a.subject.clone().unwrap_or(capture_subject);
     let subject = if subject.ends_with(".glb") || subject.ends_with(".gltf") {
         abs(Path::new(&subject))?.to_string_lossy().into_owned()
     } else {

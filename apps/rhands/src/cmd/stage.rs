@@ -123,8 +123,7 @@ fn run_capture(a: CaptureArgs) -> Result<()> {
     let mut cfg = CaptureConfig::preset(&a.preset)?;
     cfg.subject = a.subject;
     cfg.seed = a.seed;
-    cfg.atlas = rh_hand::AtlasKind::from_name(&a.atlas)
-        .ok_or_else(|| anyhow::anyhow!("--atlas: {:?} is not aligned or uniform", a.atlas))?;
+    cfg.atlas = rh_hand::AtlasKind::parse(&a.atlas).map_err(|e| anyhow::anyhow!("--atlas: {e}"))?;
     cfg.sequences = a
         .sequences
         .iter()

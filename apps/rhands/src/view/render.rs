@@ -85,11 +85,7 @@ pub struct Rendered {
 /// `dram` folders beside `run`, as the demo lays its runs out, when they hold trained runs).
 pub fn load(run: &std::path::Path, with: &[PathBuf], maps: Vec<(String, EnvMap)>, size: Option<u32>) -> Result<Scene> {
     let first = rh_infer::load_run(run).with_context(|| format!("loading the run {}", run.display()))?;
-    let info = first.cfg.capture.as_ref().and_then(|c| rh_stage::Capture::read_info(c).ok());
-    let (subject, atlas) = match info {
-        Some(info) => (info.subject.clone(), info.atlas_kind()?),
-        None => ("procedural".to_string(), rh_hand::AtlasKind::default()),
-    };
+    let (subject, atlas) = crate::cmd::run_hand(&first.cfg)?;
     let mut models = HashMap::new();
     for side in [Side::Right, Side::Left] {
         let model = HandModel::load_with(&subject, side, atlas).with_context(|| format!("subject {subject}"))?;
