@@ -84,6 +84,10 @@ impl<'m, 'g> DirectMarch<'m, 'g> {
         // One ray through `(x + ox, y + oy)`, its samples' weights scaled by `scale`: the colour it
         // gathers from the slab (no background) and its opacity.
         let ray_at = |scratch: &mut Scratch, x: usize, y: usize, ox: f32, oy: f32, scale: f32| -> (Vec3, f32) {
+            // Most of the image: a pixel no box projects to, whose rays gather nothing.
+            if self.bins.as_ref().is_some_and(|b| b.is_empty_at(x, y)) {
+                return (Vec3::ZERO, 0.0);
+            }
             let ray = camera.ray(x as f32 + ox, y as f32 + oy);
             let mut c = Vec3::ZERO;
             let visit = |st: &Step| {
@@ -93,9 +97,14 @@ impl<'m, 'g> DirectMarch<'m, 'g> {
                 })
             };
             let a = match &self.bins {
-                Some(b) => {
-                    self.marcher.march_candidates(b.candidates(x, y, ray.dir), 0.0, f32::INFINITY, scratch, visit)
-                }
+                Some(b) => self.marcher.march_nearest_first(
+                    b.nearest_first(x, y),
+                    |k| b.local_ray(k, ray.dir),
+                    0.0,
+                    f32::INFINITY,
+                    scratch,
+                    visit,
+                ),
                 None => self.marcher.march(&ray, 0.0, f32::INFINITY, scratch, visit),
             };
             (c, a)

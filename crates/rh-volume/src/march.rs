@@ -119,23 +119,95 @@ fn sample_in(grid: &PrimitiveGrid, k: u32, y: Vec3, c: (usize, usize, usize), f:
     PrimSample { k, corners, weights, alpha }
 }
 
-/// Appends box `k`'s segment of the local ray `(o, d)` within `[t_min, t_max]`, if it crosses
-/// the local box `extent` (the whole box or the part where its density may be nonzero), padded
-/// by a thousandth of a step so that lattice samples on its faces are kept.
+/// Box `k`'s segment of the local ray `(o, d)` within `[t_min, t_max]`, if it crosses the local
+/// box `extent` (the whole box or the part where its density may be nonzero), padded by a
+/// thousandth of a step so that lattice samples on its faces are kept.
 #[inline]
-fn push_segment(
-    segments: &mut Vec<Segment>,
+fn segment(
     k: u32,
     (o, d): (Vec3, Vec3),
     extent: Option<(Vec3, Vec3)>,
     t_min: f32,
     t_max: f32,
     dt: f32,
-) {
-    let Some((lo, hi)) = extent else { return };
-    if let Some((t0, t1)) = box_interval_in(o, d, lo, hi, t_min, t_max) {
-        let pad = 1e-3 * dt;
-        segments.push(Segment { k, t0: t0 - pad, t1: t1 + pad, o, d });
+) -> Option<Segment> {
+    let (lo, hi) = extent?;
+    let (t0, t1) = box_interval_in(o, d, lo, hi, t_min, t_max)?;
+    let pad = 1e-3 * dt;
+    Some(Segment { k, t0: t0 - pad, t1: t1 + pad, o, d })
+}
+
+/// The order segments enter the march in: by entry, ties by primitive, as
+/// `a.t0.total_cmp(&b.t0).then(a.k.cmp(&b.k))` on one integer (IEEE order as `total_cmp` maps
+/// it: negative values' bits flipped, positive ones' sign bit set).
+#[inline]
+fn entry_key(s: &Segment) -> u64 {
+    let b = s.t0.to_bits();
+    let ordered = if b >> 31 == 1 { !b } else { b | 0x8000_0000 };
+    (ordered as u64) << 32 | s.k as u64
+}
+
+/// The candidate boxes of [`Marcher::march_nearest_first`], tested as the march reaches them,
+/// and the segments found and not yet entered: `pending[head..]`, by entry (first to enter first).
+struct NearestFirst<'e, I: Iterator<Item = (u32, f32)>, L> {
+    candidates: std::iter::Peekable<I>,
+    local: L,
+    extent: &'e [Option<(Vec3, Vec3)>],
+    t_min: f32,
+    t_max: f32,
+    dt: f32,
+    pending: &'e mut Vec<Segment>,
+    head: usize,
+}
+
+impl<I: Iterator<Item = (u32, f32)>, L: Fn(u32) -> (Vec3, Vec3)> NearestFirst<'_, I, L> {
+    /// Tests the next candidate if its bound is at most `limit` (whether it was); a segment it
+    /// has joins the pending ones in order.
+    #[inline]
+    fn test_next(&mut self, limit: f32) -> bool {
+        let Some((k, _)) = self.candidates.next_if(|(_, bound)| *bound <= limit) else { return false };
+        if let Some(sg) = segment(k, (self.local)(k), self.extent[k as usize], self.t_min, self.t_max, self.dt) {
+            // Insertion from the back: the list is short, and a box found later mostly enters
+            // later (a segment that enters before the ones already entered joins them at `head`:
+            // it enters at once, and the order of a step's segments does not matter).
+            let key = entry_key(&sg);
+            let pending = &mut *self.pending;
+            pending.push(sg);
+            let mut at = pending.len() - 1;
+            while at > self.head && entry_key(&pending[at - 1]) > key {
+                pending.swap(at - 1, at);
+                at -= 1;
+            }
+        }
+        true
+    }
+
+    /// The first pending segment.
+    #[inline]
+    fn first(&self) -> Option<&Segment> {
+        self.pending.get(self.head)
+    }
+
+    /// The next pending segment if it enters by `t`.
+    #[inline]
+    fn enter(&mut self, t: f32) -> Option<Segment> {
+        let sg = *self.first().filter(|p| p.t0 <= t)?;
+        self.head += 1;
+        Some(sg)
+    }
+
+    /// Tests every candidate whose bound is at most `limit`: then the pending segments hold
+    /// every one not yet entered that enters by `limit`.
+    #[inline]
+    fn take(&mut self, limit: f32) {
+        while self.test_next(limit) {}
+    }
+
+    /// Tests candidates until the first pending segment is the first of all that are not yet
+    /// entered (no untested box can enter before it), or none is left.
+    #[inline]
+    fn earliest(&mut self) {
+        while self.test_next(self.first().map_or(f32::INFINITY, |p| p.t0)) {}
     }
 }
 
@@ -145,6 +217,8 @@ pub struct Scratch {
     segments: Vec<Segment>,
     active: Vec<usize>,
     samples: Vec<PrimSample>,
+    /// [`Marcher::march_nearest_first`]'s segments the march is inside of.
+    live: Vec<Segment>,
 }
 
 /// What a march reports at every lattice sample inside at least one box (with
@@ -271,7 +345,7 @@ impl<'g> Marcher<'g> {
         let extent = &self.extent;
         self.bvh().for_each_hit(ray.origin, ray.dir, t_min, t_max, |k| {
             let local = local_ray(&grid.primitives[k as usize], ray);
-            push_segment(segments, k, local, extent[k as usize], t_min, t_max, dt);
+            segments.extend(segment(k, local, extent[k as usize], t_min, t_max, dt));
         });
         self.march_segments(t_min, t_max, terminate, scratch, visit)
     }
@@ -291,9 +365,101 @@ impl<'g> Marcher<'g> {
         let dt = self.grid.step;
         scratch.segments.clear();
         for (k, o, d) in candidates {
-            push_segment(&mut scratch.segments, k, (o, d), self.extent[k as usize], t_min, t_max, dt);
+            scratch.segments.extend(segment(k, (o, d), self.extent[k as usize], t_min, t_max, dt));
         }
         self.march_segments(t_min, t_max, TERMINATE, scratch, visit)
+    }
+
+    /// [`Marcher::march_candidates`] over candidates that come nearest first: `(k, bound)` with
+    /// `bound` a lower bound of where the ray can enter box `k` (its segment's `t0`), not
+    /// decreasing along the list, and `local(k)` box `k`'s local ray. A box is tested only once
+    /// the march reaches its bound, so the boxes behind the point where the ray turns opaque
+    /// are never tested, nor sorted, nor marched. The same march (the same steps, each with the
+    /// same samples: the boxes entered by every lattice sample are the same, and a step's samples
+    /// are ordered by primitive either way) whenever the bounds hold; `march_candidates` is its
+    /// reference.
+    pub fn march_nearest_first<I: Iterator<Item = (u32, f32)>>(
+        &self,
+        candidates: I,
+        local: impl Fn(u32) -> (Vec3, Vec3),
+        t_min: f32,
+        t_max: f32,
+        scratch: &mut Scratch,
+        mut visit: impl FnMut(&Step),
+    ) -> f32 {
+        let dt = self.grid.step;
+        let Scratch { segments: pending, live, samples, .. } = scratch;
+        pending.clear();
+        live.clear();
+        let candidates = candidates.peekable();
+        let extent = &self.extent;
+        let mut boxes = NearestFirst { candidates, local, extent, t_min, t_max, dt, pending, head: 0 };
+        let lattice = |t: f32| (t.max(t_min) / dt).ceil() as i64;
+        boxes.earliest();
+        let Some(first) = boxes.first() else { return 0.0 };
+        let mut k = lattice(first.t0);
+        let mut acc = 0.0f32;
+        loop {
+            let t = k as f32 * dt;
+            if t > t_max {
+                break;
+            }
+            boxes.take(t);
+            while let Some(p) = boxes.enter(t) {
+                live.push(p);
+            }
+            live.retain(|p| p.t1 >= t);
+            if live.is_empty() {
+                boxes.earliest();
+                let Some(first) = boxes.first() else { break };
+                k = lattice(first.t0).max(k + 1);
+                continue;
+            }
+            self.samples_at(live.iter(), t, samples);
+            if self.composite(samples, &mut acc, TERMINATE, &mut visit) {
+                break;
+            }
+            k += 1;
+        }
+        acc
+    }
+
+    /// The samples at `t` of the segments in `segments` that have density there (with
+    /// [`Marcher::plain`]: of every segment whose box holds `t`), by ascending primitive.
+    #[inline]
+    fn samples_at<'s>(&self, segments: impl Iterator<Item = &'s Segment>, t: f32, samples: &mut Vec<PrimSample>) {
+        let grid = self.grid;
+        samples.clear();
+        for sg in segments {
+            // As `sample_primitive`, with the cell found once for the test and the sample.
+            let y = sg.o + sg.d * t;
+            if y.abs().max_element() >= 1.0 {
+                continue;
+            }
+            let (c, f) = cell(y, grid.s());
+            if self.may_have_density(sg.k, c) {
+                let s = sample_in(grid, sg.k, y, c, f);
+                // A sample of zero density adds nothing: [`Marcher::new`] leaves it out.
+                if s.alpha > 0.0 || self.cells.is_empty() {
+                    samples.push(s);
+                }
+            }
+        }
+        samples.sort_unstable_by_key(|s| s.k);
+    }
+
+    /// Composites one step's `samples` (if any) onto the accumulated opacity `acc`, calling
+    /// `visit`; whether the march is done (`acc` reached `terminate`).
+    #[inline]
+    fn composite(&self, samples: &[PrimSample], acc: &mut f32, terminate: f32, visit: &mut impl FnMut(&Step)) -> bool {
+        if samples.is_empty() {
+            return false;
+        }
+        let alpha: f32 = samples.iter().map(|s| s.alpha).sum();
+        let next_acc = (*acc + alpha * self.grid.step).min(1.0);
+        visit(&Step { samples, alpha, a_before: *acc, contrib: next_acc - *acc });
+        *acc = next_acc;
+        *acc >= terminate
     }
 
     /// The march over the segments in `scratch.segments`.
@@ -307,18 +473,12 @@ impl<'g> Marcher<'g> {
     ) -> f32 {
         let grid = self.grid;
         let dt = grid.step;
-        let Scratch { segments, active, samples } = scratch;
+        let Scratch { segments, active, samples, .. } = scratch;
         if segments.is_empty() {
             return 0.0;
         }
         // By entry, ties by primitive: the march does not depend on the order segments were found in.
-        // As `a.t0.total_cmp(&b.t0).then(a.k.cmp(&b.k))`, on one integer: IEEE order as
-        // `total_cmp` maps it (negative values' bits flipped, positive ones' sign bit set).
-        segments.sort_unstable_by_key(|s| {
-            let b = s.t0.to_bits();
-            let ordered = if b >> 31 == 1 { !b } else { b | 0x8000_0000 };
-            (ordered as u64) << 32 | s.k as u64
-        });
+        segments.sort_unstable_by_key(entry_key);
         active.clear();
         let lattice = |t: f32| (t.max(t_min) / dt).ceil() as i64;
         let mut next = 0usize;
@@ -341,32 +501,9 @@ impl<'g> Marcher<'g> {
                 k = lattice(segments[next].t0).max(k + 1);
                 continue;
             }
-            samples.clear();
-            for &i in active.iter() {
-                let sg = &segments[i];
-                // As `sample_primitive`, with the cell found once for the test and the sample.
-                let y = sg.o + sg.d * t;
-                if y.abs().max_element() >= 1.0 {
-                    continue;
-                }
-                let (c, f) = cell(y, grid.s());
-                if self.may_have_density(sg.k, c) {
-                    let s = sample_in(grid, sg.k, y, c, f);
-                    // A sample of zero density adds nothing: [`Marcher::new`] leaves it out.
-                    if s.alpha > 0.0 || self.cells.is_empty() {
-                        samples.push(s);
-                    }
-                }
-            }
-            if !samples.is_empty() {
-                samples.sort_unstable_by_key(|s| s.k);
-                let alpha: f32 = samples.iter().map(|s| s.alpha).sum();
-                let next_acc = (acc + alpha * dt).min(1.0);
-                visit(&Step { samples, alpha, a_before: acc, contrib: next_acc - acc });
-                acc = next_acc;
-                if acc >= terminate {
-                    break;
-                }
+            self.samples_at(active.iter().map(|&i| &segments[i]), t, samples);
+            if self.composite(samples, &mut acc, terminate, &mut visit) {
+                break;
             }
             k += 1;
         }

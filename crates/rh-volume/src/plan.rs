@@ -28,6 +28,11 @@ use crate::{Result, SlabLayout, VolumeError};
 /// pixel's list holds every box its rays cross; the march's exact box test drops the others.
 /// This replaces the box BVH's traversal per ray (about a quarter of the build), and each box's
 /// local camera origin is computed once instead of once per ray.
+///
+/// Every list is ordered nearest box first: by the distance from the camera's centre to the
+/// marched part of the box, a lower bound of where any of its rays (unit directions) enters it
+/// ([`PixelBins::entry_bound`]). The march can then stop testing boxes once the ray is opaque
+/// ([`Marcher::march_nearest_first`]); the boxes behind the skin are never looked at.
 pub(crate) struct PixelBins {
     width: usize,
     /// `width·height + 1` offsets into `prims`.
@@ -36,6 +41,8 @@ pub(crate) struct PixelBins {
     /// Per primitive: the camera origin in local coordinates, `Rᵀ` and the half-size, as
     /// [`crate::march::local_ray`] uses them (the same operations, so the same local rays).
     local: Vec<(Vec3, Mat3, Vec3)>,
+    /// Per primitive: [`PixelBins::entry_bound`] (infinite for a box that is not marched).
+    bound: Vec<f32>,
 }
 
 /// [`PixelBins`] gives up past this many candidate boxes per pixel on average.
@@ -92,29 +99,72 @@ impl PixelBins {
         if start[w * h] as usize > MAX_CANDIDATES * w * h {
             return None;
         }
+        let local: Vec<(Vec3, Mat3, Vec3)> =
+            grid.primitives.iter().map(|p| (p.local(origin), p.rotation.transpose(), p.half_size)).collect();
+        let bound: Vec<f32> = (0..grid.len())
+            .map(|k| match marcher.extent(k) {
+                Some((lo, hi)) => PixelBins::entry_bound(local[k].0, local[k].2, lo, hi, grid.step),
+                None => f32::INFINITY,
+            })
+            .collect();
+        // Filled nearest box first, so that every pixel's list is in that order.
+        let mut order: Vec<u32> = (0..grid.len() as u32).collect();
+        order.sort_unstable_by(|&a, &b| bound[a as usize].total_cmp(&bound[b as usize]).then(a.cmp(&b)));
         let mut fill = start.clone();
         let mut prims = vec![0u32; start[w * h] as usize];
-        for (k, r) in rects.iter().enumerate() {
-            if let Some((x0, x1, y0, y1)) = *r {
+        for &k in &order {
+            if let Some((x0, x1, y0, y1)) = rects[k as usize] {
                 for y in y0..=y1 {
                     for f in &mut fill[y * w + x0..=y * w + x1] {
-                        prims[*f as usize] = k as u32;
+                        prims[*f as usize] = k;
                         *f += 1;
                     }
                 }
             }
         }
-        let local = grid.primitives.iter().map(|p| (p.local(origin), p.rotation.transpose(), p.half_size)).collect();
-        Some(PixelBins { width: w, start, prims, local })
+        Some(PixelBins { width: w, start, prims, local, bound })
     }
 
-    /// The candidate boxes of pixel `(x, y)` with their local rays for the world direction `dir`.
+    /// A lower bound of the march's entry parameter `t0` into a box's marched part `[lo, hi]`
+    /// (local coordinates; the box's half-size `half`) for every ray from the camera centre, whose
+    /// local coordinates are `origin`, with a unit direction: the Euclidean distance from the
+    /// centre to that part, `|half ⊙ (origin − clamp(origin, lo, hi))|` (a rotation keeps
+    /// lengths), less the march's padding of segments (a thousandth of a step `dt`) and a margin
+    /// far above the rounding of the box test (a relative 10⁻⁴ and a hundredth of a step).
+    fn entry_bound(origin: Vec3, half: Vec3, lo: Vec3, hi: Vec3, dt: f32) -> f32 {
+        let dist = (half * (origin - origin.clamp(lo, hi))).length();
+        dist * (1.0 - 1e-4) - 1e-2 * dt
+    }
+
+    #[cfg(test)]
+    /// The candidate boxes of pixel `(x, y)`, nearest first, with their local rays for the world
+    /// direction `dir`.
     pub(crate) fn candidates(&self, x: usize, y: usize, dir: Vec3) -> impl Iterator<Item = (u32, Vec3, Vec3)> + '_ {
-        let p = y * self.width + x;
-        self.prims[self.start[p] as usize..self.start[p + 1] as usize].iter().map(move |&k| {
-            let (o, rt, half) = self.local[k as usize];
-            (k, o, (rt * dir) / half)
+        self.nearest_first(x, y).map(move |(k, _)| {
+            let (o, d) = self.local_ray(k, dir);
+            (k, o, d)
         })
+    }
+
+    /// The candidate boxes of pixel `(x, y)` with their [`PixelBins::entry_bound`]s, which do
+    /// not decrease along the list: `(k, bound)`, as [`Marcher::march_nearest_first`] takes them.
+    pub(crate) fn nearest_first(&self, x: usize, y: usize) -> impl Iterator<Item = (u32, f32)> + '_ {
+        let p = y * self.width + x;
+        self.prims[self.start[p] as usize..self.start[p + 1] as usize].iter().map(|&k| (k, self.bound[k as usize]))
+    }
+
+    /// Whether no box is listed at pixel `(x, y)`: its rays cross none.
+    #[inline]
+    pub(crate) fn is_empty_at(&self, x: usize, y: usize) -> bool {
+        let p = y * self.width + x;
+        self.start[p] == self.start[p + 1]
+    }
+
+    /// Box `k`'s local ray `(o, d)` for the world direction `dir` from the camera centre.
+    #[inline]
+    pub(crate) fn local_ray(&self, k: u32, dir: Vec3) -> (Vec3, Vec3) {
+        let (o, rt, half) = self.local[k as usize];
+        (o, (rt * dir) / half)
     }
 }
 
@@ -277,8 +327,9 @@ impl RenderPlan {
                         };
                         a += inv
                             * match &bins {
-                                Some(b) => marcher.march_candidates(
-                                    b.candidates(x, y, ray.dir),
+                                Some(b) => marcher.march_nearest_first(
+                                    b.nearest_first(x, y),
+                                    |k| b.local_ray(k, ray.dir),
                                     0.0,
                                     f32::INFINITY,
                                     scratch,
@@ -457,6 +508,65 @@ mod tests {
         let got = reversed.apply_over(&slab, Vec3::new(0.1, 0.2, 0.3)).unwrap();
         assert!(got.max_abs_diff(&want) < 1e-5, "{}", got.max_abs_diff(&want));
         assert!(want.data.iter().filter(|c| c.max_element() > 0.35).count() > 50);
+    }
+
+    /// The nearest-first march takes the steps of its reference, the march over all of a
+    /// pixel's candidates: the same samples (primitive, corners, weights, density), compositing
+    /// weights and final opacity, bit for bit, at pixel centres and off them; and every box's
+    /// segment enters at or after the bound the order relies on.
+    #[test]
+    fn the_nearest_first_march_is_the_candidates_march() {
+        type Steps = Vec<(Vec<(u32, [u32; 8], [u32; 8], u32)>, u32, u32, u32)>;
+        let record = |steps: &mut Steps, st: &Step| {
+            let samples =
+                st.samples.iter().map(|p| (p.k, p.corners, p.weights.map(f32::to_bits), p.alpha.to_bits())).collect();
+            steps.push((samples, st.alpha.to_bits(), st.a_before.to_bits(), st.contrib.to_bits()));
+        };
+        let model = HandModel::load("procedural", Side::Right).unwrap();
+        let mut scratch = Scratch::default();
+        for seed in 0..3u64 {
+            let mesh = model.pose(&random_pose(seed), &RootTransform::default());
+            let grid = PrimitiveGrid::build(&[&mesh], 32, 4, &GridConfig::default()).unwrap();
+            let marcher = Marcher::new(&grid);
+            let dir = [Vec3::Z, Vec3::new(1.0, 0.3, 0.4), Vec3::new(0.2, 1.0, -0.5)][seed as usize].normalize();
+            let cam = rh_core::Framing::fit(dir, 0.6, Vec3::Y, &mesh.positions, 0.08, 1.0)
+                .and_then(|f| f.camera(64, 64))
+                .unwrap();
+            let bins = PixelBins::new(&marcher, &cam).expect("a framed camera bins its boxes");
+            let (mut opaque, mut sampled, mut bounded) = (0, 0, 0);
+            for y in 0..64 {
+                for x in 0..64 {
+                    for (ox, oy) in [(0.5, 0.5), (0.13, 0.87)] {
+                        let ray = cam.ray(x as f32 + ox, y as f32 + oy);
+                        let (mut want, mut got) = (Steps::new(), Steps::new());
+                        let cands = bins.candidates(x, y, ray.dir);
+                        let a = marcher
+                            .march_candidates(cands, 0.0, f32::INFINITY, &mut scratch, |st| record(&mut want, st));
+                        let local = |k| bins.local_ray(k, ray.dir);
+                        let near = bins.nearest_first(x, y);
+                        let b = marcher.march_nearest_first(near, local, 0.0, f32::INFINITY, &mut scratch, |st| {
+                            record(&mut got, st)
+                        });
+                        assert_eq!(a.to_bits(), b.to_bits(), "seed {seed}: pixel ({x}, {y}) + ({ox}, {oy}): opacity");
+                        assert_eq!(want, got, "seed {seed}: pixel ({x}, {y}) + ({ox}, {oy}): steps");
+                        opaque += usize::from(a > 0.99);
+                        sampled += want.len();
+                        let mut last = f32::NEG_INFINITY;
+                        for (k, bound) in bins.nearest_first(x, y) {
+                            assert!(bound >= last, "seed {seed}: pixel ({x}, {y}): bounds out of order");
+                            last = bound;
+                            let (o, d) = bins.local_ray(k, ray.dir);
+                            let Some((lo, hi)) = marcher.extent(k as usize) else { continue };
+                            if let Some((t0, _)) = box_interval_in(o, d, lo, hi, 0.0, f32::INFINITY) {
+                                assert!(t0 - 1e-3 * grid.step >= bound, "seed {seed}: box {k} enters before its bound");
+                                bounded += 1;
+                            }
+                        }
+                    }
+                }
+            }
+            assert!(opaque > 1000 && sampled > 1500 && bounded > 10_000, "seed {seed}: {opaque} {sampled} {bounded}");
+        }
     }
 
     /// Every box whose marched part a ray of a pixel crosses (the march's own exact test) is in
