@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use rh_core::{Camera, RgbImage};
 
 use crate::march::{Marcher, Scratch, Step};
-use crate::plan::{PixelBins, away_from_silhouette, strata};
+use crate::plan::{PixelBins, away_from_silhouette, march_pixel, strata};
 use crate::{Result, SlabLayout, VolumeError};
 
 /// A camera's march over a grid, set up before the slab exists: the pixels' candidate boxes
@@ -96,17 +96,7 @@ impl<'m, 'g> DirectMarch<'m, 'g> {
                     c += weight * Vec3::new(slab_hwc[o], slab_hwc[o + 1], slab_hwc[o + 2]);
                 })
             };
-            let a = match &self.bins {
-                Some(b) => self.marcher.march_nearest_first(
-                    b.nearest_first(x, y),
-                    |k| b.local_ray(k, ray.dir),
-                    0.0,
-                    f32::INFINITY,
-                    scratch,
-                    visit,
-                ),
-                None => self.marcher.march(&ray, 0.0, f32::INFINITY, scratch, visit),
-            };
+            let a = march_pixel(self.marcher, self.bins.as_ref(), (x, y), &ray, scratch, visit);
             (c, a)
         };
         // Rows in jobs of at most two, as the plan's build: the hand's rows cost far more than

@@ -168,6 +168,31 @@ impl PixelBins {
     }
 }
 
+/// Marches the ray from the camera's centre through pixel `(x, y)` (`ray`) over `[0, ∞)`: over the
+/// pixel's candidate boxes nearest first where the camera has them (`bins`), else through the box
+/// BVH. Returns the final opacity.
+#[inline]
+pub(crate) fn march_pixel(
+    marcher: &Marcher,
+    bins: Option<&PixelBins>,
+    (x, y): (usize, usize),
+    ray: &rh_core::Ray,
+    scratch: &mut Scratch,
+    visit: impl FnMut(&Step),
+) -> f32 {
+    match bins {
+        Some(b) => marcher.march_nearest_first(
+            b.nearest_first(x, y),
+            |k| b.local_ray(k, ray.dir),
+            0.0,
+            f32::INFINITY,
+            scratch,
+            visit,
+        ),
+        None => marcher.march(ray, 0.0, f32::INFINITY, scratch, visit),
+    }
+}
+
 /// One image row of a plan: entry counts per pixel, voxels, weights, alphas.
 type PlanRow = (Vec<u32>, Vec<u32>, Vec<f32>, Vec<f32>);
 
@@ -325,18 +350,7 @@ impl RenderPlan {
                                 sums[v] += weight;
                             })
                         };
-                        a += inv
-                            * match &bins {
-                                Some(b) => marcher.march_nearest_first(
-                                    b.nearest_first(x, y),
-                                    |k| b.local_ray(k, ray.dir),
-                                    0.0,
-                                    f32::INFINITY,
-                                    scratch,
-                                    visit,
-                                ),
-                                None => marcher.march(&ray, 0.0, f32::INFINITY, scratch, visit),
-                            };
+                        a += inv * march_pixel(marcher, bins.as_ref(), (x, y), &ray, scratch, visit);
                     }
                     touched.sort_unstable();
                     let before = vox.len();
