@@ -51,6 +51,11 @@ pub const GGX_LAMBDA_SMOOTH: f64 = 0.3;
 /// light in the sample) no longer knock the material map off after the warm-up.
 pub const GGX_GRAD_CLIP: f64 = 5.0;
 
+/// The GGX preset's `lr`: four times the other methods'. GGX is a small decoder of material maps whose
+/// gradients the clip bounds; at 5·10⁻⁴ it was far from converged at the demo's 800 steps
+/// (docs/ARCHITECTURE.md, "GGX baseline" → "GGX's learning rate").
+pub const GGX_LR: f64 = 2e-3;
+
 /// The teacher's and GGX's preset `lambda_ssim` (see the field): their L2 is on linear values
 /// and sees little of the dark shadow cores that the tone-mapped metrics weigh heavily; tripling
 /// the structural term lowered both their held-out MSE (8–11 %) and raised their SSIM.
@@ -340,7 +345,7 @@ impl TrainConfig {
             seed: 0,
             precision: Precision::Auto,
             threads: 0,
-            lr: adam.lr,
+            lr: if method == Method::Ggx { GGX_LR } else { adam.lr },
             lr_final,
             lr_decay_start,
             beta1: adam.beta1,
@@ -638,6 +643,12 @@ mod tests {
         let old: String = text.lines().filter(|l| !l.starts_with("grad_clip")).map(|l| format!("{l}\n")).collect();
         std::fs::write(&p, &old).unwrap();
         assert_eq!(TrainConfig::load(&p).unwrap().grad_clip, 0.0);
+        // GGX learns at its own rate; a run keeps the rate its config was written with.
+        assert_eq!(c.lr, GGX_LR);
+        assert_eq!(TrainConfig::preset(Method::Teacher, "cpu").unwrap().lr, 5e-4);
+        assert!(text.contains("\nlr = 0.002\n"), "{text}");
+        std::fs::write(&p, text.replace("\nlr = 0.002\n", "\nlr = 0.0005\n")).unwrap();
+        assert_eq!(TrainConfig::load(&p).unwrap().lr, 5e-4);
         // A run written before the tone-mapped L2 existed trains without it.
         let old: String = text.lines().filter(|l| !l.starts_with("lambda_tone_l2")).map(|l| format!("{l}\n")).collect();
         std::fs::write(&p, &old).unwrap();

@@ -176,9 +176,10 @@ fn divergence_rolls_back_to_the_last_good_checkpoint_then_stops() {
 
     // A loss above the running mean × factor for `patience` steps in a row is a divergence too
     // (factor 1.2, patience 2: the per-sample losses of the tiny capture vary far more than
-    // that); with no checkpoint yet it stops the run.
+    // that, at the teacher's learning rate, whose loss falls slowly enough for its running mean
+    // to sit among the per-sample losses); with no checkpoint yet it stops the run.
     let mut cfg = config(Method::Ggx, 60);
-    (cfg.explode_factor, cfg.explode_patience, cfg.checkpoint_every) = (1.2, 2, 1000);
+    (cfg.explode_factor, cfg.explode_patience, cfg.checkpoint_every, cfg.lr) = (1.2, 2, 1000, 5e-4);
     let mut t = Trainer::new(cfg, capture(), &dir).unwrap();
     let msg = t.train(|_, _| {}).err().unwrap().to_string();
     assert!(msg.contains("2 consecutive steps above 1.2× the running mean"), "{msg}");
