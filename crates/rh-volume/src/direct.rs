@@ -84,11 +84,6 @@ impl<'m, 'g> DirectMarch<'m, 'g> {
         // One ray through `(x + ox, y + oy)`, its samples' weights scaled by `scale`: the colour it
         // gathers from the slab (no background) and its opacity.
         let ray_at = |scratch: &mut Scratch, x: usize, y: usize, ox: f32, oy: f32, scale: f32| -> (Vec3, f32) {
-            // Most of the image: a pixel no box projects to, whose rays gather nothing.
-            if self.bins.as_ref().is_some_and(|b| b.is_empty_at(x, y)) {
-                return (Vec3::ZERO, 0.0);
-            }
-            let ray = camera.ray(x as f32 + ox, y as f32 + oy);
             let mut c = Vec3::ZERO;
             let visit = |st: &Step| {
                 st.for_each_corner(scale, |k, corner, weight| {
@@ -96,7 +91,7 @@ impl<'m, 'g> DirectMarch<'m, 'g> {
                     c += weight * Vec3::new(slab_hwc[o], slab_hwc[o + 1], slab_hwc[o + 2]);
                 })
             };
-            let a = march_pixel(self.marcher, self.bins.as_ref(), (x, y), &ray, scratch, visit);
+            let a = march_pixel(self.marcher, self.bins.as_ref(), camera, (x, y), (ox, oy), scratch, visit);
             (c, a)
         };
         // Rows in jobs of at most two, as the plan's build: the hand's rows cost far more than

@@ -168,18 +168,24 @@ impl PixelBins {
     }
 }
 
-/// Marches the ray from the camera's centre through pixel `(x, y)` (`ray`) over `[0, ∞)`: over the
-/// pixel's candidate boxes nearest first where the camera has them (`bins`), else through the box
-/// BVH. Returns the final opacity.
+/// Marches the ray from `camera`'s centre through `(x + ox, y + oy)` in pixel `(x, y)` over
+/// `[0, ∞)`: over the pixel's candidate boxes nearest first where the camera has them (`bins`; a
+/// pixel without any returns at once, before its ray is computed), else through the box BVH.
+/// Returns the final opacity.
 #[inline]
 pub(crate) fn march_pixel(
     marcher: &Marcher,
     bins: Option<&PixelBins>,
+    camera: &Camera,
     (x, y): (usize, usize),
-    ray: &rh_core::Ray,
+    (ox, oy): (f32, f32),
     scratch: &mut Scratch,
     visit: impl FnMut(&Step),
 ) -> f32 {
+    if bins.is_some_and(|b| b.is_empty_at(x, y)) {
+        return 0.0;
+    }
+    let ray = camera.ray(x as f32 + ox, y as f32 + oy);
     match bins {
         Some(b) => marcher.march_nearest_first(
             b.nearest_first(x, y),
@@ -189,7 +195,7 @@ pub(crate) fn march_pixel(
             scratch,
             visit,
         ),
-        None => marcher.march(ray, 0.0, f32::INFINITY, scratch, visit),
+        None => marcher.march(&ray, 0.0, f32::INFINITY, scratch, visit),
     }
 }
 
@@ -340,7 +346,6 @@ impl RenderPlan {
                     touched.clear();
                     let mut a = 0.0;
                     for &(ox, oy) in &offsets {
-                        let ray = camera.ray(x as f32 + ox, y as f32 + oy);
                         let visit = |st: &Step| {
                             st.for_each_corner(inv, |k, c, weight| {
                                 let v = base[k as usize] + local_offset[c as usize] as usize;
@@ -350,7 +355,7 @@ impl RenderPlan {
                                 sums[v] += weight;
                             })
                         };
-                        a += inv * march_pixel(marcher, bins.as_ref(), (x, y), &ray, scratch, visit);
+                        a += inv * march_pixel(marcher, bins.as_ref(), camera, (x, y), (ox, oy), scratch, visit);
                     }
                     touched.sort_unstable();
                     let before = vox.len();
